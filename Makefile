@@ -1,0 +1,32 @@
+# bioplan: the two commands of the README are `make demo` (the main job) and `make test`.
+# Both bootstrap and build as needed; every target works on a fresh clone.
+SHELL := /bin/bash
+WS := ros2_ws
+ENV := . $(WS)/env.sh
+PYTEST_ARGS ?=
+
+.PHONY: bootstrap build test demo bench clean
+
+bootstrap:
+	@$(WS)/bootstrap.sh
+
+build: bootstrap
+	@$(ENV) && cd $(WS) && colcon --log-base log build --symlink-install --base-paths ../src \
+	    --event-handlers console_direct- console_cohesion- summary+ \
+	    --cmake-args -DBUILD_TESTING=OFF -Wno-dev > log/last_build.txt 2>&1 \
+	  || { tail -60 log/last_build.txt; exit 1; }
+	@tail -1 $(WS)/log/last_build.txt
+
+test: build
+	@$(ENV) && python -m pytest src $(PYTEST_ARGS)
+
+demo: build
+	@$(ENV) && ros2_ws/.venv/bin/python -m bioplan_executor.main_job
+
+bench: build
+	@$(ENV) && mkdir -p bench && force_bench --json bench/force.json \
+	  && plan_bench --json bench/plan.json && robot_bench --json bench/robot.json \
+	  && monitor_bench --json bench/monitor.json
+
+clean:
+	rm -rf $(WS)/build $(WS)/install $(WS)/log

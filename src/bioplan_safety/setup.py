@@ -1,0 +1,34 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'bioplan_safety'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    package_data={package_name: ['data/*']},
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='bioplan team',
+    maintainer_email='team@bioplan.invalid',
+    description='Biomechanical model of the casualty arm (reaction forces, limits, collision), live safety monitor, MCAP recorder and bag analysis.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'safety_monitor = bioplan_safety.monitor_node:main',
+            'recorder = bioplan_safety.recorder_node:main',
+            'analyze_bag = bioplan_safety.analyze_bag:main',
+            'replay_bag = bioplan_safety.replay_bag:main',
+            'force_bench = bioplan_safety.force_bench:main',
+            'monitor_bench = bioplan_safety.monitor_bench:main',
+        ],
+    },
+)
