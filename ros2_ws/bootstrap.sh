@@ -46,15 +46,16 @@ if [ "$mode" = system ]; then
 else
   cp "$pins" "$req"
 fi
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req"
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req" \
+  || { echo "bootstrap: pip install failed (see above)" >&2; exit 1; }
 
 if [ "$mode" = wheels ]; then
   # The wheels were built in a manylinux container; their exported rosidl targets name that
   # container's Python and numpy include directories. Point them at this venv's (idempotent).
   py_inc="$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')"
   np_inc="$("$venv/bin/python" -c 'import numpy; print(numpy.get_include())')"
-  grep -rlE '/opt/python/cp311-cp311/(include/python3.11|lib/python3.11/site-packages/numpy/_core/include)' \
-      --include='*.cmake' "$venv/share" 2>/dev/null | while read -r f; do
+  { grep -rlE '/opt/python/cp311-cp311/(include/python3.11|lib/python3.11/site-packages/numpy/_core/include)' \
+      --include='*.cmake' "$venv/share" 2>/dev/null || true; } | while read -r f; do
     sed -i -e "s#/opt/python/cp311-cp311/include/python3.11#$py_inc#g" \
            -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include#$np_inc#g" "$f"
   done

@@ -1,0 +1,67 @@
+"""Fixtures shared by every bioplan test: an isolated ROS graph, node processes, a test-side node.
+
+Tests run real rclpy nodes in real processes. Each pytest session gets its own ROS_DOMAIN_ID and
+localhost-only discovery, so concurrent test runs and developers' graphs on the same machine do
+not see each other.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import threading
+
+import pytest
+
+if 'BIOPLAN_TEST_DOMAIN_ID' in os.environ:
+    os.environ['ROS_DOMAIN_ID'] = os.environ['BIOPLAN_TEST_DOMAIN_ID']
+else:
+    # Domain ids 1..100 map to distinct Fast DDS port ranges; 0 is the default users run in.
+    os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 100))
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+
+
+@pytest.fixture
+def node_process(tmp_path):
+    """Factory: ``node_process(package, executable, *args, env=None)`` -> started NodeProcess.
+
+    Every process is stopped at teardown (SIGINT first); its log is tmp_path/<executable>.log and is
+    printed when the test fails.
+    """
+    from bioplan_safety.processes import NodeProcess
+    started = []
+
+    def start(package: str, executable: str, *args: str, env: dict | None = None, log_name=None):
+        log = tmp_path / f'{log_name or executable}.log'
+        process = NodeProcess(package, executable, args=list(args), log_path=log, env=env).start()
+        started.append(process)
+        return process
+
+    yield start
+    for process in reversed(started):
+        process.stop(timeout=10.0)
+    for process in started:
+        text = process.log_text()
+        if text:
+            print(f'----- log of {process.name} (exit {process.returncode()}) -----\n{text[-4000:]}')
+
+
+@pytest.fixture
+def ros_node():
+    """An rclpy node in the test process, spun by a MultiThreadedExecutor in a background thread."""
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f'test_client_{os.getpid()}_{random.randint(0, 1_000_000)}',
+                             context=context)
+    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    yield node
+    executor.shutdown(timeout_sec=2.0)
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+    thread.join(timeout=2.0)

@@ -1,0 +1,238 @@
+"""ROS glue shared by every bioplan node: names, QoS profiles, message conversions, service calls.
+
+This is the one place for patterns that every node repeats; the science modules never import it
+(they stay importable without rclpy). Frames: vectors and poses keep the frame they came in
+(``header.frame_id``); ``WORLD_FRAME`` is the casualty frame (z up, ground at z = 0) and
+``BASE_FRAME`` the robot base (panda_link0). Poses are 4x4 ``aMb`` matrices on the numpy side.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import Point, Pose, Quaternion, Vector3, Wrench
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from bioplan_safety.transforms import matrix_from_quaternion, quaternion_from_matrix
+
+WORLD_FRAME = 'world'
+BASE_FRAME = 'panda_link0'
+
+# Graph names (global, so that a remap or a namespace is the only thing a deployment changes).
+ROBOT_STATE_TOPIC = '/panda/robot_state'
+ZERO_JACOBIAN_TOPIC = '/panda/zero_jacobian'
+TRAJECTORY_TOPIC = '/panda_arm_controller/joint_trajectory'
+SAFETY_STATUS_TOPIC = '/bioplan/safety_status'
+LIMB_PLAN_TOPIC = '/bioplan/limb_plan'
+ROBOT_PLAN_TOPIC = '/bioplan/robot_plan'
+
+PLAN_LIMB_SERVICE = '/planner/plan_limb_trajectory'
+GET_PLAN_SERVICE = '/planner/get_plan'
+LIST_SCENARIOS_SERVICE = '/planner/list_scenarios'
+PLAN_ROBOT_SERVICE = '/executor/plan_robot_motion'
+EXECUTE_ACTION = '/executor/execute_plan'
+MONITOR_RESET_SERVICE = '/safety_monitor/reset'
+MONITOR_STOP_SERVICE = '/safety_monitor/stop'
+RECORDER_START_SERVICE = '/recorder/start'
+RECORDER_STOP_SERVICE = '/recorder/stop'
+
+# Latched state: a late joiner (the recorder, the operator GUI) gets the last value at once.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# 1 kHz robot state and Jacobian. RELIABLE so the monitor sees every sample on a healthy link
+# (a missed overload sample is a missed STOP); depth 100 = 100 ms of slack before the writer
+# drops, far longer than a scheduling hiccup, short enough that nothing stale queues up.
+ROBOT_STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=100,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+# Commands (trajectories): reliable, not latched (a late driver must not replay an old command).
+COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+# --- time -------------------------------------------------------------------------------------
+def stamp_to_sec(stamp: Time) -> float:
+    """builtin_interfaces/Time -> seconds (float)."""
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds (exact, for pairing by stamp)."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def ns_to_stamp(nanoseconds: int) -> Time:
+    """Integer nanoseconds -> builtin_interfaces/Time."""
+    return Time(sec=int(nanoseconds // 1_000_000_000), nanosec=int(nanoseconds % 1_000_000_000))
+
+
+def sec_to_duration(seconds: float) -> Duration:
+    """Seconds -> builtin_interfaces/Duration (rounded to the nanosecond)."""
+    nanoseconds = int(round(seconds * 1e9))
+    return Duration(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def duration_to_sec(duration: Duration) -> float:
+    """builtin_interfaces/Duration -> seconds."""
+    return duration.sec + 1e-9 * duration.nanosec
+
+
+# --- geometry -------------------------------------------------------------------------------------
+def vector3(values: Sequence[float]) -> Vector3:
+    """numpy (3) -> geometry_msgs/Vector3."""
+    return Vector3(x=float(values[0]), y=float(values[1]), z=float(values[2]))
+
+
+def from_vector3(msg: Vector3 | Point) -> np.ndarray:
+    """geometry_msgs/Vector3 or Point -> numpy (3)."""
+    return np.array([msg.x, msg.y, msg.z])
+
+
+def wrench_msg(wrench: Sequence[float]) -> Wrench:
+    """numpy (6: force then torque) -> geometry_msgs/Wrench."""
+    return Wrench(force=vector3(wrench[:3]), torque=vector3(wrench[3:6]))
+
+
+def from_wrench(msg: Wrench) -> np.ndarray:
+    """geometry_msgs/Wrench -> numpy (6: force then torque)."""
+    return np.concatenate([from_vector3(msg.force), from_vector3(msg.torque)])
+
+
+def pose_msg(matrix: np.ndarray) -> Pose:
+    """4x4 transform aMb -> geometry_msgs/Pose of b in a."""
+    q = quaternion_from_matrix(matrix[:3, :3])
+    return Pose(position=Point(x=float(matrix[0, 3]), y=float(matrix[1, 3]), z=float(matrix[2, 3])),
+                orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+
+
+def from_pose(msg: Pose) -> np.ndarray:
+    """geometry_msgs/Pose -> 4x4 transform."""
+    matrix = np.eye(4)
+    o = msg.orientation
+    matrix[:3, :3] = matrix_from_quaternion([o.x, o.y, o.z, o.w])
+    matrix[:3, 3] = [msg.position.x, msg.position.y, msg.position.z]
+    return matrix
+
+
+# --- validation of request data -------------------------------------------------------------------
+def finite_vector(values: Iterable[float], length: int | None, what: str) -> np.ndarray:
+    """Array from a message sequence; raises ValueError naming `what` if not finite or wrong length."""
+    array = np.asarray(list(values), dtype=float)
+    if length is not None and array.shape != (length,):
+        raise ValueError(f'{what}: expected {length} values, got {array.size}')
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f'{what}: values must be finite (got {array.tolist()})')
+    return array
+
+
+# --- trajectories -----------------------------------------------------------------------------------
+def joint_trajectory_msg(joint_names: Sequence[str], times: Sequence[float],
+                         positions: np.ndarray, velocities: np.ndarray | None = None,
+                         frame_id: str = '') -> JointTrajectory:
+    """Arrays (N times, N x n positions/velocities) -> trajectory_msgs/JointTrajectory.
+
+    The header stamp stays zero: joint_trajectory_controller then starts the trajectory on receipt.
+    """
+    msg = JointTrajectory()
+    msg.header.frame_id = frame_id
+    msg.joint_names = list(joint_names)
+    for i, t in enumerate(times):
+        point = JointTrajectoryPoint()
+        point.positions = [float(v) for v in positions[i]]
+        if velocities is not None:
+            point.velocities = [float(v) for v in velocities[i]]
+        point.time_from_start = sec_to_duration(float(t))
+        msg.points.append(point)
+    return msg
+
+
+def from_joint_trajectory(msg: JointTrajectory) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """trajectory_msgs/JointTrajectory -> (names, times (N), positions (N x n), velocities (N x n)).
+
+    Velocities missing in the message come back as zeros.
+    """
+    n = len(msg.joint_names)
+    times = np.array([duration_to_sec(p.time_from_start) for p in msg.points])
+    positions = np.array([list(p.positions) for p in msg.points], dtype=float).reshape(-1, n)
+    velocities = np.array([list(p.velocities) if len(p.velocities) == n else [0.0] * n
+                           for p in msg.points], dtype=float).reshape(-1, n)
+    return list(msg.joint_names), times, positions, velocities
+
+
+# --- reaction forces ------------------------------------------------------------------------------------
+def reaction_forces_msg(result: Any, model: str, stamp: Time | None = None,
+                        frame_id: str = WORLD_FRAME, axis: Sequence[float] | None = None):
+    """A core reaction result (bioplan_safety.biomech) -> bioplan_msgs/ReactionForces.
+
+    Reads the attributes the core's results carry (``shoulder_force``, ``elbow_force``,
+    ``elbow_torque``, ``wrench``, ``well_posed``, ``condition``, and where present
+    ``ground_supported``, ``residual``, ``axial_band``); ``axis`` is the elbow torque axis.
+    """
+    from bioplan_msgs.msg import ReactionForces
+    msg = ReactionForces()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.model = model
+    msg.shoulder_force = vector3(result.shoulder_force)
+    msg.elbow_force = vector3(result.elbow_force)
+    msg.elbow_torque = float(result.elbow_torque)
+    if axis is not None:
+        msg.elbow_torque_axis = vector3(axis)
+    msg.wrench = wrench_msg(result.wrench)
+    msg.well_posed = bool(result.well_posed)
+    msg.condition = float(result.condition) if math.isfinite(result.condition) else float('inf')
+    msg.ground_supported = bool(getattr(result, 'ground_supported', False))
+    msg.residual = float(getattr(result, 'residual', 0.0))
+    band = getattr(result, 'axial_band', None)
+    if band is not None:
+        msg.axial_push_min, msg.axial_push_max = float(band[0]), float(band[1])
+    return msg
+
+
+# --- service calls ------------------------------------------------------------------------------------------
+class ServiceCallError(RuntimeError):
+    """A service was not available or did not answer in time."""
+
+
+def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
+                 client_cache: dict | None = None):
+    """Call a service from a node that is spun by an executor in another thread; return the response.
+
+    Blocks the calling thread (never the executor's): waits for the service, sends the request and
+    waits on the future. Pass a dict as ``client_cache`` to reuse clients across calls.
+
+    Raises
+    ------
+    ServiceCallError
+        If the service does not appear, or no response arrives, within ``timeout`` seconds.
+    """
+    client = None
+    if client_cache is not None:
+        client = client_cache.get(name)
+    if client is None:
+        client = node.create_client(srv_type, name)
+        if client_cache is not None:
+            client_cache[name] = client
+    deadline = time.monotonic() + timeout
+    if not client.wait_for_service(timeout_sec=max(0.0, deadline - time.monotonic())):
+        raise ServiceCallError(f'service {name} not available after {timeout:.1f} s')
+    future = client.call_async(request)
+    done = threading.Event()
+    future.add_done_callback(lambda _: done.set())
+    if not done.wait(max(0.0, deadline - time.monotonic())):
+        client.remove_pending_request(future)
+        raise ServiceCallError(f'service {name} did not answer within {timeout:.1f} s')
+    if future.exception() is not None:
+        raise ServiceCallError(f'service {name} failed: {future.exception()}')
+    return future.result()

@@ -1,0 +1,143 @@
+"""Every bioplan_msgs interface imports, round-trips through CDR, and works between processes."""
+
+from __future__ import annotations
+
+import importlib
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from ament_index_python.packages import get_package_share_directory
+from rclpy.serialization import deserialize_message, serialize_message
+
+SHARE = Path(get_package_share_directory('bioplan_msgs'))
+
+
+def _interface_names(kind: str) -> list[str]:
+    return sorted(p.stem for p in (SHARE / kind).glob(f'*.{kind}'))
+
+
+def _message_types():
+    """(label, class) for every message, service request/response and action part."""
+    types = []
+    for name in _interface_names('msg'):
+        types.append((f'msg/{name}', getattr(importlib.import_module('bioplan_msgs.msg'), name)))
+    for name in _interface_names('srv'):
+        srv = getattr(importlib.import_module('bioplan_msgs.srv'), name)
+        types += [(f'srv/{name}.Request', srv.Request), (f'srv/{name}.Response', srv.Response)]
+    for name in _interface_names('action'):
+        action = getattr(importlib.import_module('bioplan_msgs.action'), name)
+        types += [(f'action/{name}.{part}', getattr(action, part))
+                  for part in ('Goal', 'Result', 'Feedback')]
+        types += [(f'action/{name}.SendGoal.Request', action.Impl.SendGoalService.Request),
+                  (f'action/{name}.FeedbackMessage', action.Impl.FeedbackMessage)]
+    return types
+
+
+def _fill(msg, depth: int = 0, seed: int = 1):
+    """Set every field of ``msg`` to a non-default value (recursively), so a lossy round trip shows."""
+    from rosidl_parser.definition import (AbstractNestedType, BasicType, NamespacedType,
+                                          AbstractString, Array)
+    for i, (name, slot_type) in enumerate(zip(msg.get_fields_and_field_types(), msg.SLOT_TYPES)):
+        value_seed = seed + i
+        element = slot_type.value_type if isinstance(slot_type, AbstractNestedType) else slot_type
+        count = slot_type.size if isinstance(slot_type, Array) else (
+            2 if isinstance(slot_type, AbstractNestedType) else None)
+
+        def make(k):
+            if isinstance(element, BasicType):
+                t = element.typename
+                if t == 'boolean':
+                    return bool((value_seed + k) % 2)
+                if t in ('float', 'double'):
+                    return 0.5 + value_seed + k
+                if t in ('char', 'octet'):
+                    return bytes([65 + (value_seed + k) % 26]) if t == 'octet' else 'A'
+                return (value_seed + k) % 100 + 1
+            if isinstance(element, AbstractString):
+                return f'v{value_seed}_{k}'
+            assert isinstance(element, NamespacedType)
+            if count is None:
+                sub = type(getattr(msg, name))()  # action parts live in private modules
+            else:
+                sub = getattr(importlib.import_module('.'.join(element.namespaces)), element.name)()
+            if depth < 4:
+                _fill(sub, depth + 1, value_seed + k)
+            return sub
+
+        if count is None:
+            setattr(msg, name, make(0))
+        else:
+            setattr(msg, name, [make(k) for k in range(count)])
+    return msg
+
+
+@pytest.mark.parametrize('label,msg_type', _message_types(), ids=lambda v: v if isinstance(v, str) else '')
+def test_round_trip_through_cdr(label, msg_type):
+    original = _fill(msg_type())
+    data = serialize_message(original)
+    restored = deserialize_message(data, msg_type)
+    assert restored == original, label
+    assert restored != msg_type() or original == msg_type(), f'{label}: fill left the default'
+
+
+def test_every_interface_is_listed():
+    # The round trip above enumerates the installed share/ folder; make sure it found the graph's types.
+    names = set(_interface_names('msg')) | set(_interface_names('srv')) | set(_interface_names('action'))
+    for required in ('ReactionForces', 'SafetyLimits', 'SafetyStatus', 'LimbTrajectory',
+                     'FrankaRobotState', 'ZeroJacobian', 'RobotPlan', 'ErrorCodes',
+                     'PlanLimbTrajectory', 'GetPlan', 'PlanRobotMotion', 'ListScenarios',
+                     'StartRecording', 'StopRecording', 'ExecutePlan'):
+        assert required in names
+
+
+def test_error_codes_are_unique():
+    from bioplan_msgs.msg import ErrorCodes
+    codes = {k: v for k, v in vars(ErrorCodes).items() if k.isupper() and isinstance(v, int)}
+    assert codes['SUCCESS'] == 0
+    assert len(set(codes.values())) == len(codes), 'two error names share a value'
+
+
+def test_franka_constants_match_libfranka():
+    from bioplan_msgs.msg import FrankaRobotState
+    # franka::RobotMode order: kOther, kIdle, kMove, kGuiding, kReflex, kUserStopped, kAutomaticErrorRecovery
+    assert [FrankaRobotState.ROBOT_MODE_OTHER, FrankaRobotState.ROBOT_MODE_IDLE,
+            FrankaRobotState.ROBOT_MODE_MOVE, FrankaRobotState.ROBOT_MODE_GUIDING,
+            FrankaRobotState.ROBOT_MODE_REFLEX, FrankaRobotState.ROBOT_MODE_USER_STOPPED,
+            FrankaRobotState.ROBOT_MODE_AUTOMATIC_ERROR_RECOVERY] == list(range(7))
+
+
+def test_service_and_topic_between_processes(ros_node):
+    """A second process serves GetPlan and echoes SafetyStatus; this process is the client."""
+    from bioplan_msgs.msg import ErrorCodes, SafetyStatus
+    from bioplan_msgs.srv import GetPlan
+    from bioplan_safety.ros_common import LATCHED_QOS, call_service
+
+    helper = subprocess.Popen([sys.executable, str(Path(__file__).parent / 'helpers' / 'echo_node.py')],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        received = []
+        ros_node.create_subscription(SafetyStatus, '/test/status_echo', received.append, LATCHED_QOS)
+        publisher = ros_node.create_publisher(SafetyStatus, '/test/status', LATCHED_QOS)
+        response = call_service(ros_node, GetPlan, '/test/get_plan',
+                                GetPlan.Request(plan_id='plan-42'), timeout=20.0)
+        assert response.success is False
+        assert response.error_code == ErrorCodes.UNKNOWN_PLAN
+        assert 'plan-42' in response.message
+        assert response.trajectory.plan_id == 'plan-42'
+
+        status = SafetyStatus(state=SafetyStatus.WARN, reason='near limit', waypoint=7, margin=0.15)
+        publisher.publish(status)
+        deadline = time.monotonic() + 10.0
+        while not received and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert received, 'no echo from the other process'
+        echo = received[-1]
+        assert (echo.state, echo.reason, echo.waypoint) == (SafetyStatus.WARN, 'echo: near limit', 8)
+        assert echo.margin == pytest.approx(0.15)
+    finally:
+        helper.terminate()
+        output = helper.communicate(timeout=10)[0].decode(errors='replace')
+        print(output)
