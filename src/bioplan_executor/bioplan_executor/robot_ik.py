@@ -353,3 +353,135 @@ class IKSolver:
             Q[k], ep[k], er[k] = q, res.position_error, res.orientation_error
             q_prev = q
         return PathIKResult(True, Q, ep, er, None, -1, 'ok', min_clear, iters)
+
+
+# --------------------------------------------------------------------------------------------
+# Robot-vs-casualty collision checking
+# --------------------------------------------------------------------------------------------
+def segment_distances(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """Distances between segments a1-b1 (n, 3) and a2-b2 (m, 3), all pairs -> (n, m).
+
+    Closest points of two segments (Ericson, Real-Time Collision Detection, 5.1.9), vectorised;
+    degenerate segments (points) are handled, so spheres are capsules of zero length.
+    """
+    a1, b1 = np.asarray(a1, float)[:, None, :], np.asarray(b1, float)[:, None, :]
+    a2, b2 = np.asarray(a2, float)[None, :, :], np.asarray(b2, float)[None, :, :]
+    d1, d2 = b1 - a1, b2 - a2
+    r = a1 - a2
+    A = np.sum(d1 * d1, -1)
+    E = np.sum(d2 * d2, -1)
+    F = np.sum(d2 * r, -1)
+    C = np.sum(d1 * r, -1)
+    B = np.sum(d1 * d2, -1)
+    eps = 1e-12
+    A_, E_ = np.broadcast_to(A, B.shape), np.broadcast_to(E, B.shape)
+    denom = A_ * E_ - B * B
+    with np.errstate(divide='ignore', invalid='ignore'):
+        s = np.where(denom > eps, np.clip((B * F - C * E_) / denom, 0.0, 1.0), 0.0)
+        s = np.where(A_ > eps, s, 0.0)
+        t = np.where(E_ > eps, (B * s + F) / E_, 0.0)
+        # t outside [0, 1]: clamp it and recompute s for the clamped t
+        t_c = np.clip(t, 0.0, 1.0)
+        s = np.where((t != t_c) & (A_ > eps), np.clip((B * t_c - C) / A_, 0.0, 1.0), s)
+    t = t_c
+    p1 = a1 + d1 * s[..., None]
+    p2 = a2 + d2 * t[..., None]
+    return np.linalg.norm(p1 - p2, axis=-1)
+
+
+@dataclass
+class CollisionParams:
+    """Clearances and exemptions of the robot-vs-casualty check."""
+
+    body_clearance: float = 0.02      #: [m] robot capsules vs torso/head/other obstacles
+    limb_clearance: float = 0.02      #: [m] robot capsules vs the limb (outside the grasp)
+    ground_clearance: float = 0.01    #: [m] robot capsules above the ground plane z = 0
+    #: links that hold the forearm: exempt from the forearm check (they touch it at the grasp)
+    grasp_links: tuple = ('panda_link7', 'panda_hand', 'panda_leftfinger', 'panda_rightfinger')
+    #: links exempt from the ground check (the base sits on its platform)
+    ground_exempt_links: tuple = ('panda_link0',)
+
+
+@dataclass
+class CapsuleSet:
+    """World-frame capsules: end points a, b (n, 3), radii (n,), a name per capsule."""
+
+    a: np.ndarray
+    b: np.ndarray
+    radius: np.ndarray
+    names: List[str] = field(default_factory=list)
+
+    @staticmethod
+    def empty() -> 'CapsuleSet':
+        return CapsuleSet(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), [])
+
+    def __len__(self) -> int:
+        return len(self.radius)
+
+
+class RobotCollisionChecker:
+    """Signed clearance of the Panda capsules against the casualty and the ground.
+
+    Parameters
+    ----------
+    panda : PandaModel
+    wMb : (4, 4)
+        Robot base in the world frame (ground plane z = 0 of the world).
+    body : CapsuleSet
+        Static casualty geometry (torso, head, other limbs...) in the world frame.
+    limb : callable, optional
+        ``limb(k) -> (upper_arm: CapsuleSet, forearm: CapsuleSet)`` at waypoint k, world frame.
+    params : CollisionParams, optional
+
+    Notes
+    -----
+    The robot capsules (from panda_collision.urdf) and the casualty shapes are capsules, so every
+    distance is an exact segment-segment distance minus the radii. The call signature matches
+    ``IKSolver.solve_path``'s ``collision_fn``.
+    """
+
+    def __init__(self, panda: PandaModel, wMb: np.ndarray, body: CapsuleSet,
+                 limb: Optional[Callable[[int], 'tuple[CapsuleSet, CapsuleSet]']] = None,
+                 params: Optional[CollisionParams] = None):
+        self.panda = panda
+        self.wMb = np.asarray(wMb, dtype=float)
+        self.body = body
+        self.limb = limb
+        self.p = params or CollisionParams()
+        names = [c.link for c in panda.capsules]
+        self._ground_mask = np.array([n not in self.p.ground_exempt_links for n in names])
+        self._forearm_mask = np.array([n not in self.p.grasp_links for n in names])
+
+    def robot_capsules(self, data: pin.Data) -> CapsuleSet:
+        """The robot capsules in the world frame (data.oMf must hold the configuration)."""
+        names, A, B, R = self.panda.capsules_from_data(data)
+        Rw, pw = self.wMb[:3, :3], self.wMb[:3, 3]
+        return CapsuleSet(A @ Rw.T + pw, B @ Rw.T + pw, R, names)
+
+    def clearances(self, k: int, data: pin.Data) -> dict:
+        """Clearance [m] (distance minus radii minus nothing) per obstacle group at waypoint k."""
+        rc = self.robot_capsules(data)
+        out = {}
+        z = np.minimum(rc.a[:, 2], rc.b[:, 2]) - rc.radius
+        out['ground'] = float(np.min(z[self._ground_mask])) if self._ground_mask.any() else np.inf
+        if len(self.body):
+            d = segment_distances(rc.a, rc.b, self.body.a, self.body.b)
+            out['body'] = float(np.min(d - rc.radius[:, None] - self.body.radius[None, :]))
+        if self.limb is not None:
+            upper, fore = self.limb(k)
+            if len(upper):
+                d = segment_distances(rc.a, rc.b, upper.a, upper.b)
+                out['upper_arm'] = float(np.min(d - rc.radius[:, None] - upper.radius[None, :]))
+            if len(fore) and self._forearm_mask.any():
+                m = self._forearm_mask
+                d = segment_distances(rc.a[m], rc.b[m], fore.a, fore.b)
+                out['forearm'] = float(np.min(d - rc.radius[m][:, None] - fore.radius[None, :]))
+        return out
+
+    def __call__(self, k: int, q: np.ndarray, data: pin.Data):
+        """(ok, smallest clearance above the required one [m]) at waypoint k."""
+        c = self.clearances(k, data)
+        need = {'ground': self.p.ground_clearance, 'body': self.p.body_clearance,
+                'upper_arm': self.p.limb_clearance, 'forearm': self.p.limb_clearance}
+        slack = min((v - need[key] for key, v in c.items()), default=np.inf)
+        return slack >= 0.0, float(slack)
