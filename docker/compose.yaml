@@ -13,7 +13,7 @@ services:
       dockerfile: docker/Dockerfile
     image: bioplan:jazzy
     environment: *ros-env
-    command: ["ros2", "run", "bioplan_executor", "launch_graph", "--keep-running"]
+    command: ["ros2", "run", "bioplan_executor", "launch_graph"]
     volumes:
       - ../bags:/bioplan/bags
     networks: [ros]

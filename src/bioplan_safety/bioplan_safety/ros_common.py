@@ -236,3 +236,22 @@ def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
     if future.exception() is not None:
         raise ServiceCallError(f'service {name} failed: {future.exception()}')
     return future.result()
+
+
+# --- generic message -> plain data (JSON output of the operator, bag analysis) -----------------------
+def message_to_dict(msg: Any) -> Any:
+    """A ROS message (recursively) as dicts, lists and numbers, ready for json.dumps.
+
+    rosidl_runtime_py.message_to_ordereddict does the same on a full ROS install; the wheels lack it.
+    """
+    if hasattr(msg, 'get_fields_and_field_types'):
+        return {name: message_to_dict(getattr(msg, name)) for name in msg.get_fields_and_field_types()}
+    if hasattr(msg, 'tolist'):  # numpy arrays (fixed-size fields) and array.array (sequences)
+        return [message_to_dict(v) for v in msg.tolist()]
+    if isinstance(msg, (list, tuple)):
+        return [message_to_dict(v) for v in msg]
+    if isinstance(msg, bytes):
+        return list(msg)
+    if isinstance(msg, float) and not math.isfinite(msg):
+        return None if math.isnan(msg) else (1e308 if msg > 0 else -1e308)
+    return msg

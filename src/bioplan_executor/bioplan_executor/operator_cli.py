@@ -1,0 +1,189 @@
+"""`ros2 run bioplan_executor operator SUBCOMMAND`: the operator's command line.
+
+It does exactly what an operator GUI on another machine does (see operator_client.py), with
+human-readable output or ``--json``. Exit code 0 when the graph answered success, 1 when it
+answered with an error code, 2 when the graph could not be reached.
+
+Examples::
+
+    operator scenarios
+    operator plan --start rest_beside_body --goal raised_vertical --seed 1
+    operator robot-plan PLAN_ID --seed 1
+    operator execute PLAN_ID --speed 1.0
+    operator status | stop | reset
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from bioplan_msgs.msg import ErrorCodes
+from bioplan_safety.ros_common import from_vector3, message_to_dict
+
+from bioplan_executor.operator_client import STATE_NAMES, OperatorClient, OperatorError
+
+ERROR_NAMES = {v: k for k, v in vars(ErrorCodes).items() if k.isupper() and isinstance(v, int)}
+
+
+def code_name(code: int) -> str:
+    """Name of an ErrorCodes value (e.g. 'UNKNOWN_POSE'), or the number when unknown."""
+    return ERROR_NAMES.get(int(code), str(code))
+
+
+def _joints(text: str | None) -> list[float]:
+    if not text:
+        return []
+    try:
+        return [float(v) for v in text.replace(',', ' ').split()]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f'joint values must be numbers: {text!r}') from exc
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='operator', description=__doc__.split('\n\n')[0])
+    parser.add_argument('--json', action='store_true', help='print the full response as JSON')
+    parser.add_argument('--timeout', type=float, default=120.0, help='seconds to wait for answers')
+    sub = parser.add_subparsers(dest='command', required=True)
+    sub.add_parser('scenarios', help='list named poses, scenarios, force models and planners')
+    plan = sub.add_parser('plan', help='plan a limb trajectory')
+    plan.add_argument('--start', default='', help='named start pose')
+    plan.add_argument('--goal', default='', help='named goal pose')
+    plan.add_argument('--scenario', default='', help='a scenario name (sets --start and --goal)')
+    plan.add_argument('--start-joints', type=_joints, default=[], help='start joints [rad], "a,b,c,d,e"')
+    plan.add_argument('--goal-joints', type=_joints, default=[], help='goal joints [rad]')
+    plan.add_argument('--side', default='')
+    plan.add_argument('--model', default='', help='force model')
+    plan.add_argument('--planner', default='')
+    plan.add_argument('--mp-budget', type=float, default=0.0)
+    plan.add_argument('--to-budget', type=float, default=0.0)
+    plan.add_argument('--seed', type=int, default=-1)
+    robot = sub.add_parser('robot-plan', help='base pose + robot joint trajectory for a plan')
+    robot.add_argument('plan_id')
+    robot.add_argument('--seed', type=int, default=-1)
+    robot.add_argument('--max-samples', type=int, default=0)
+    robot.add_argument('--time-budget', type=float, default=0.0)
+    execute = sub.add_parser('execute', help='execute a plan on the robot (records a bag)')
+    execute.add_argument('plan_id')
+    execute.add_argument('--speed', type=float, default=1.0, help='speed scale in (0, 1]')
+    execute.add_argument('--dry-run', action='store_true')
+    execute.add_argument('--no-record', action='store_true')
+    sub.add_parser('status', help='the latest safety status')
+    sub.add_parser('stop', help='operator stop (latched until reset)')
+    sub.add_parser('reset', help='clear a latched STOP/FAULT')
+    return parser
+
+
+def _print_response(args, response, summary: str) -> int:
+    ok = bool(getattr(response, 'success', True))
+    if args.json:
+        data = message_to_dict(response)
+        if hasattr(response, 'error_code'):
+            data['error_name'] = code_name(response.error_code)
+        print(json.dumps(data, indent=1))
+    else:
+        if hasattr(response, 'error_code') and not ok:
+            print(f'error {code_name(response.error_code)} ({response.error_code}): {response.message}')
+        else:
+            print(summary)
+    return 0 if ok else 1
+
+
+def _run(args, client: OperatorClient) -> int:
+    if args.command == 'scenarios':
+        r = client.list_scenarios(timeout=args.timeout)
+        lines = ['poses:'] + [f'  {p.name:<24} {p.description}' for p in r.poses]
+        lines += ['scenarios:'] + [f'  {s.name:<24} {s.start_pose} -> {s.goal_pose}'
+                                   + ('  (default)' if s.name == r.default_scenario else '')
+                                   for s in r.scenarios]
+        lines += [f'force models: {", ".join(r.force_models)}', f'planners: {", ".join(r.planners)}']
+        return _print_response(args, r, '\n'.join(lines))
+    if args.command == 'plan':
+        start, goal = args.start, args.goal
+        if args.scenario:
+            scenarios = {s.name: s for s in client.list_scenarios(timeout=args.timeout).scenarios}
+            if args.scenario not in scenarios:
+                print(f'error UNKNOWN_POSE: no scenario {args.scenario!r} '
+                      f'(known: {", ".join(sorted(scenarios))})')
+                return 1
+            start, goal = scenarios[args.scenario].start_pose, scenarios[args.scenario].goal_pose
+        r = client.plan(start, goal, start_joints=args.start_joints, goal_joints=args.goal_joints,
+                        side=args.side, force_model=args.model, planner=args.planner,
+                        mp_time_budget=args.mp_budget, to_time_budget=args.to_budget,
+                        seed=args.seed, timeout=args.timeout)
+        t = r.trajectory
+        summary = (f'plan {r.plan_id}: {len(t.trajectory.points)} waypoints, model {t.force_model}, '
+                   f'planner {t.planner}\n'
+                   f'  MP {t.mp_position_length:.3f} m {t.mp_orientation_length:.3f} rad in {t.mp_time:.2f} s\n'
+                   f'  TO {t.to_position_length:.3f} m {t.to_orientation_length:.3f} rad in {t.to_time:.2f} s'
+                   f' ({t.to_message})\n  min force margin {t.min_force_margin:.3f}')
+        return _print_response(args, r, summary)
+    if args.command == 'robot-plan':
+        r = client.plan_robot(args.plan_id, seed=args.seed, max_samples=args.max_samples,
+                              time_budget=args.time_budget, timeout=args.timeout)
+        p = r.robot_plan
+        pos = p.base_pose.pose.position
+        summary = (f'robot plan for {p.plan_id}: base at ({pos.x:.3f}, {pos.y:.3f}, {pos.z:.3f}) m, '
+                   f'{len(p.joint_trajectory.points)} points, {p.samples_tried} samples tried, '
+                   f'{p.planning_time:.2f} s')
+        return _print_response(args, r, summary)
+    if args.command == 'execute':
+        last = [None]
+
+        def on_feedback(fb):
+            if not args.json and (last[0] is None or fb.waypoint != last[0]):
+                last[0] = fb.waypoint
+                print(f'  {100 * fb.progress:5.1f} %  waypoint {fb.waypoint}/{fb.waypoint_count}  '
+                      f'{STATE_NAMES.get(fb.safety_state, fb.safety_state)}  margin {fb.margin:.3f}',
+                      flush=True)
+
+        outcome = client.execute(args.plan_id, speed_scale=args.speed, dry_run=args.dry_run,
+                                 record=not args.no_record, on_feedback=on_feedback,
+                                 timeout=max(args.timeout, 600.0))
+        if not outcome.accepted:
+            print('error: goal rejected by the executor')
+            return 1
+        r = outcome.result
+        summary = (f'{"done" if r.success else "failed"}: {r.message}\n  run {r.run_id} bag {r.bag_path}\n'
+                   f'  duration {r.duration:.1f} s, min margin {r.min_margin:.3f}, '
+                   f'final safety {STATE_NAMES.get(r.final_safety_state, r.final_safety_state)}')
+        return _print_response(args, r, summary)
+    if args.command == 'status':
+        s = client.status(timeout=min(args.timeout, 5.0))
+        if s is None:
+            print('error NOT_READY: no safety status received (is the safety monitor running?)')
+            return 2
+        if args.json:
+            print(json.dumps(message_to_dict(s), indent=1))
+            return 0
+        f = s.measured
+        print(f'{STATE_NAMES.get(s.state, s.state)}{" (latched)" if s.latched else ""} {s.reason}\n'
+              f'  plan {s.plan_id or "-"} waypoint {s.waypoint} margin {s.margin:.3f}\n'
+              f'  shoulder {math.hypot(*from_vector3(f.shoulder_force)):.1f} N, '
+              f'elbow {math.hypot(*from_vector3(f.elbow_force)):.1f} N, '
+              f'elbow torque {abs(f.elbow_torque):.2f} N*m')
+        return 0
+    if args.command in ('stop', 'reset'):
+        r = (client.stop if args.command == 'stop' else client.reset)(timeout=min(args.timeout, 10.0))
+        return _print_response(args, r, f'{args.command}: {r.message}')
+    raise AssertionError(args.command)
+
+
+def main(argv=None) -> int:
+    from rclpy.utilities import remove_ros_args
+    argv = remove_ros_args(sys.argv if argv is None else ['operator', *argv])[1:]
+    args = build_parser().parse_args(argv)
+    try:
+        with OperatorClient() as client:
+            return _run(args, client)
+    except OperatorError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,206 @@
+"""The operator's interface to the bioplan graph, as a small blocking Python API.
+
+Everything an operator GUI on another machine does goes through these calls: the planner's and
+executor's services, the execute action, the monitor's status topic and its stop/reset services.
+Modelled on nav2_simple_commander's BasicNavigator: the class owns one node spun by a
+MultiThreadedExecutor in a background thread, and each method blocks the *calling* thread only.
+Used by the `operator` command line, the main job and the end-to-end tests.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import rclpy
+from rclpy.action import ActionClient
+from rclpy.executors import MultiThreadedExecutor
+from std_srvs.srv import Trigger
+
+from bioplan_msgs.action import ExecutePlan
+from bioplan_msgs.msg import SafetyStatus
+from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory, PlanRobotMotion
+from bioplan_safety import ros_common as rc
+
+STATE_NAMES = {SafetyStatus.OK: 'OK', SafetyStatus.WARN: 'WARN', SafetyStatus.STOP: 'STOP',
+               SafetyStatus.FAULT: 'FAULT'}
+
+
+class OperatorError(RuntimeError):
+    """The graph could not be reached (service or action server missing, no answer in time)."""
+
+
+@dataclass
+class ExecutionOutcome:
+    """Result of an execute call: the action result, the feedback count and the goal status."""
+
+    accepted: bool
+    result: ExecutePlan.Result | None
+    feedback_count: int
+    status: int
+
+
+class OperatorClient:
+    """Blocking client of the bioplan graph.
+
+    Parameters
+    ----------
+    node_name:
+        Name of the client node (unique per operator).
+    context:
+        An rclpy context; a private one is created (and shut down by :meth:`close`) when omitted.
+    """
+
+    def __init__(self, node_name: str = 'bioplan_operator', context=None):
+        self._own_context = context is None
+        self._context = context or rclpy.context.Context()
+        if self._own_context:
+            rclpy.init(context=self._context)
+        self.node = rclpy.create_node(node_name, context=self._context)
+        self._clients: dict = {}
+        self._status: SafetyStatus | None = None
+        self._status_lock = threading.Lock()
+        self.node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on_status,
+                                      rc.LATCHED_QOS)
+        self._execute_client = ActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
+        self._executor = MultiThreadedExecutor(num_threads=2, context=self._context)
+        self._executor.add_node(self.node)
+        self._spin_thread = threading.Thread(target=self._executor.spin, daemon=True)
+        self._spin_thread.start()
+
+    # --- lifecycle ---------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop spinning and release the node (and the private context)."""
+        self._executor.shutdown(timeout_sec=2.0)
+        self._execute_client.destroy()
+        self.node.destroy_node()
+        if self._own_context:
+            rclpy.try_shutdown(context=self._context)
+        self._spin_thread.join(timeout=2.0)
+
+    def __enter__(self) -> 'OperatorClient':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- services -------------------------------------------------------------------------------------
+    def _call(self, srv_type, name: str, request, timeout: float):
+        try:
+            return rc.call_service(self.node, srv_type, name, request, timeout=timeout,
+                                   client_cache=self._clients)
+        except rc.ServiceCallError as exc:
+            raise OperatorError(str(exc)) from exc
+
+    def wait_for_graph(self, timeout: float = 30.0) -> list[str]:
+        """Wait until the planner, executor and monitor services are up; return the missing ones."""
+        wanted = {rc.LIST_SCENARIOS_SERVICE: ListScenarios, rc.PLAN_ROBOT_SERVICE: PlanRobotMotion,
+                  rc.MONITOR_RESET_SERVICE: Trigger}
+        deadline = time.monotonic() + timeout
+        missing = []
+        for name, srv_type in wanted.items():
+            client = self._clients.get(name) or self.node.create_client(srv_type, name)
+            self._clients[name] = client
+            if not client.wait_for_service(timeout_sec=max(0.1, deadline - time.monotonic())):
+                missing.append(name)
+        if not self._execute_client.wait_for_server(timeout_sec=max(0.1, deadline - time.monotonic())):
+            missing.append(rc.EXECUTE_ACTION)
+        return missing
+
+    def list_scenarios(self, timeout: float = 10.0) -> ListScenarios.Response:
+        return self._call(ListScenarios, rc.LIST_SCENARIOS_SERVICE, ListScenarios.Request(), timeout)
+
+    def plan(self, start_pose: str = '', goal_pose: str = '', *,
+             start_joints: Sequence[float] = (), goal_joints: Sequence[float] = (),
+             side: str = '', force_model: str = '', planner: str = '',
+             mp_time_budget: float = 0.0, to_time_budget: float = 0.0, seed: int = -1,
+             timeout: float = 120.0) -> PlanLimbTrajectory.Response:
+        """Plan a limb trajectory (named poses or joint values); see PlanLimbTrajectory.srv."""
+        request = PlanLimbTrajectory.Request(
+            start_pose=start_pose, goal_pose=goal_pose, side=side, force_model=force_model,
+            planner=planner, mp_time_budget=float(mp_time_budget),
+            to_time_budget=float(to_time_budget), seed=int(seed))
+        request.start_joints = [float(v) for v in start_joints]
+        request.goal_joints = [float(v) for v in goal_joints]
+        return self._call(PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE, request, timeout)
+
+    def get_plan(self, plan_id: str, timeout: float = 10.0) -> GetPlan.Response:
+        return self._call(GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id), timeout)
+
+    def plan_robot(self, plan_id: str, *, seed: int = -1, max_samples: int = 0,
+                   time_budget: float = 0.0, timeout: float = 120.0) -> PlanRobotMotion.Response:
+        """Stage 3: base pose and Panda joint trajectory for a stored limb plan."""
+        request = PlanRobotMotion.Request(plan_id=plan_id, seed=int(seed),
+                                          max_samples=int(max_samples), time_budget=float(time_budget))
+        return self._call(PlanRobotMotion, rc.PLAN_ROBOT_SERVICE, request, timeout)
+
+    def stop(self, timeout: float = 5.0) -> Trigger.Response:
+        """Operator stop: the monitor latches STOP, the executor aborts and the driver holds."""
+        return self._call(Trigger, rc.MONITOR_STOP_SERVICE, Trigger.Request(), timeout)
+
+    def reset(self, timeout: float = 5.0) -> Trigger.Response:
+        """Clear a latched STOP/FAULT in the monitor."""
+        return self._call(Trigger, rc.MONITOR_RESET_SERVICE, Trigger.Request(), timeout)
+
+    # --- status ----------------------------------------------------------------------------------------
+    def _on_status(self, msg: SafetyStatus) -> None:
+        with self._status_lock:
+            self._status = msg
+
+    def status(self, timeout: float = 5.0) -> SafetyStatus | None:
+        """Latest safety status (waits up to ``timeout`` for the first one); None if none arrives."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._status_lock:
+                if self._status is not None:
+                    return self._status
+            time.sleep(0.02)
+        return None
+
+    # --- execution ---------------------------------------------------------------------------------------
+    def execute(self, plan_id: str, *, speed_scale: float = 1.0, dry_run: bool = False,
+                record: bool = True,
+                on_feedback: Callable[[ExecutePlan.Feedback], None] | None = None,
+                timeout: float = 600.0, cancel_after: float | None = None) -> ExecutionOutcome:
+        """Execute a stored plan and wait for the result.
+
+        ``cancel_after`` cancels the goal after that many seconds (operator cancel).
+        """
+        if not self._execute_client.wait_for_server(timeout_sec=10.0):
+            raise OperatorError(f'action server {rc.EXECUTE_ACTION} not available')
+        goal = ExecutePlan.Goal(plan_id=plan_id, speed_scale=float(speed_scale),
+                                dry_run=bool(dry_run), record=bool(record))
+        feedback_count = 0
+
+        def feedback(msg):
+            nonlocal feedback_count
+            feedback_count += 1
+            if on_feedback is not None:
+                on_feedback(msg.feedback)
+
+        goal_handle = _wait(self._execute_client.send_goal_async(goal, feedback_callback=feedback),
+                            10.0, 'goal response')
+        if not goal_handle.accepted:
+            return ExecutionOutcome(False, None, 0, 0)
+        result_future = goal_handle.get_result_async()
+        if cancel_after is not None:
+            if not _wait_done(result_future, cancel_after):
+                _wait(goal_handle.cancel_goal_async(), 10.0, 'cancel response')
+        response = _wait(result_future, timeout, 'execution result')
+        return ExecutionOutcome(True, response.result, feedback_count, response.status)
+
+
+def _wait_done(future, timeout: float) -> bool:
+    done = threading.Event()
+    future.add_done_callback(lambda _: done.set())
+    return done.wait(timeout)
+
+
+def _wait(future, timeout: float, what: str):
+    if not _wait_done(future, timeout):
+        raise OperatorError(f'no {what} within {timeout:.0f} s')
+    if future.exception() is not None:
+        raise OperatorError(f'{what} failed: {future.exception()}')
+    return future.result()
