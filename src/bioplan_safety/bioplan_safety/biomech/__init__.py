@@ -1,0 +1,60 @@
+"""Biomechanical core of bioplan (ROS-free): arm model, reaction forces, safety, collision.
+
+Public API (stable; other packages rely on these names)::
+
+    from bioplan_safety.biomech import (
+        ArmModel, CasualtyBody, JOINT_NAMES, reference_poses,
+        arm_points, arm_points_batch, grasp_pose, grasp_pose_batch, limb_ik,
+        FORCE_MODELS, solve_reactions, solve_reactions_batch, solve_measured,
+        solve_measured_batch, is_ground_supported,
+        SafetyLimits, evaluate_safety, evaluate_safety_batch,
+        CollisionModel, arm_urdf, build_pinocchio_model,
+        BiomechError, UnknownModelError, InvalidArgumentError,
+    )
+
+Frames, joint conventions and the force-model sign conventions are documented in the
+submodules :mod:`.model`, :mod:`.forces`, :mod:`.safety`, :mod:`.collision`.
+"""
+
+from .errors import BiomechError, InvalidArgumentError, UnknownModelError, UnknownSideError
+from .model import (
+    GRAVITY,
+    JOINT_NAMES,
+    SIDES,
+    ArmModel,
+    CasualtyBody,
+    arm_points,
+    arm_points_batch,
+    as_theta,
+    as_thetas,
+    grasp_pose,
+    grasp_pose_batch,
+    joint_axes_world,
+    reference_poses,
+    segment_frames,
+)
+from .forces import (
+    DEFAULT_GROUND_TOLERANCE,
+    DEFAULT_SINGULAR_TOL,
+    FORCE_MODELS,
+    MEASURED,
+    PAPER_MODELS,
+    Reactions,
+    ReactionsBatch,
+    check_model,
+    is_ground_supported,
+    is_ground_supported_batch,
+    solve_measured,
+    solve_measured_batch,
+    solve_reactions,
+    solve_reactions_batch,
+)
+from .safety import (
+    LIMIT_NAMES,
+    SafetyBatch,
+    SafetyLimits,
+    SafetyResult,
+    evaluate_reactions,
+    evaluate_safety,
+    evaluate_safety_batch,
+)
