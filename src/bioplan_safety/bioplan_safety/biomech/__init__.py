@@ -58,3 +58,6 @@ from .safety import (
     evaluate_safety,
     evaluate_safety_batch,
 )
+from .ik import grasp_frame_and_jacobian, limb_ik
+from .collision import ARM_PARTS, BODY_PARTS, CollisionModel, segment_box_signed_distance
+from .urdf import arm_urdf, build_pinocchio_model

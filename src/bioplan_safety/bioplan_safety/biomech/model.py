@@ -424,8 +424,33 @@ def arm_points(arm: ArmModel, theta: Sequence[float]) -> Dict[str, np.ndarray]:
     Returns a dict of (3,) arrays with keys "shoulder", "elbow", "wrist", "grasp", "com_upper",
     "com_fore", "humerus_axis", "forearm_axis", "flexion_axis", "elbow_torque_axis".
     """
-    pts = arm_points_batch(arm, as_theta(theta)[None, :])
-    return {k: v[0] for k, v in pts.items()}
+    th = as_theta(theta)
+    c1 = math.cos(th[0]); s1 = math.sin(th[0])
+    c2 = math.cos(th[1]); s2 = math.sin(th[1])
+    c3 = math.cos(th[2]); s3 = math.sin(th[2])
+    c4 = math.cos(th[3]); s4 = math.sin(th[3])
+    h = np.array((-c1 * c2, -s2, s1 * c2))
+    yU = np.array((-c1 * s2 * c3 - s1 * s3, c2 * c3, s1 * s2 * c3 - c1 * s3))
+    zU = np.array((-c1 * s2 * s3 + s1 * c3, c2 * s3, s1 * s2 * s3 + c1 * c3))
+    f = c4 * h + s4 * zU
+    u = c4 * zU - s4 * h
+    if arm.sign < 0:
+        h[1] = -h[1]; f[1] = -f[1]; u[1] = -u[1]
+        yU[0] = -yU[0]; yU[2] = -yU[2]
+    S = np.array(arm.shoulder_position)
+    E = S + arm.upper_length * h
+    return {
+        "shoulder": S,
+        "elbow": E,
+        "wrist": E + arm.fore_length * f,
+        "grasp": E + arm.grasp_distance * f,
+        "com_upper": S + (arm.upper_com_fraction * arm.upper_length) * h,
+        "com_fore": E + (arm.fore_com_fraction * arm.fore_length) * f,
+        "humerus_axis": h,
+        "forearm_axis": f,
+        "flexion_axis": yU,
+        "elbow_torque_axis": u,
+    }
 
 
 def segment_frames(arm: ArmModel, thetas: Sequence[Sequence[float]]) -> Tuple[np.ndarray, np.ndarray]:
@@ -439,6 +464,39 @@ def segment_frames(arm: ArmModel, thetas: Sequence[Sequence[float]]) -> Tuple[np
         RU = M @ RU @ M
         RF = M @ RF @ M
     return RU, RF
+
+
+def _fk_scalar(arm: ArmModel, th) -> tuple:
+    """Scalar closed form (plain floats): grasp point g, rotation rows R, axes n_i, S, E.
+
+    Right-chain formulas of :mod:`.model` mirrored for the left arm (points/proper vectors M v,
+    axial vectors -M v, rotations M R M).
+    """
+    c1 = math.cos(th[0]); s1 = math.sin(th[0])
+    c2 = math.cos(th[1]); s2 = math.sin(th[1])
+    c3 = math.cos(th[2]); s3 = math.sin(th[2])
+    c4 = math.cos(th[3]); s4 = math.sin(th[3])
+    c5 = math.cos(th[4]); s5 = math.sin(th[4])
+    hx, hy, hz = -c1 * c2, -s2, s1 * c2
+    yx, yy, yz = -c1 * s2 * c3 - s1 * s3, c2 * c3, s1 * s2 * c3 - c1 * s3
+    zx, zy, zz = -c1 * s2 * s3 + s1 * c3, c2 * s3, s1 * s2 * s3 + c1 * c3
+    fx, fy, fz = c4 * hx + s4 * zx, c4 * hy + s4 * zy, c4 * hz + s4 * zz
+    kx, ky, kz = c4 * zx - s4 * hx, c4 * zy - s4 * hy, c4 * zz - s4 * hz
+    Yx, Yy, Yz = c5 * yx - s5 * kx, c5 * yy - s5 * ky, c5 * yz - s5 * kz      # y_F
+    Zx, Zy, Zz = -(s5 * yx + c5 * kx), -(s5 * yy + c5 * ky), -(s5 * yz + c5 * kz)  # -z_F
+    # rotation rows of wRg = [f, y_F, -z_F]
+    R = [[fx, Yx, Zx], [fy, Yy, Zy], [fz, Yz, Zz]]
+    axes = [(0.0, 1.0, 0.0), (s1, 0.0, c1), (hx, hy, hz), (yx, yy, yz), (fx, fy, fz)]
+    if arm.sign < 0:
+        hy = -hy; fy = -fy
+        axes = [(-a, b, -c) for a, b, c in axes]
+        R = [[R[0][0], -R[0][1], R[0][2]], [-R[1][0], R[1][1], -R[1][2]],
+             [R[2][0], -R[2][1], R[2][2]]]
+    S = arm.shoulder_position
+    La, dg = arm.upper_length, arm.grasp_distance
+    E = (S[0] + La * hx, S[1] + La * hy, S[2] + La * hz)
+    g = (E[0] + dg * fx, E[1] + dg * fy, E[2] + dg * fz)
+    return g, R, axes, S, E
 
 
 def grasp_pose_batch(arm: ArmModel, thetas: Sequence[Sequence[float]]) -> np.ndarray:
@@ -461,7 +519,8 @@ def grasp_pose_batch(arm: ArmModel, thetas: Sequence[Sequence[float]]) -> np.nda
 
 def grasp_pose(arm: ArmModel, theta: Sequence[float]) -> np.ndarray:
     """Homogeneous grasp pose wMg (4, 4) of one configuration."""
-    return grasp_pose_batch(arm, as_theta(theta)[None, :])[0]
+    g, R, _, _, _ = _fk_scalar(arm, as_theta(theta))
+    return np.array((R[0] + [g[0]], R[1] + [g[1]], R[2] + [g[2]], (0.0, 0.0, 0.0, 1.0)))
 
 
 def joint_axes_world(arm: ArmModel, theta: Sequence[float]) -> Tuple[np.ndarray, np.ndarray]:
