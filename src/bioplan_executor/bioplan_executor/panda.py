@@ -122,18 +122,38 @@ def _check_finite(name: str, a: np.ndarray, shape: Optional[Tuple[int, ...]] = N
     return a
 
 
-def default_hand_to_grasp() -> np.ndarray:
-    """Default eMg: the hand approaches the forearm from above, the fingers close across it.
+#: Default lateral tilt of the hand about the forearm axis [rad] (see default_hand_to_grasp).
+DEFAULT_LATERAL_TILT = 0.6
 
-    Grasp frame convention (bioplan_safety.biomech): x_g along the forearm axis (elbow to wrist),
-    z_g the outward normal of the forearm's dorsal side, which points up when the arm rests
-    palm-down... whichever way z_g points, the hand approaches against it: the TCP approach axis
-    z_e = -z_g (the hand comes from the z_g side), the finger axis y_e is perpendicular to the
-    forearm (fingers across it) and x_e = x_g runs along the forearm. The TCP (between the finger
-    tips) sits on the forearm axis, at the grasp point. So eMg = Rx(pi): x_g = x_e, y_g = -y_e,
-    z_g = -z_e, no offset.
+
+def default_hand_to_grasp(side: str = 'right', lateral_tilt: float = DEFAULT_LATERAL_TILT,
+                          offset: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
+    """Default eMg: the hand comes from above (tilted outwards), fingers closing across the forearm.
+
+    The grasp frame of bioplan_safety.biomech is built for the Panda hand: x_g along the forearm
+    towards the wrist, z_g the approach direction of the hand, y_g = z_g x x_g; at the rest pose
+    (arm beside the body) wRg = diag(-1, 1, -1), i.e. straight from above, for both sides. The
+    TCP has z_e = approach and y_e = finger direction, so with eMg = I the fingers close across
+    the forearm (y_e perpendicular to it) and the TCP sits on the forearm axis at the grasp point.
+
+    Straight from above, the 0.2 m wide hand straddling a forearm that rests 2.5 cm beside the
+    torso (default CasualtyBody) overlaps the torso. So the hand is rolled about the forearm axis
+    by ``lateral_tilt`` to come from above *and outside*: eMg = Rx(s * lateral_tilt), s = +1 for
+    the right arm (z_e then points medially, towards +y, and the hand body sits laterally at -y),
+    -1 for the left arm (mirror image). The fingers stay across the forearm.
+
+    Parameters
+    ----------
+    side : {'right', 'left'}
+    lateral_tilt : float
+        Roll of the approach away from the body about the forearm axis [rad] (0: from above).
+    offset : (3,)
+        Position of the grasp point in the TCP frame [m] (0: TCP on the forearm axis).
     """
-    return pose_from_xyz_rpy((0.0, 0.0, 0.0), (np.pi, 0.0, 0.0))
+    if side not in ('right', 'left'):
+        raise InvalidArgumentError(f"side must be 'right' or 'left', got {side!r}", 'UNKNOWN_SIDE')
+    s = 1.0 if side == 'right' else -1.0
+    return pose_from_xyz_rpy(offset, (s * float(lateral_tilt), 0.0, 0.0))
 
 
 # --------------------------------------------------------------------------------------------

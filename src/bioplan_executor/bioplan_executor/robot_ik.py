@@ -32,8 +32,14 @@ import pinocchio as pin
 
 from .panda import InvalidArgumentError, PandaModel
 
+try:  # FCL for the casualty's non-capsule shapes (torso box)
+    import fcl
+except ImportError:  # pragma: no cover - python-fcl is in the pinned stack
+    fcl = None
+
 __all__ = ['IKParams', 'IKResult', 'PathIKResult', 'IKSolver', 'tcp_targets_from_grasp_path',
-           'pose_errors', 'FAILURE_CAUSES']
+           'pose_errors', 'FAILURE_CAUSES', 'segment_distances', 'CollisionParams', 'CapsuleSet',
+           'Box', 'RobotCollisionChecker']
 
 FAILURE_CAUSES = ('ik', 'joint_limits', 'collision', 'discontinuity')
 
@@ -53,11 +59,15 @@ class IKParams:
     damping: float = 1e-6                  #: constant part of the LM damping
     error_damping: float = 1e-2            #: damping per squared (weighted) error
     max_step: float = 0.4                  #: largest joint change per iteration [rad]
-    null_space_gain: float = 0.1           #: pull towards the seed in the Jacobian's null space
+    null_space_gain: float = 0.05          #: pull towards the seed in the Jacobian's null space
+    #: push away from the joint limits in the null space (gradient of sum(x^8)/8, x = joint
+    #: position scaled to [-1, 1] over its range: negligible mid-range, strong near a limit)
+    limit_avoidance_gain: float = 0.5
     joint_limit_margin: float = 1e-3       #: solutions stay this far inside the limits [rad]
     max_joint_step: float = 0.25           #: largest joint change between waypoints [rad]
     bisection_depth: int = 3               #: continuation levels when a warm start fails
-    first_waypoint_restarts: int = 6       #: seeds tried on the first waypoint
+    first_waypoint_restarts: int = 8       #: seeds tried on the first waypoint
+    path_attempts: int = 3                 #: distinct first-waypoint solutions run along the path
     rotation_weight: float = 0.3           #: [m/rad]: weight of the angular error in the LM norm
 
     def validate(self) -> 'IKParams':
@@ -144,6 +154,8 @@ class IKSolver:
         self._hi = panda.q_max - self.params.joint_limit_margin
         self._fid = panda.tcp_fid
         self._W = np.diag([1.0, 1.0, 1.0] + [self.params.rotation_weight] * 3)
+        self._mid = panda.q_mid
+        self._half = 0.5 * (panda.q_max - panda.q_min)
 
     # ----------------------------------------------------------------------------------------
     def solve(self, bMe: np.ndarray, q_seed: np.ndarray, q_pref: Optional[np.ndarray] = None,
@@ -185,8 +197,11 @@ class IKSolver:
             JJt = J @ J.T + lam * eye6
             Jpinv = J.T @ np.linalg.solve(JJt, eye6)
             v = -Jpinv @ err
-            # Keep the redundant DOF near the preferred posture (continuity along the path).
-            v += p.null_space_gain * (q_pref - q - Jpinv @ (J @ (q_pref - q)))
+            # Redundancy: stay near the preferred posture (continuity along the path) and away
+            # from the joint limits, without disturbing the task (null-space projection).
+            x = (q - self._mid) / self._half
+            z = p.null_space_gain * (q_pref - q) - p.limit_avoidance_gain * x ** 7 * self._half
+            v += z - Jpinv @ (J @ z)
             n = float(np.max(np.abs(v)))
             if n > p.max_step:
                 v *= p.max_step / n
@@ -291,9 +306,27 @@ class IKSolver:
         best: Optional[PathIKResult] = None
         causes: List[str] = []
         total_it = 0
-        seeds = self.first_seeds(bMe[0], rng, q_seed)
-        for i, seed in enumerate(seeds):
-            res = self._run_path(bMe, seed, collision_fn)
+        # Solve the first waypoint from every seed, keep distinct solutions, most limit margin
+        # first; only those are carried along the whole path.
+        firsts: List[IKResult] = []
+        first_fail: Optional[IKResult] = None
+        for seed in self.first_seeds(bMe[0], rng, q_seed):
+            r0 = self.solve(bMe[0], seed)
+            total_it += r0.iterations
+            if not r0.converged:
+                first_fail = r0 if first_fail is None else first_fail
+                continue
+            if all(np.max(np.abs(r0.q - f.q)) > 0.1 for f in firsts):
+                firsts.append(r0)
+        if q_seed is None:
+            firsts.sort(key=lambda r: -self.limit_margin(r.q))
+        if not firsts:
+            empty.cause = 'joint_limits' if first_fail is not None and first_fail.at_limit else 'ik'
+            empty.failed_index, empty.iterations = 0, total_it
+            empty.message = 'IK did not converge at waypoint 0 from any seed'
+            return empty
+        for i, r0 in enumerate(firsts[:self.params.path_attempts]):
+            res = self._run_path(bMe, r0, collision_fn)
             total_it += res.iterations
             res.restarts = i + 1
             if res.success:
@@ -307,7 +340,11 @@ class IKSolver:
         # The most informative cause: the restart that got furthest along the path.
         return best
 
-    def _run_path(self, bMe: np.ndarray, seed: np.ndarray,
+    def limit_margin(self, q: np.ndarray) -> float:
+        """Smallest distance to a joint limit, as a fraction of the joint's half range."""
+        return float(np.min(1.0 - np.abs((q - self._mid) / self._half)))
+
+    def _run_path(self, bMe: np.ndarray, first: IKResult,
                   collision_fn: Optional[CollisionFn]) -> PathIKResult:
         p = self.params
         N = len(bMe)
@@ -323,13 +360,10 @@ class IKSolver:
         q_prev = None
         for k in range(N):
             if k == 0:
-                res = self.solve(bMe[0], seed)
-                if not res.converged:
-                    # one more go from the end point of the first attempt with a fresh seed bias
-                    res = self.solve(bMe[0], res.q, q_pref=self.panda.q_mid)
+                res = first
             else:
                 res = self._solve_continuation(bMe[k - 1], bMe[k], q_prev, p.bisection_depth)
-            iters += res.iterations
+            iters += res.iterations if k else 0
             if not res.converged:
                 cause = 'joint_limits' if res.at_limit else 'ik'
                 return fail(k, cause, f'IK did not converge at waypoint {k} '
@@ -419,6 +453,25 @@ class CapsuleSet:
         return len(self.radius)
 
 
+@dataclass
+class Box:
+    """A box obstacle: pose wMbox (4x4, centre and axes) and full edge lengths size (3,)."""
+
+    wMbox: np.ndarray
+    size: np.ndarray
+    name: str = 'box'
+
+
+def _capsule_transform(a: np.ndarray, b: np.ndarray):
+    """(R, centre) placing an FCL capsule (axis z, centred) on segment a-b."""
+    d = b - a
+    L = float(np.linalg.norm(d))
+    z = d / L if L > 1e-12 else np.array([0.0, 0.0, 1.0])
+    x = np.cross(z, [1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.cross(z, [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z]), 0.5 * (a + b)
+
+
 class RobotCollisionChecker:
     """Signed clearance of the Panda capsules against the casualty and the ground.
 
@@ -428,26 +481,42 @@ class RobotCollisionChecker:
     wMb : (4, 4)
         Robot base in the world frame (ground plane z = 0 of the world).
     body : CapsuleSet
-        Static casualty geometry (torso, head, other limbs...) in the world frame.
+        Static casualty geometry (head, the other arm...) as capsules in the world frame.
     limb : callable, optional
         ``limb(k) -> (upper_arm: CapsuleSet, forearm: CapsuleSet)`` at waypoint k, world frame.
     params : CollisionParams, optional
+    boxes : sequence of Box, optional
+        Box obstacles (the torso), checked with FCL.
 
     Notes
     -----
-    The robot capsules (from panda_collision.urdf) and the casualty shapes are capsules, so every
-    distance is an exact segment-segment distance minus the radii. The call signature matches
-    ``IKSolver.solve_path``'s ``collision_fn``.
+    Robot capsules (from panda_collision.urdf) against capsules and spheres: exact
+    segment-segment distances minus the radii. Against boxes: FCL distance queries, skipped when a
+    bounding-sphere bound already proves the clearance. The call signature matches
+    ``IKSolver.solve_path``'s ``collision_fn``. Checked at the waypoints only: the path must be
+    dense enough (bounded joint steps) for the clearances to cover the motion in between.
     """
 
     def __init__(self, panda: PandaModel, wMb: np.ndarray, body: CapsuleSet,
                  limb: Optional[Callable[[int], 'tuple[CapsuleSet, CapsuleSet]']] = None,
-                 params: Optional[CollisionParams] = None):
+                 params: Optional[CollisionParams] = None, boxes: Sequence[Box] = ()):
         self.panda = panda
         self.wMb = np.asarray(wMb, dtype=float)
         self.body = body
         self.limb = limb
         self.p = params or CollisionParams()
+        self.boxes = list(boxes)
+        if self.boxes and fcl is None:
+            raise InvalidArgumentError('box obstacles need python-fcl')
+        self._box_objs = []
+        for bx in self.boxes:
+            M = np.asarray(bx.wMbox, dtype=float)
+            obj = fcl.CollisionObject(fcl.Box(*np.asarray(bx.size, dtype=float)),
+                                      fcl.Transform(M[:3, :3], M[:3, 3]))
+            self._box_objs.append((obj, M[:3, 3], 0.5 * float(np.linalg.norm(bx.size))))
+        self._cap_objs = [fcl.CollisionObject(fcl.Capsule(c.radius, float(np.linalg.norm(c.b - c.a))))
+                          for c in panda.capsules] if self.boxes else []
+        self._req = fcl.DistanceRequest(enable_signed_distance=True) if self.boxes else None
         names = [c.link for c in panda.capsules]
         self._ground_mask = np.array([n not in self.p.ground_exempt_links for n in names])
         self._forearm_mask = np.array([n not in self.p.grasp_links for n in names])
@@ -467,6 +536,8 @@ class RobotCollisionChecker:
         if len(self.body):
             d = segment_distances(rc.a, rc.b, self.body.a, self.body.b)
             out['body'] = float(np.min(d - rc.radius[:, None] - self.body.radius[None, :]))
+        if self._box_objs:
+            out['body'] = min(out.get('body', np.inf), self._box_clearance(rc))
         if self.limb is not None:
             upper, fore = self.limb(k)
             if len(upper):
@@ -477,6 +548,24 @@ class RobotCollisionChecker:
                 d = segment_distances(rc.a[m], rc.b[m], fore.a, fore.b)
                 out['forearm'] = float(np.min(d - rc.radius[m][:, None] - fore.radius[None, :]))
         return out
+
+    def _box_clearance(self, rc: CapsuleSet) -> float:
+        best = np.inf
+        centres = np.array([c for _, c, _ in self._box_objs])
+        # Lower bound: segment-to-box-centre distance minus the box's half diagonal.
+        lb = (segment_distances(rc.a, rc.b, centres, centres) - rc.radius[:, None]
+              - np.array([r for _, _, r in self._box_objs])[None, :])
+        for j, (obj, _, _) in enumerate(self._box_objs):
+            for i in range(len(rc)):
+                if lb[i, j] >= min(best, self.p.body_clearance + 0.05):
+                    best = min(best, lb[i, j])
+                    continue
+                R, c = _capsule_transform(rc.a[i], rc.b[i])
+                cap = self._cap_objs[i]
+                cap.setTransform(fcl.Transform(R, c))
+                d = fcl.distance(cap, obj, self._req, fcl.DistanceResult())
+                best = min(best, float(d))
+        return best
 
     def __call__(self, k: int, q: np.ndarray, data: pin.Data):
         """(ok, smallest clearance above the required one [m]) at waypoint k."""

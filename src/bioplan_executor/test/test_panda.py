@@ -140,12 +140,22 @@ def test_frames_and_default_grasp(panda):
     bMe = panda.tcp_pose(q, data)
     # TCP is 0.1034 m along the hand z axis beyond the flange (hand z = flange z)
     np.testing.assert_allclose(bMe[:3, 3] - bMf[:3, 3], 0.1034 * bMf[:3, 2], atol=1e-9)
-    eMg = default_hand_to_grasp()
-    np.testing.assert_allclose(eMg[:3, :3] @ eMg[:3, :3].T, np.eye(3), atol=1e-12)
-    bMg = panda.grasp_pose(q, data)
-    np.testing.assert_allclose(bMg, bMe @ eMg)
-    # the hand approaches against the grasp normal z_g
-    np.testing.assert_allclose(bMe[:3, 2], -bMg[:3, 2], atol=1e-12)
+    for side in ('right', 'left'):
+        for tilt in (0.0, 0.6):
+            eMg = default_hand_to_grasp(side, tilt)
+            np.testing.assert_allclose(eMg[:3, :3] @ eMg[:3, :3].T, np.eye(3), atol=1e-12)
+            p2 = panda.with_hand_to_grasp(eMg)
+            bMg = p2.grasp_pose(q, data)
+            np.testing.assert_allclose(bMg, bMe @ eMg)
+            # approach tilted by the roll about the forearm axis; fingers (y_e) across x_g
+            assert bMe[:3, 2] @ bMg[:3, 2] == pytest.approx(np.cos(tilt))
+            assert abs(bMe[:3, 1] @ bMg[:3, 0]) < 1e-12
+            np.testing.assert_allclose(bMe[:3, 0], bMg[:3, 0], atol=1e-12)
+    # mirror images: opposite roll
+    np.testing.assert_allclose(default_hand_to_grasp('left', 0.3),
+                               np.linalg.inv(default_hand_to_grasp('right', 0.3)), atol=1e-12)
+    with pytest.raises(InvalidArgumentError):
+        default_hand_to_grasp('middle')
     np.testing.assert_allclose(panda.tcp_target_from_grasp(bMg), bMe, atol=1e-12)
 
 

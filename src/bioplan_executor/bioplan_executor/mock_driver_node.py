@@ -1,0 +1,440 @@
+"""Mock Franka driver node: the simulated Panda of :mod:`bioplan_executor.driver_sim` on the graph.
+
+`ros2 run bioplan_executor mock_franka_driver --ros-args --params-file config/mock_driver.yaml`
+
+Subscribes
+    /panda_arm_controller/joint_trajectory (trajectory_msgs/JointTrajectory, COMMAND_QOS)
+    /bioplan/robot_plan (RobotPlan, latched): wMb, eMg, the first configuration
+    /bioplan/limb_plan (LimbTrajectory, latched): the arm's side and where it lies at the start
+    /bioplan/safety_status (SafetyStatus, latched): STOP/FAULT hold the robot (REFLEX)
+Publishes (at ``rate_hz``, from the control thread, same stamp on both)
+    /panda/robot_state (FrankaRobotState), /panda/zero_jacobian (ZeroJacobian)
+Ground truth for tests and benchmarks (frames: base axes, wrench about the TCP; world for limb)
+    ~/true_wrench (geometry_msgs/WrenchStamped, every ``ground_truth_decimation``-th cycle,
+        the stamp of the robot state it belongs to), ~/limb_state (sensor_msgs/JointState: the
+        arm's configuration, effort = muscle torques), ~/true_reactions (ReactionForces, while
+        attached), both at ``load.rate_hz``; /diagnostics (loop statistics, 1 Hz)
+Services
+    ~/reset_loop_stats (std_srvs/Trigger): restart the loop statistics (benchmarks)
+Parameters: every field of driver_sim.DriverParams under its name (``rate_hz``, ``load.model``,
+``faults.nan_tau`` ...), validated and changeable at run time, plus the read-only
+``initial_positions`` and ``realtime_priority``.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+import sys
+import traceback
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from bioplan_msgs.msg import FrankaRobotState, LimbTrajectory, RobotPlan, SafetyStatus, ZeroJacobian
+from bioplan_safety import ros_common as rc
+from bioplan_safety.biomech import JOINT_NAMES as LIMB_JOINT_NAMES
+from bioplan_safety.transforms import quaternion_from_matrix
+
+from bioplan_executor import driver_sim as ds
+
+NODE_NAME = 'mock_franka_driver'
+TCP_FRAME = 'panda_hand_tcp'
+
+# name -> (description, range or choices). Ranges mirror DriverParams.validate (which is the
+# authority: it also checks what a range cannot express, e.g. the filter below Nyquist).
+PARAM_DOCS = {
+    'rate_hz': ('control and publishing rate [Hz] (the Panda: 1000)', (10.0, 5000.0)),
+    'interpolation': ("'cubic' (Hermite where velocities are given, else linear) or 'linear'",
+                      ('cubic', 'linear')),
+    'tracking_time_constant': ('first-order lag of measured behind desired joints [s]; 0: ideal',
+                               (0.0, 1.0)),
+    'start_tolerance': ('largest jump to a first point at t = 0 [rad]', (0.0, 0.5)),
+    'tau_noise_std': ('Gaussian noise on tau_J, std per joint [N*m]', (0.0, 10.0)),
+    'tau_bias': ('constant bias on tau_J, 7 values [N*m]', None),
+    'tau_ext_filter_hz': ('cut-off of the tau_ext_hat_filtered low-pass [Hz]', (0.1, 2500.0)),
+    'seed': ('noise seed; -1: from the OS', (-1, 2**31 - 1)),
+    'monitor_timeout_ms': ('hold (REFLEX) when no safety status for this long [ms]; 0: off',
+                           (0.0, 60000.0)),
+    'start_at_plan': ("place the idle robot at a new robot plan's first configuration", None),
+    'load.enabled': ('simulate the casualty arm hanging from the grasp', None),
+    'load.model': ('true force distribution: shoulder_relief | elbow_relief | balanced | '
+                   'min_reaction', ('shoulder_relief', 'elbow_relief', 'balanced', 'min_reaction')),
+    'load.side': ("arm side: 'plan' (from /bioplan/limb_plan), 'right' or 'left'",
+                  ('plan', 'right', 'left')),
+    'load.upper_mass': ('upper-arm mass of the true arm [kg]', (0.1, 30.0)),
+    'load.fore_mass': ('forearm + hand mass of the true arm [kg]', (0.1, 30.0)),
+    'load.rate_hz': ('rate of the limb IK + reaction update [Hz]', (1.0, 1000.0)),
+    'load.attach_position_tolerance': ('the arm loads the hand only within this IK residual [m]',
+                                       (1e-5, 0.2)),
+    'load.attach_orientation_tolerance': ('... and this rotation residual [rad]', (1e-5, 1.0)),
+    'load.muscle_stiffness': ('passive joint stiffness k, 5 values [N*m/rad] (muscle tone)', None),
+    'load.muscle_rest': ('relaxed limb configuration of the muscle tone, 5 values [rad]', None),
+    'load.axial_push': ('robot push along the humerus towards the shoulder [N]; < 0: pull',
+                        (-2000.0, 2000.0)),
+    'load.initial_joints': ('where the arm lies before a limb plan arrives, 5 values [rad]', None),
+    'load.ground_tolerance': ('resting-contact tolerance of the ground support rule [m]',
+                              (0.0, 0.2)),
+    'faults.nan_tau': ('inject NaN into tau_J', None),
+    'faults.nan_joint': ('joint that gets the NaN, 0..6; -1: all', (-1, 6)),
+    'faults.freeze_stamp': ('stamps stop advancing', None),
+    'faults.stamp_delay_ms': ('stamps lag the sample time [ms] (stale data)', (0.0, 60000.0)),
+    'faults.out_of_order': ('every other sample stamped two periods back', None),
+    'faults.jacobian_stamp_offset_ms': ('Jacobian stamp minus state stamp [ms] (mismatch)',
+                                        (-60000.0, 60000.0)),
+    'faults.drop_jacobian': ('stop publishing the zero Jacobian', None),
+    'faults.silence': ('publish nothing (a hung driver)', None),
+    'faults.user_stop': ('user stop pressed: hold, robot_mode USER_STOPPED', None),
+}
+
+
+def _descriptor(name: str, value, read_only: bool = False, doc=None) -> ParameterDescriptor:
+    text, rng = doc if doc is not None else PARAM_DOCS.get(name, ('', None))
+    d = ParameterDescriptor(name=name, description=text, read_only=read_only)
+    if isinstance(rng, tuple) and len(rng) == 2 and not isinstance(value, str):
+        if isinstance(value, bool):
+            pass
+        elif isinstance(value, int):
+            d.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
+        elif isinstance(value, float):
+            d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]),
+                                                         to_value=float(rng[1]), step=0.0)]
+    elif isinstance(rng, tuple):
+        d.additional_constraints = 'one of: ' + ', '.join(rng)
+    return d
+
+
+def _param_value(value):
+    """DriverParams default -> a value ROS declares with the right type."""
+    if isinstance(value, tuple):
+        return [float(v) for v in value]
+    return value
+
+
+class MockFrankaDriver(Node):
+    """Thin ROS wrapper around :class:`driver_sim.DriverRuntime` (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        defaults = ds.DriverParams.flat_defaults()
+        for name, value in defaults.items():
+            self.declare_parameter(name, _param_value(value), _descriptor(name, value))
+        panda = ds.PandaModel.load()
+        self.declare_parameter('initial_positions', [float(v) for v in panda.q_neutral],
+                               _descriptor('initial_positions', [], True,
+                                           ('joint positions at start-up, 7 values [rad]', None)))
+        self.declare_parameter('realtime_priority', 0, _descriptor(
+            'realtime_priority', 0, True,
+            ('SCHED_FIFO priority of the control thread (0: normal; needs CAP_SYS_NICE)', (0, 99))))
+        self.declare_parameter('ground_truth_decimation', 10, _descriptor(
+            'ground_truth_decimation', 10, False,
+            ('publish ~/true_wrench every N-th cycle; 0: never', (0, 100000))))
+        values = {name: self.get_parameter(name).value for name in defaults}
+        params = ds.DriverParams().with_flat(values).validate()
+        q0 = np.asarray(self.get_parameter('initial_positions').value, dtype=float)
+        self.sim = ds.DriverSim(panda, params, q0)
+        self._gt_decimation = int(self.get_parameter('ground_truth_decimation').value)
+        self._cycle = 0
+        self._last_mode = None
+        self._plan_id = ''
+
+        self._make_messages()
+        self.state_pub = self.create_publisher(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
+                                               rc.ROBOT_STATE_QOS)
+        self.jacobian_pub = self.create_publisher(ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC,
+                                                  rc.ROBOT_STATE_QOS)
+        self.true_wrench_pub = self.create_publisher(WrenchStamped, '~/true_wrench',
+                                                     rc.ROBOT_STATE_QOS)
+        self.limb_pub = self.create_publisher(JointState, '~/limb_state', rc.ROBOT_STATE_QOS)
+        from bioplan_msgs.msg import ReactionForces
+        self.reactions_pub = self.create_publisher(ReactionForces, '~/true_reactions',
+                                                   rc.ROBOT_STATE_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', QoSProfile(depth=10))
+        self.create_subscription(JointTrajectory, rc.TRAJECTORY_TOPIC, self._on_trajectory,
+                                 rc.COMMAND_QOS)
+        self.create_subscription(RobotPlan, rc.ROBOT_PLAN_TOPIC, self._on_robot_plan,
+                                 rc.LATCHED_QOS)
+        self.create_subscription(LimbTrajectory, rc.LIMB_PLAN_TOPIC, self._on_limb_plan,
+                                 rc.LATCHED_QOS)
+        self.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on_status,
+                                 rc.LATCHED_QOS)
+        self.create_service(Trigger, '~/reset_loop_stats', self._on_reset_stats)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_timer(0.05, self._drain_events)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+        clock = self.get_clock()
+        self.runtime = ds.DriverRuntime(
+            self.sim, self._publish, clock_ns=lambda: clock.now().nanoseconds,
+            on_error=self._on_loop_error,
+            realtime_priority=int(self.get_parameter('realtime_priority').value),
+            on_load=self._publish_load).start()
+        self.get_logger().info(
+            f'mock Franka driver at {params.rate_hz:.0f} Hz, true load model '
+            f"'{params.load.model}', noise {params.tau_noise_std} N*m, watchdog "
+            f"{params.monitor_timeout_ms:.0f} ms (0: off)")
+
+    # ---------------------------------------------------------------- messages (reused)
+    def _make_messages(self) -> None:
+        names = list(ds.ARM_JOINT_NAMES)
+        self.state_msg = FrankaRobotState()
+        m = self.state_msg
+        m.header.frame_id = rc.BASE_FRAME
+        for js in (m.measured_joint_state, m.desired_joint_state, m.tau_ext_hat_filtered):
+            js.name = names
+        m.o_f_ext_hat_k.header.frame_id = rc.BASE_FRAME
+        m.o_t_ee.header.frame_id = rc.BASE_FRAME
+        m.o_t_ee_d.header.frame_id = rc.BASE_FRAME
+        self.jac_msg = ZeroJacobian()
+        self.jac_msg.header.frame_id = rc.BASE_FRAME
+        self.jac_msg.end_effector_frame = TCP_FRAME
+        self.wrench_msg = WrenchStamped()
+        self.wrench_msg.header.frame_id = rc.BASE_FRAME
+
+    @staticmethod
+    def _set_stamp(stamp, ns: int) -> None:
+        stamp.sec = int(ns // 1_000_000_000)
+        stamp.nanosec = int(ns % 1_000_000_000)
+
+    @staticmethod
+    def _set_pose(pose, M: np.ndarray) -> None:
+        q = quaternion_from_matrix(M[:3, :3])
+        pose.position.x, pose.position.y, pose.position.z = (float(M[0, 3]), float(M[1, 3]),
+                                                             float(M[2, 3]))
+        o = pose.orientation
+        o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+
+    def _publish(self, s: ds.RobotSample, plan: ds.PublishPlan) -> None:
+        """Control thread: fill the reused messages and publish (publish() serialises at once)."""
+        self._cycle += 1
+        if plan.state:
+            m = self.state_msg
+            st = plan.state_stamp_ns
+            for header in (m.header, m.measured_joint_state.header, m.desired_joint_state.header,
+                           m.tau_ext_hat_filtered.header, m.o_f_ext_hat_k.header,
+                           m.o_t_ee.header, m.o_t_ee_d.header):
+                self._set_stamp(header.stamp, st)
+            js = m.measured_joint_state
+            js.position = array.array('d', s.q.tobytes())
+            js.velocity = array.array('d', s.dq.tobytes())
+            js.effort = array.array('d', s.tau_J.tobytes())
+            jd = m.desired_joint_state
+            jd.position = array.array('d', s.q_d.tobytes())
+            jd.velocity = array.array('d', s.dq_d.tobytes())
+            jd.effort = array.array('d', s.tau_J_d.tobytes())
+            m.tau_ext_hat_filtered.effort = array.array('d', s.tau_ext.tobytes())
+            w = m.o_f_ext_hat_k.wrench
+            f = s.o_f_ext
+            w.force.x, w.force.y, w.force.z = float(f[0]), float(f[1]), float(f[2])
+            w.torque.x, w.torque.y, w.torque.z = float(f[3]), float(f[4]), float(f[5])
+            self._set_pose(m.o_t_ee.pose, s.bMe)
+            if np.array_equal(s.bMe_d, s.bMe):   # ideal tracking: copy, do not recompute
+                a, b = m.o_t_ee.pose, m.o_t_ee_d.pose
+                b.position.x, b.position.y, b.position.z = a.position.x, a.position.y, a.position.z
+                b.orientation.x, b.orientation.y = a.orientation.x, a.orientation.y
+                b.orientation.z, b.orientation.w = a.orientation.z, a.orientation.w
+            else:
+                self._set_pose(m.o_t_ee_d.pose, s.bMe_d)
+            m.time = s.time_s
+            m.control_command_success_rate = 1.0
+            m.robot_mode = s.robot_mode
+            self.state_pub.publish(m)
+        if plan.jacobian:
+            j = self.jac_msg
+            self._set_stamp(j.header.stamp, plan.jacobian_stamp_ns)
+            j.q = s.q
+            j.zero_jacobian = s.J.ravel(order='F')
+            self.jacobian_pub.publish(j)
+        if plan.state and self._gt_decimation > 0 and self._cycle % self._gt_decimation == 0:
+            g = self.wrench_msg
+            self._set_stamp(g.header.stamp, plan.state_stamp_ns)
+            w = s.wrench_true
+            g.wrench.force.x, g.wrench.force.y, g.wrench.force.z = (float(w[0]), float(w[1]),
+                                                                    float(w[2]))
+            g.wrench.torque.x, g.wrench.torque.y, g.wrench.torque.z = (float(w[3]), float(w[4]),
+                                                                       float(w[5]))
+            self.true_wrench_pub.publish(g)
+        if s.robot_mode != self._last_mode:
+            self._last_mode = s.robot_mode
+            self.sim.events.append(('info', f'robot_mode {ds.ROBOT_MODE_NAMES[s.robot_mode]}'))
+
+    def _publish_load(self, state: ds.LoadState) -> None:
+        """Load worker: the arm's configuration and its true reactions (ground truth)."""
+        if self.sim.params.faults.silence:
+            return
+        stamp = rc.ns_to_stamp(state.stamp_ns)
+        js = JointState()
+        js.header.stamp = stamp
+        js.header.frame_id = rc.WORLD_FRAME
+        js.name = list(LIMB_JOINT_NAMES)
+        js.position = [float(v) for v in state.theta]
+        js.effort = [float(v) for v in state.muscle_torques]
+        self.limb_pub.publish(js)
+        if state.reactions is not None:
+            self.reactions_pub.publish(rc.reaction_forces_msg(
+                state.reactions, self.sim.params.load.model, stamp=stamp,
+                axis=state.reactions.elbow_torque_axis))
+
+    # ---------------------------------------------------------------- inputs
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        try:
+            names, times, positions, velocities = rc.from_joint_trajectory(msg)
+            n = len(names)
+            has_vel = bool(msg.points) and all(len(p.velocities) == n for p in msg.points)
+            stamp_ns = rc.stamp_to_ns(msg.header.stamp)
+            cmd = ds.TrajectoryCommand(tuple(names), times, positions,
+                                       velocities if has_vel else None, stamp_ns or None)
+            self.sim.command(cmd, self._now_ns())
+        except ds.MotionLocked as exc:
+            self.get_logger().warn(f'trajectory ignored: {exc}')
+        except (ds.DriverSimError, ValueError) as exc:
+            self.get_logger().error(f'trajectory rejected: {exc}')
+
+    def _on_robot_plan(self, msg: RobotPlan) -> None:
+        try:
+            wMb = rc.from_pose(msg.base_pose.pose)
+            eMg = rc.from_pose(msg.hand_to_grasp)
+            first_q = None
+            traj = msg.joint_trajectory
+            if traj.points:
+                names = list(traj.joint_names)
+                q = list(traj.points[0].positions)
+                if sorted(names) == sorted(ds.ARM_JOINT_NAMES) and len(q) == 7:
+                    first_q = [q[names.index(n)] for n in ds.ARM_JOINT_NAMES]
+            placed = self.sim.set_robot_plan(wMb, eMg, first_q if msg.plan_id != self._plan_id
+                                             else None)
+            self._plan_id = msg.plan_id
+            self.get_logger().info(f"robot plan '{msg.plan_id}': base at "
+                                   f'{np.round(wMb[:3, 3], 3).tolist()}'
+                                   + (', robot placed at its first configuration' if placed else ''))
+        except (ds.DriverSimError, ValueError) as exc:
+            self.get_logger().error(f'robot plan ignored: {exc}')
+
+    def _on_limb_plan(self, msg: LimbTrajectory) -> None:
+        try:
+            theta = None
+            traj = msg.trajectory
+            if traj.points:
+                names = list(traj.joint_names)
+                q = list(traj.points[0].positions)
+                if sorted(names) == sorted(LIMB_JOINT_NAMES):
+                    theta = [q[names.index(n)] for n in LIMB_JOINT_NAMES]
+                elif len(q) == 5:
+                    theta = q
+            self.sim.set_limb_plan(msg.side, theta)
+            self.get_logger().info(f"limb plan '{msg.plan_id}': {msg.side} arm"
+                                   + (f' starting at {np.round(theta, 3).tolist()}' if theta else ''))
+        except (ds.DriverSimError, ValueError) as exc:
+            self.get_logger().error(f'limb plan ignored: {exc}')
+
+    def _on_status(self, msg: SafetyStatus) -> None:
+        self.sim.on_safety_status(int(msg.state), msg.reason, self._now_ns())
+
+    def _on_reset_stats(self, _request, response):
+        self.runtime.stats.reset()
+        self.runtime.load_stats.reset()
+        response.success = True
+        response.message = 'loop statistics reset'
+        return response
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        changes = {}
+        for p in parameters:
+            if p.name == 'ground_truth_decimation':
+                continue
+            if p.name in ('initial_positions', 'realtime_priority'):
+                continue  # read-only: rclpy refuses them before this callback
+            changes[p.name] = p.value
+        try:
+            new = self.sim.params.with_flat(changes).validate() if changes else None
+        except (ds.DriverSimError, ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if new is not None:
+            self.sim.set_params(new)
+        for p in parameters:
+            if p.name == 'ground_truth_decimation':
+                self._gt_decimation = int(p.value)
+        self.get_logger().info('parameters set: ' + ', '.join(f'{p.name}={p.value}'
+                                                              for p in parameters))
+        return SetParametersResult(successful=True)
+
+    # ---------------------------------------------------------------- housekeeping
+    def _on_loop_error(self, exc: Exception) -> None:
+        self.sim.events.append(('error', 'control cycle failed: ' + ''.join(
+            traceback.format_exception_only(type(exc), exc)).strip()))
+
+    def _drain_events(self) -> None:
+        log = self.get_logger()
+        events = self.sim.events
+        while events:
+            level, text = events.popleft()
+            {'info': log.info, 'warn': log.warn, 'error': log.error}.get(level, log.info)(text)
+
+    def loop_summary(self) -> dict:
+        return self.runtime.stats.summary()
+
+    def _publish_diagnostics(self) -> None:
+        s = self.runtime.stats.summary()
+        status = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: control loop',
+                                  hardware_id='panda (simulated)')
+        nominal = s['nominal_rate_hz']
+        ok = s['cycles'] > 0 and abs(s['rate_hz'] - nominal) < 0.02 * nominal
+        status.level = DiagnosticStatus.OK if ok else DiagnosticStatus.WARN
+        status.message = (f"{s['rate_hz']:.1f} Hz, p99 jitter {s['jitter']['p99_ms']:.3f} ms, "
+                          f"{s['missed_deadlines']} missed")
+        kv = [('rate_hz', s['rate_hz']), ('nominal_rate_hz', nominal), ('cycles', s['cycles']),
+              ('missed_deadlines', s['missed_deadlines']), ('elapsed_s', s['elapsed_s'])]
+        for key in ('jitter', 'latency', 'work'):
+            for stat, v in s[key].items():
+                kv.append((f'{key}_{stat}', v))
+        kv.append(('robot_mode', ds.ROBOT_MODE_NAMES.get(self.sim.sample.robot_mode, '?')))
+        kv.append(('arm_attached', self.sim.load_state.attached))
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in kv]
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status]
+        self.diag_pub.publish(msg)
+
+    def shutdown(self) -> None:
+        """Stop the threads (the robot then simply stops publishing, like a powered-off driver)."""
+        self.runtime.stop()
+
+
+def main(args=None) -> int:
+    # The control thread must get the GIL back promptly after its sleep: the default 5 ms switch
+    # interval would let a busy executor callback delay a 1 ms cycle by up to 5 ms.
+    sys.setswitchinterval(0.0002)
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = MockFrankaDriver()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ds.DriverSimError as exc:
+        print(f'mock_franka_driver: {exc}', file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
