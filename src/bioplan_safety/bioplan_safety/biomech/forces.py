@@ -34,17 +34,22 @@ Distribution models (the 13th equation fixes d)
   the humerus points up (|r| > 800 N at 45 deg elevation) and contradicts the paper's Fig. 4;
   with the reading above r2z = -m_a g / (1 + sin(theta/2)) lies between the two relief models
   (tested) and reproduces the force-model note (elevation 10 deg, elbow 10 deg: 28.1 / 33.3 N).
-- ``min_reaction`` (beyond the paper): d minimises |r1|^2 + |r2|^2, closed form
-  d = h . (m_a g) / 2 - ... (see :func:`_axial_d`); well-posed everywhere; gives
-  |r1| = |r2| = m_a g / 2 for mid-segment CoM.
+- ``min_reaction`` (beyond the paper): d minimises |r1|^2 + |r2|^2 (t2 is already fixed
+  by equilibrium, so its weight does not matter): h . (r1 + r2) = 0, d = h . (m_a g) / 2.
+  Well-posed everywhere; r2 = c_a (m_a g)_perp + (m_a g)_par / 2, so |r1| = |r2| = m_a g / 2
+  everywhere for the mid-segment CoM (the note's 24.5 N).
 
 Every paper rule reads r2z = k, so d = (k - P_z) / h_z with P = c_a (m_a g)_perp: it is singular
 when the humerus is horizontal (h_z = 0). That singularity is DIVERGENT (the rule contradicts
 equilibrium, forces grow like 1/h_z): the result says ``well_posed = False`` and the safety
 evaluation counts it unsafe. The straight arm (u . h = 0) adds a second null direction to the
-13x13 system (rank deficiency) but it is REMOVABLE: the system stays consistent and the solution
-used (t2 = 0) is the continuous limit of the bent-arm solutions, equal to the minimum-norm
-least-squares solution of the 13x13 system (tested): flagged ``rank_deficient``, still usable.
+13x13 system (rank deficiency) but it is REMOVABLE: the system stays consistent, and the
+solution used (t2 = 0, d from the rule) is the continuous limit of the bent-arm solutions -- in
+fact constant along the bend, because d and r2 depend on the humerus only. It is flagged
+``rank_deficient`` and stays usable. (For a straight arm in a vertical plane through the
+shoulder -- the note's check -- it equals the minimum-norm least-squares solution of the 13x13
+system; out of that plane the minimum-norm solution takes a spurious t2 != 0 and jumps away from
+the bent-arm limit, so it is NOT used. Both facts are tested.)
 
 Ground support rule
 -------------------
@@ -476,8 +481,10 @@ def solve_measured(arm: ArmModel, theta: Sequence[float], wrench: Sequence[float
     f0, f1, f2, t0, t1, t2w = (float(v) for v in w)
     # forearm force rows:  r2 = -f - m_b g
     bx, by, bz = -f0, -f1, -f2 + Wb
-    # upper-arm moment rows / La:  -h x r2 - u tau = -ca h x m_a g, m_a g = (0,0,-Wa);
-    # normal-equation right-hand side: b + ca (m_a g)_perp for r2, see derivation in docs
+    # upper-arm moment rows / La:  -h x r2 - u tau = -ca h x m_a g  (tau = t2 / La); their
+    # contribution to the normal equations' right-hand side for r2 is ca (m_a g)_perp.
+    # Normal matrix [[2I - h h^T, -w], [-w^T, 2]] with w = h x u has the closed-form inverse
+    # used below: r2 = (b + (h.b) h + w tau) / 2, tau = (beta + w.b / 2) / (2 - |w|^2 / 2).
     bx += ca * Wa * hz * hx
     by += ca * Wa * hz * hy
     bz += ca * Wa * (hz * hz - 1.0)
@@ -486,7 +493,7 @@ def solve_measured(arm: ArmModel, theta: Sequence[float], wrench: Sequence[float
     m2x = qy * fz - qz * fy - t0
     m2y = qz * fx - qx * fz - t1
     m2z = qx * fy - qy * fx - t2w
-    # beta = u . (ca h x m_a g) / La * La ... (dimensionless rows): ca u.(h x Ga) + u.m2 / La
+    # right-hand side of the t2 / La unknown: ca u.(h x m_a g) + u.m2 / La
     hgx, hgy = -Wa * hy, Wa * hx  # h x (0,0,-Wa)
     beta = ca * (ux * hgx + uy * hgy) + (ux * m2x + uy * m2y + uz * m2z) / La
     wx = hy * uz - hz * uy; wy = hz * ux - hx * uz; wz = hx * uy - hy * ux  # w = h x u

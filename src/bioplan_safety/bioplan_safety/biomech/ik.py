@@ -71,7 +71,7 @@ def _rot_error(Rt: np.ndarray, R: list) -> tuple:
 
 def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None, *,
             max_iter: int = 30, tol: float = 1e-10, rot_weight: float = 0.1,
-            damping: float = 1e-6) -> Tuple[np.ndarray, float, float]:
+            damping: float = 1e-9) -> Tuple[np.ndarray, float, float]:
     """Arm configuration whose grasp frame best matches ``wMg_target``.
 
     Parameters
@@ -111,7 +111,7 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
     w2 = rot_weight * rot_weight
     wvec = np.array((1.0, 1.0, 1.0, w2, w2, w2))
     lam = damping * np.eye(5)
-    err_tol2 = tol * tol * 1e-2
+    err_tol2 = (1e-3 * tol) ** 2  # [m^2]
     for it in range(max_iter + 1):
         g, R, axes, S, E = _fk(arm, th)
         ep = (pt[0] - g[0], pt[1] - g[1], pt[2] - g[2])
@@ -121,10 +121,10 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
         e = np.array(ep + eo)
         J = np.array(_jac(g, axes, S, E))
         JtW = J.T * wvec
-        grad = JtW @ e
-        if float(grad @ grad) < err_tol2:
-            break  # stationary: exact fit, or the best 5-DOF fit of the 6D target
-        step = np.linalg.solve(JtW @ J + lam, grad).tolist()
+        if ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2] + w2 * (
+                eo[0] * eo[0] + eo[1] * eo[1] + eo[2] * eo[2]) < err_tol2:
+            break  # exact fit (avoids one more solve when warm-started on target)
+        step = np.linalg.solve(JtW @ J + lam, JtW @ e).tolist()
         moved = 0.0
         for i in range(5):
             v = th[i] + step[i]

@@ -1,0 +1,115 @@
+"""Benchmark of the biomechanical core (a script, not a test).
+
+``ros2 run bioplan_safety force_bench [--json FILE] [--batch N] [--scalar N] [--seed S]``
+
+Measures configurations per second for each force model, scalar (one call per configuration,
+the OMPL validity-checker path) and batched (one call for N configurations), the same for the
+safety evaluation and measured mode, collision checks per second (yes/no, signed distance,
+clearance), and the warm-started limb IK. Prints a table and writes the JSON if asked.
+Timing uses the best of ``--repeat`` runs (least disturbed by the shared 2-core machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from typing import Callable, List, Optional
+
+import numpy as np
+
+from bioplan_safety.biomech import (
+    FORCE_MODELS, ArmModel, CollisionModel, evaluate_safety, evaluate_safety_batch, grasp_pose,
+    limb_ik, solve_measured, solve_measured_batch, solve_reactions, solve_reactions_batch,
+)
+
+
+def _best(fn: Callable[[], None], repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def run(batch: int = 100_000, scalar: int = 5_000, repeat: int = 3, seed: int = 0) -> dict:
+    """Run every measurement; returns {"rows": [...], "meta": {...}}."""
+    arm = ArmModel.default()
+    rng = np.random.default_rng(seed)
+    thb = rng.uniform(arm.lower, arm.upper, size=(batch, 5))
+    ths = [t for t in thb[:scalar]]
+    wrb = rng.normal(scale=20.0, size=(batch, 6))
+    rows: List[dict] = []
+
+    def add(name: str, mode: str, n: int, seconds: float):
+        rows.append(dict(name=name, mode=mode, n=n, seconds=seconds,
+                         per_second=n / seconds, us_per_item=1e6 * seconds / n))
+
+    for m in FORCE_MODELS:
+        add(f"solve_reactions/{m}", "scalar", scalar,
+            _best(lambda: [solve_reactions(arm, t, m) for t in ths], repeat))
+        add(f"solve_reactions/{m}", "batched", batch,
+            _best(lambda: solve_reactions_batch(arm, thb, m), repeat))
+    add("solve_measured", "scalar", scalar,
+        _best(lambda: [solve_measured(arm, t, wrb[i]) for i, t in enumerate(ths)], repeat))
+    add("solve_measured", "batched", batch, _best(lambda: solve_measured_batch(arm, thb, wrb), repeat))
+    add("evaluate_safety/balanced", "scalar", scalar,
+        _best(lambda: [evaluate_safety(arm, t, "balanced") for t in ths], repeat))
+    add("evaluate_safety/balanced", "batched", batch,
+        _best(lambda: evaluate_safety_batch(arm, thb, "balanced"), repeat))
+    n_cond = min(batch, 20_000)
+    add("condition (lazy, SVD)", "batched", n_cond,
+        _best(lambda: solve_reactions_batch(arm, thb[:n_cond], "balanced").condition, repeat))
+
+    cm = CollisionModel(arm)
+    add("collision/is_collision_free", "scalar", scalar,
+        _best(lambda: [cm.is_collision_free(t) for t in ths], repeat))
+    add("collision/signed_distance", "scalar", scalar,
+        _best(lambda: [cm.signed_distance(t) for t in ths], repeat))
+    add("collision/clearance", "scalar", scalar,
+        _best(lambda: [cm.clearance(t) for t in ths], repeat))
+
+    add("grasp_pose", "scalar", scalar, _best(lambda: [grasp_pose(arm, t) for t in ths], repeat))
+    # warm-started IK: targets from configurations 1e-4 rad away (one 1 kHz tick of motion)
+    n_ik = min(scalar, 2000)
+    targets = [grasp_pose(arm, t) for t in ths[:n_ik]]
+    starts = [t + 1e-4 for t in ths[:n_ik]]
+    add("limb_ik (warm, 1e-4 rad)", "scalar", n_ik,
+        _best(lambda: [limb_ik(arm, T, s) for T, s in zip(targets, starts)], repeat))
+    meta = dict(batch=batch, scalar=scalar, repeat=repeat, seed=seed,
+                python=sys.version.split()[0], numpy=np.__version__,
+                machine=platform.machine(), processor=platform.processor())
+    return dict(rows=rows, meta=meta)
+
+
+def format_table(result: dict) -> str:
+    lines = [f"{'benchmark':34s} {'mode':8s} {'n':>8s} {'items/s':>12s} {'us/item':>9s}"]
+    lines.append("-" * len(lines[0]))
+    for r in result["rows"]:
+        lines.append(f"{r['name']:34s} {r['mode']:8s} {r['n']:8d} {r['per_second']:12,.0f} "
+                     f"{r['us_per_item']:9.2f}")
+    return "\n".join(lines)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    ap.add_argument("--batch", type=int, default=100_000, help="batch size (default 100000)")
+    ap.add_argument("--scalar", type=int, default=5_000, help="scalar calls (default 5000)")
+    ap.add_argument("--repeat", type=int, default=3, help="best of R runs (default 3)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    result = run(args.batch, args.scalar, args.repeat, args.seed)
+    print(format_table(result))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(result, fh, indent=2)
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
