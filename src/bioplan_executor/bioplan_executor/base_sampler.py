@@ -44,7 +44,10 @@ class BaseSamplerParams:
     sigma : 6 variances (diagonal) or a (6, 6) covariance over (x, y, z, roll, pitch, yaw).
     max_samples : samples drawn at most.
     time_budget : wall-clock budget [s]; the sample running when it expires finishes.
-    standoff : horizontal distance [m] from the grasp path's centre to the base mean.
+    standoff : preferred horizontal distance [m] from the grasp path's centre to the base mean.
+    min_standoff, max_reach : the mean is moved along its line (towards or away from the path)
+        until every grasp point is at least ``min_standoff`` and at most ``max_reach``
+        horizontally from it, when that is possible (long paths).
     base_height : z of panda_link0 in the world [m] (the Panda stands on its mobile platform).
     yaw_offset : added to the facing yaw [rad] (0: the base x axis points at the path centre).
     """
@@ -53,6 +56,8 @@ class BaseSamplerParams:
     max_samples: int = 200
     time_budget: float = 10.0
     standoff: float = 0.55
+    min_standoff: float = 0.35
+    max_reach: float = 0.70
     base_height: float = 0.20
     yaw_offset: float = 0.0
 
@@ -74,6 +79,8 @@ class BaseSamplerParams:
             raise InvalidArgumentError('time_budget must be > 0')
         if not (np.isfinite(self.standoff) and self.standoff >= 0):
             raise InvalidArgumentError('standoff must be >= 0')
+        if not (0 <= self.min_standoff < self.max_reach):
+            raise InvalidArgumentError('need 0 <= min_standoff < max_reach')
         return self
 
 
@@ -101,12 +108,16 @@ def base_pose_matrix(p: Sequence[float]) -> np.ndarray:
 def base_mean_facing(grasp_positions: np.ndarray, standoff: float = 0.55,
                      base_height: float = 0.20, body_axis_point: Sequence[float] = (0.0, 0.0),
                      body_axis_dir: Sequence[float] = (1.0, 0.0), side_sign: float = -1.0,
-                     yaw_offset: float = 0.0) -> np.ndarray:
+                     yaw_offset: float = 0.0, min_standoff: float = 0.35,
+                     max_reach: float = 0.70) -> np.ndarray:
     """Mean base pose mu that faces the grasp path from the limb's side of the body.
 
     The robot stands ``standoff`` metres (horizontally) from the centre of the grasp path's
     bounding box, on the normal of the body's long axis pointing away from the body through that
-    centre, and its x axis points back at the centre.
+    centre, and its x axis points back at the centre. For a long path the distance along that
+    normal is then changed as little as possible so that every grasp point lies between
+    ``min_standoff`` and ``max_reach`` (horizontally) from the base; when no distance satisfies
+    both, the one with the smallest farthest point that keeps ``min_standoff`` is taken.
 
     Parameters
     ----------
@@ -134,7 +145,19 @@ def base_mean_facing(grasp_positions: np.ndarray, standoff: float = 0.55,
     n = np.array([-u[1], u[0]])               # left normal of the axis
     off = float((c - o) @ n)
     s = np.sign(off) if abs(off) > 1e-3 else np.sign(side_sign) or -1.0
-    pos = c + s * n * standoff
+    ts = np.arange(0.0, 1.5001, 0.005)
+    pts = c[None, None, :] + (s * n)[None, None, :] * ts[:, None, None]      # (T, 1, 2)
+    d = np.linalg.norm(G[None, :, :2] - pts, axis=-1)                        # (T, N)
+    dmin, dmax = d.min(axis=1), d.max(axis=1)
+    ok = (dmin >= min_standoff) & (dmax <= max_reach)
+    if ok.any():
+        t = ts[ok][np.argmin(np.abs(ts[ok] - standoff))]
+    elif (dmin >= min_standoff).any():
+        cand = dmin >= min_standoff
+        t = ts[cand][np.argmin(dmax[cand])]
+    else:
+        t = standoff
+    pos = c + s * n * t
     yaw = float(np.arctan2(*(c - pos)[::-1])) + yaw_offset
     return np.array([pos[0], pos[1], base_height, 0.0, 0.0, yaw])
 

@@ -540,20 +540,21 @@ class LimbLoadModel:
     def update(self, wMg: np.ndarray, stamp_ns: int = 0) -> LoadState:
         """Limb state and wrench for the grasp frame the hand holds (world pose wMg).
 
-        The limb IK is warm-started from the current configuration; the arm is attached only
-        when the IK reaches wMg within the attach tolerances (the hand really is at the grasp).
-        While attached the arm follows the IK; when released it stays where it was.
+        An arm that is not held lies still: the hand picks it up only when its grasp frame is
+        within the attach tolerances of the arm's own grasp frame (the hand really is at the
+        grasp). A held arm follows the hand through the limb IK (warm-started); when the hand
+        leaves the arm's reach (IK residual over the tolerances) the arm is released and stays
+        where it was (the gripper itself is not modelled).
         """
         p = self.params
         if not p.enabled:
             self.attached = False
             return LoadState(stamp_ns=stamp_ns, theta=self.theta.copy())
-        # Cheap rejection: a hand far from the arm's grasp point cannot be holding it.
-        g_now = biomech.arm_points(self.arm, self.theta)['grasp']
-        if np.linalg.norm(wMg[:3, 3] - g_now) > 0.1 + p.attach_position_tolerance:
-            self.attached = False
-            return LoadState(stamp_ns=stamp_ns, theta=self.theta.copy(),
-                             position_error=float(np.linalg.norm(wMg[:3, 3] - g_now)))
+        if not self.attached:
+            perr, aerr = _pose_errors(biomech.grasp_pose(self.arm, self.theta), wMg)
+            if perr > p.attach_position_tolerance or aerr > p.attach_orientation_tolerance:
+                return LoadState(stamp_ns=stamp_ns, theta=self.theta.copy(), position_error=perr,
+                                 orientation_error=aerr)
         theta, perr, aerr = _ik_result(limb_ik(self.arm, wMg, self.theta))
         attached = (perr <= p.attach_position_tolerance and aerr <= p.attach_orientation_tolerance
                     and bool(np.all(np.isfinite(theta))))
@@ -597,6 +598,13 @@ class LimbLoadModel:
                          position_error=perr, orientation_error=aerr, wrench_world=w,
                          reactions=rx, ground_supported=bool(rx.ground_supported),
                          well_posed=bool(rx.well_posed), muscle_torques=tau_m)
+
+
+def _pose_errors(A: np.ndarray, B: np.ndarray) -> Tuple[float, float]:
+    """(position distance [m], rotation angle [rad]) between two poses."""
+    R = A[:3, :3].T @ B[:3, :3]
+    cos = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    return float(np.linalg.norm(A[:3, 3] - B[:3, 3])), math.acos(cos)
 
 
 def _shifted_reactions(rx, shift: np.ndarray, wrench: np.ndarray):

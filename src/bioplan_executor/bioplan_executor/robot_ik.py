@@ -434,6 +434,11 @@ class CollisionParams:
     grasp_links: tuple = ('panda_link7', 'panda_hand', 'panda_leftfinger', 'panda_rightfinger')
     #: links exempt from the ground check (the base sits on its platform)
     ground_exempt_links: tuple = ('panda_link0',)
+    #: footprint (x, y) [m] of the mobile platform under panda_link0, centred at
+    #: ``platform_offset`` (base frame x, y); it spans from the ground up to the base. (0, 0): none
+    platform_size: tuple = (0.45, 0.40)
+    platform_offset: tuple = (-0.10, 0.0)
+    platform_clearance: float = 0.03  #: [m] platform vs casualty (body and limb along the path)
 
 
 @dataclass
@@ -487,6 +492,8 @@ class RobotCollisionChecker:
     params : CollisionParams, optional
     boxes : sequence of Box, optional
         Box obstacles (the torso), checked with FCL.
+    limb_sweep : CapsuleSet, optional
+        The limb's segments at every waypoint: the mobile platform must clear all of them.
 
     Notes
     -----
@@ -499,8 +506,11 @@ class RobotCollisionChecker:
 
     def __init__(self, panda: PandaModel, wMb: np.ndarray, body: CapsuleSet,
                  limb: Optional[Callable[[int], 'tuple[CapsuleSet, CapsuleSet]']] = None,
-                 params: Optional[CollisionParams] = None, boxes: Sequence[Box] = ()):
+                 params: Optional[CollisionParams] = None, boxes: Sequence[Box] = (),
+                 limb_sweep: Optional[CapsuleSet] = None):
         self.panda = panda
+        self.limb_sweep = limb_sweep
+        self._platform: Optional[float] = None
         self.wMb = np.asarray(wMb, dtype=float)
         self.body = body
         self.limb = limb
@@ -567,10 +577,47 @@ class RobotCollisionChecker:
                 best = min(best, float(d))
         return best
 
+    def platform_box(self) -> Optional[Box]:
+        """The mobile platform as a world-frame box (None: no platform / base on the ground)."""
+        sx, sy = self.p.platform_size
+        h = float(self.wMb[2, 3])
+        if sx <= 0 or sy <= 0 or h <= 1e-3:
+            return None
+        bMp = np.eye(4)
+        bMp[:3, 3] = (self.p.platform_offset[0], self.p.platform_offset[1], -0.5 * h)
+        return Box(self.wMb @ bMp, np.array([sx, sy, h]), 'platform')
+
+    def platform_clearance(self) -> float:
+        """Clearance [m] of the platform from the casualty (static shapes, boxes, limb sweep)."""
+        if self._platform is not None:
+            return self._platform
+        from bioplan_safety.biomech.collision import segment_box_signed_distance
+
+        box = self.platform_box()
+        best = np.inf
+        if box is not None:
+            R, c = box.wMbox[:3, :3], box.wMbox[:3, 3]
+            half = 0.5 * box.size
+            sets = [self.body] + ([self.limb_sweep] if self.limb_sweep is not None else [])
+            for cs in sets:
+                A = (cs.a - c) @ R          # into the platform frame
+                B = (cs.b - c) @ R
+                for a, b, r in zip(A, B, cs.radius):
+                    best = min(best, segment_box_signed_distance(a, b, (0.0, 0.0, 0.0), half) - r)
+            if self.boxes:
+                obj = fcl.CollisionObject(fcl.Box(*box.size), fcl.Transform(R, c))
+                for o, _, _ in self._box_objs:
+                    best = min(best, float(fcl.distance(obj, o, self._req, fcl.DistanceResult())))
+        self._platform = float(best)
+        return self._platform
+
     def __call__(self, k: int, q: np.ndarray, data: pin.Data):
         """(ok, smallest clearance above the required one [m]) at waypoint k."""
+        plat = self.platform_clearance() - self.p.platform_clearance
+        if plat < 0.0:
+            return False, float(plat)
         c = self.clearances(k, data)
         need = {'ground': self.p.ground_clearance, 'body': self.p.body_clearance,
                 'upper_arm': self.p.limb_clearance, 'forearm': self.p.limb_clearance}
-        slack = min((v - need[key] for key, v in c.items()), default=np.inf)
+        slack = min(min((v - need[key] for key, v in c.items()), default=np.inf), plat)
         return slack >= 0.0, float(slack)

@@ -19,6 +19,7 @@ Frames: world = casualty frame (ground z = 0); b = panda_link0; e = hand TCP; g 
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Dict, Optional, Sequence
@@ -134,6 +135,15 @@ class CasualtyScene:
                                   np.array([arm.fore_radius]), ['forearm']))
         return cls(static, boxes, ups, fos)
 
+    def sweep(self) -> Optional[CapsuleSet]:
+        """All limb segments along the path in one set (None without a limb)."""
+        if self.upper_arm is None:
+            return None
+        parts = list(self.upper_arm) + list(self.forearm or [])
+        return CapsuleSet(np.concatenate([c.a for c in parts]), np.concatenate([c.b for c in parts]),
+                          np.concatenate([c.radius for c in parts]),
+                          [n for c in parts for n in c.names])
+
     def limb(self, k: int):
         empty = CapsuleSet.empty()
         up = self.upper_arm[k] if self.upper_arm is not None else empty
@@ -239,20 +249,20 @@ class RobotPlanner:
             raise InvalidArgumentError('grasp path contains NaN or inf')
         sp = P.sampler
         if max_samples or time_budget:
-            sp = BaseSamplerParams(sigma=sp.sigma, max_samples=max_samples or sp.max_samples,
-                                   time_budget=time_budget or sp.time_budget,
-                                   standoff=sp.standoff, base_height=sp.base_height,
-                                   yaw_offset=sp.yaw_offset)
+            sp = dataclasses.replace(sp, max_samples=max_samples or sp.max_samples,
+                                     time_budget=time_budget or sp.time_budget)
         if mu is None:
             mu = base_mean_facing(wMg[:, :3, 3], standoff=sp.standoff, base_height=sp.base_height,
-                                  side_sign=side_sign, yaw_offset=sp.yaw_offset)
+                                  side_sign=side_sign, yaw_offset=sp.yaw_offset,
+                                  min_standoff=sp.min_standoff, max_reach=sp.max_reach)
         factory = None
         if P.check_collisions:
             sc = scene
             factory = (lambda wMb: RobotCollisionChecker(
                 panda, wMb, sc.static if sc else CapsuleSet.empty(),
                 sc.limb if sc and sc.upper_arm is not None else None, P.collision,
-                sc.boxes if sc else ()))
+                sc.boxes if sc else (), sweep))
+            sweep = scene.sweep() if scene is not None else None
         res = sample_base_pose(panda, wMg, mu, sp, self.solver, factory, seed, q_seed)
         t_sample = time.perf_counter() - t0
         if not res.success:

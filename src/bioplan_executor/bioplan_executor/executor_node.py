@@ -1,0 +1,757 @@
+"""Executor node: the robot-motion service (stage 3) and the execute action.
+
+`ros2 run bioplan_executor executor`. A thin layer over :mod:`executor_core` (supervision) and
+:mod:`robot_planner` (base pose + IK + timing): it translates messages and parameters, it does
+not decide anything the cores do not.
+
+Interfaces (names in :mod:`bioplan_safety.ros_common`):
+
+- service ``/executor/plan_robot_motion`` (PlanRobotMotion): fetches the limb plan by id from
+  ``/planner/get_plan``, runs stage 3, keeps the RobotPlan by plan id and publishes it on
+  ``/bioplan/robot_plan`` (latched; the driver learns wMb and eMg from it). Codes: INVALID_ARGUMENT,
+  NOT_READY (planner not there), UNKNOWN_PLAN (forwarded from the planner), UNREACHABLE,
+  UNKNOWN_SIDE, BUSY (an execution is running: stage 3 would compete with the supervisor for CPU).
+- action ``/executor/execute_plan`` (ExecutePlan). **Every goal is accepted**; a refusal is an
+  aborted goal whose result carries the code, so that an operator always learns why (a rejected
+  goal carries no code). Refusals before any motion: INVALID_ARGUMENT (empty plan id, speed_scale
+  outside (0, 1]), UNKNOWN_PLAN, NO_ROBOT_PLAN, BUSY (**one execution at a time: a second goal
+  is refused, never preempts the running one**), NO_MONITOR, SAFETY_STOP / SAFETY_FAULT (latched
+  in the monitor), DRIVER_STALE, NOT_READY (robot too far from the plan start), RECORDER_FAILED.
+  ``dry_run`` runs every check (the recorder's availability included) and succeeds without
+  moving or recording. Otherwise: start the recorder (``record``), publish the limb plan and the
+  robot plan (latched), send the commanded trajectory (approach + plan scaled by 1/speed_scale)
+  as one JointTrajectory on ``/panda_arm_controller/joint_trajectory`` (header stamp 0: start on
+  receipt), supervise at ``supervise_rate`` with feedback at ``feedback_rate``. A stop (cancel ->
+  CANCELED, SAFETY_STOP, SAFETY_FAULT, DRIVER_STALE, NO_MONITOR, TRACKING_ERROR) sends a hold: one
+  point at the measured position. The recorder is stopped in every outcome, ``record_tail``
+  seconds after the end.
+
+Robot state and safety status are not processed in callbacks: 1 kHz FrankaRobotState callbacks
+cost a Python executor most of a core. The supervisor takes them on demand, each tick, from
+subscriptions of a hidden helper node that no executor spins (:class:`LatestMessage`); the
+middleware's reception timestamp gives each sample's age. Services, clients and the action
+server run in a MultiThreadedExecutor with separate callback groups, so blocking calls (GetPlan,
+recorder) run in worker threads and never hold up the action server.
+
+Frames: world = casualty frame; RobotPlan.base_pose = wMb (panda_link0 in world);
+RobotPlan.hand_to_grasp = eMg (grasp frame in the hand TCP frame, per arm side).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import signal
+import threading
+import time
+import traceback
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any, Optional
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
+from trajectory_msgs.msg import JointTrajectory
+
+from bioplan_msgs.action import ExecutePlan
+from bioplan_msgs.msg import ErrorCodes, FrankaRobotState, LimbTrajectory, RobotPlan, SafetyStatus
+from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecording
+from bioplan_safety import ros_common as rc
+
+from .base_sampler import PAPER_SIGMA_DIAG, BaseSamplerParams
+from .executor_core import (SAFETY_FAULT, ExecutionError, ExecutionSupervisor, ExecutorParams,
+                            Observation, build_execution_trajectory, effective_speed_scale,
+                            preflight, reorder_joints)
+from .panda import PandaModel, RobotCoreError
+from .robot_ik import CollisionParams, IKParams
+from .robot_planner import RobotPlanner, RobotPlannerParams
+from .timing import TimedTrajectory, TimingParams
+
+__all__ = ['ExecutorNode', 'LatestMessage', 'main', 'code_value', 'code_name']
+
+_CODE_VALUES = {name: value for name, value in vars(ErrorCodes).items()
+                if name.isupper() and isinstance(value, int)}
+_CODE_NAMES = {value: name for name, value in _CODE_VALUES.items()}
+
+
+def code_value(name: str) -> int:
+    """ErrorCodes value of a code name (INTERNAL_ERROR for an unknown name)."""
+    return _CODE_VALUES.get(name, ErrorCodes.INTERNAL_ERROR)
+
+
+def code_name(value: int) -> str:
+    """ErrorCodes name of a value ('CODE_<n>' for an unknown value)."""
+    return _CODE_NAMES.get(int(value), f'CODE_{value}')
+
+
+# --- latest message on demand -------------------------------------------------------------------
+class LatestMessage:
+    """The latest message(s) of a topic, taken when asked from a subscription no executor spins.
+
+    Parameters
+    ----------
+    node : rclpy Node
+        A node that is not added to any executor (its subscription must not be taken by one).
+    msg_type, topic, qos :
+        As for ``create_subscription``.
+    """
+
+    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile):
+        self._type = msg_type
+        self._sub = node.create_subscription(msg_type, topic, lambda _: None, qos, raw=True)
+        self._lock = threading.Lock()
+        self._raw: Optional[bytes] = None
+        self._msg = None
+        self._received_ns: Optional[int] = None
+
+    def poll(self, keep_all: bool = False) -> list:
+        """Take every pending sample; return them decoded when ``keep_all`` (else decode the last)."""
+        taken = []
+        with self._lock:
+            while True:
+                with self._sub.handle:
+                    item = self._sub.handle.take_message(self._sub.msg_type, True)
+                if item is None:
+                    break
+                raw, info = item
+                received = int(info.get('received_timestamp', 0)) or time.time_ns()
+                self._raw, self._received_ns, self._msg = raw, received, None
+                if keep_all:
+                    self._msg = deserialize_message(raw, self._type)
+                    taken.append(self._msg)
+            return taken
+
+    def latest(self):
+        """(message or None, age [s] or inf) of the latest sample taken so far."""
+        with self._lock:
+            if self._raw is None:
+                return None, math.inf
+            if self._msg is None:
+                self._msg = deserialize_message(self._raw, self._type)
+            return self._msg, max(0.0, (time.time_ns() - self._received_ns) * 1e-9)
+
+
+# --- parameters ------------------------------------------------------------------------------------
+_EXECUTOR_DESCRIPTIONS = {
+    'monitor_timeout': 'a safety status older than this [s] means no live monitor (NO_MONITOR)',
+    'driver_timeout': 'a robot state older than this [s] means a stale driver (DRIVER_STALE)',
+    'supervise_rate': 'supervision ticks per second [Hz]',
+    'feedback_rate': 'action feedback messages per second [Hz]',
+    'approach_speed_fraction': 'approach to the plan start: peak joint speed as a fraction of the limits',
+    'min_approach_duration': 'shortest approach to the plan start [s]',
+    'max_approach_distance': 'refuse (NOT_READY) if a joint is further than this from the plan start [rad]',
+    'hold_duration': 'time_from_start of the hold point sent on a stop [s]',
+    'path_tolerance': 'largest joint deviation from the commanded trajectory [rad] (<= 0: off)',
+    'goal_tolerance': 'largest joint error at the goal for success [rad]',
+    'rest_velocity': 'joint speed below which the robot is at rest [rad/s]',
+    'goal_time_tolerance': 'time allowed after the nominal end to reach the goal [s]',
+    'stop_settle_timeout': 'after a stop, wait at most this long for the robot to rest [s]',
+    'startup_wait': 'wait this long for a first status / robot state after start-up [s]',
+    'record_tail': 'keep recording this long after the end of a run [s]',
+    'service_timeout': 'timeout of recorder calls and plan look-ups [s]',
+    'plan_fetch_timeout': 'timeout of the GetPlan call of the robot-motion service [s]',
+    'max_stored_plans': 'robot plans kept in memory (least recently used dropped)',
+}
+
+_ROBOT_PARAMETERS = {
+    # name: (default, description)
+    'robot.max_samples': (BaseSamplerParams.max_samples, 'base-pose samples tried at most (request 0)'),
+    'robot.time_budget': (BaseSamplerParams.time_budget, 'stage-3 time budget [s] (request 0)'),
+    'robot.sigma': (list(PAPER_SIGMA_DIAG),
+                    'variances of the base pose over (x, y, z, roll, pitch, yaw) [m^2, rad^2] (paper)'),
+    'robot.standoff': (BaseSamplerParams.standoff, 'horizontal distance from the path centre to the base mean [m]'),
+    'robot.base_height': (BaseSamplerParams.base_height, 'z of panda_link0 in the world [m]'),
+    'robot.yaw_offset': (BaseSamplerParams.yaw_offset, 'added to the facing yaw of the base mean [rad]'),
+    'robot.max_grasp_speed': (TimingParams.max_grasp_speed, 'grasp speed limit (quasi-static) [m/s]'),
+    'robot.max_grasp_angular_speed': (TimingParams.max_grasp_angular_speed, 'grasp angular speed limit [rad/s]'),
+    'robot.joint_speed_fraction': (TimingParams.joint_speed_fraction, 'joint speeds: fraction of the Panda limits'),
+    'robot.check_collisions': (True, 'check the robot against the casualty and the ground'),
+    'robot.max_limb_step': (RobotPlannerParams.max_limb_step, 'densify the limb path to this joint step [rad]'),
+    'robot.lateral_tilt': (RobotPlannerParams.lateral_tilt,
+                           'eMg: roll of the hand about the forearm axis away from the body [rad]'),
+    'robot.grasp_offset': ([0.0, 0.0, 0.0], 'eMg: grasp point in the hand TCP frame [m]'),
+    'robot.other_arm_at_rest': (RobotPlannerParams.other_arm_at_rest,
+                                'keep clear of the other arm lying at rest'),
+    'robot.grasp_consistency_tolerance': (
+        2e-3, 'largest distance [m] between the plan\'s grasp poses and this node\'s arm model'),
+}
+
+
+def _descriptor(description: str, value: Any) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=description, read_only=True)
+    if isinstance(value, bool):
+        return descriptor
+    if isinstance(value, int):
+        descriptor.integer_range = [IntegerRange(from_value=1, to_value=1_000_000, step=0)]
+    return descriptor
+
+
+def _positive_range() -> list:
+    return [FloatingPointRange(from_value=0.0, to_value=1e9, step=0.0)]
+
+
+@dataclass
+class RobotSettings:
+    """Stage-3 parameters of the node: the core's params plus the node's own checks."""
+
+    planner: RobotPlannerParams
+    grasp_consistency_tolerance: float
+
+
+@dataclass
+class StoredPlan:
+    limb: LimbTrajectory
+    robot: RobotPlan
+    trajectory: TimedTrajectory
+
+
+# --- the node ------------------------------------------------------------------------------------------
+class ExecutorNode(Node):
+    """The executor (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('executor', **kwargs)
+        self.params = self._declare_executor_parameters()
+        self.robot = self._declare_robot_parameters()
+        self.panda = PandaModel.load()  # eMg per arm side: RobotPlanner.hand_to_grasp
+        self._planner = RobotPlanner(self.panda, self.robot.planner)
+        self._arms: dict = {}
+        self._plans: 'OrderedDict[str, StoredPlan]' = OrderedDict()
+        self._plans_lock = threading.Lock()
+        self._run_lock = threading.Lock()
+        self._running = threading.Event()
+        self._shutdown = threading.Event()
+
+        self._service_group = MutuallyExclusiveCallbackGroup()
+        self._action_group = ReentrantCallbackGroup()
+        self._client_group = ReentrantCallbackGroup()
+
+        self._limb_pub = self.create_publisher(LimbTrajectory, rc.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
+        self._robot_plan_pub = self.create_publisher(RobotPlan, rc.ROBOT_PLAN_TOPIC, rc.LATCHED_QOS)
+        self._trajectory_pub = self.create_publisher(JointTrajectory, rc.TRAJECTORY_TOPIC,
+                                                     rc.COMMAND_QOS)
+
+        # Hidden, never spun: its subscriptions are taken on demand by the supervisor.
+        self._poll_node = Node('_executor_state_poll', context=self.context)
+        self._state = LatestMessage(self._poll_node, FrankaRobotState, rc.ROBOT_STATE_TOPIC, QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.VOLATILE))
+        self._status = LatestMessage(self._poll_node, SafetyStatus, rc.SAFETY_STATUS_TOPIC, QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+
+        self._clients = {
+            rc.GET_PLAN_SERVICE: self.create_client(GetPlan, rc.GET_PLAN_SERVICE,
+                                                    callback_group=self._client_group),
+            rc.RECORDER_START_SERVICE: self.create_client(StartRecording, rc.RECORDER_START_SERVICE,
+                                                          callback_group=self._client_group),
+            rc.RECORDER_STOP_SERVICE: self.create_client(StopRecording, rc.RECORDER_STOP_SERVICE,
+                                                         callback_group=self._client_group),
+        }
+        self.create_service(PlanRobotMotion, rc.PLAN_ROBOT_SERVICE, self._on_plan_robot_motion,
+                            callback_group=self._service_group)
+        self._action_server = ActionServer(
+            self, ExecutePlan, rc.EXECUTE_ACTION, execute_callback=self._on_execute,
+            goal_callback=self._on_goal, cancel_callback=self._on_cancel,
+            callback_group=self._action_group)
+        self.get_logger().info(
+            f'executor ready: monitor timeout {self.params.monitor_timeout * 1e3:.0f} ms, driver '
+            f'timeout {self.params.driver_timeout * 1e3:.0f} ms, supervision at '
+            f'{self.params.supervise_rate:.0f} Hz')
+
+    # --- parameters ---------------------------------------------------------------------------------
+    def _declare_executor_parameters(self) -> ExecutorParams:
+        values = {}
+        for f in dataclasses.fields(ExecutorParams):
+            descriptor = _descriptor(_EXECUTOR_DESCRIPTIONS[f.name], f.default)
+            if isinstance(f.default, float) and f.name != 'path_tolerance':
+                descriptor.floating_point_range = _positive_range()
+            values[f.name] = self.declare_parameter(f.name, f.default, descriptor).value
+        try:
+            return ExecutorParams(**values).validate()
+        except ExecutionError as exc:
+            raise ValueError(f'invalid executor parameter: {exc}') from exc
+
+    def _declare_robot_parameters(self) -> RobotSettings:
+        v = {name: self.declare_parameter(name, default, _descriptor(text, default)).value
+             for name, (default, text) in _ROBOT_PARAMETERS.items()}
+        offset = np.asarray(v['robot.grasp_offset'], dtype=float)
+        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+            raise ValueError('robot.grasp_offset must be 3 finite values [m]')
+        tilt = float(v['robot.lateral_tilt'])
+        if not math.isfinite(tilt):
+            raise ValueError('robot.lateral_tilt must be finite')
+        sampler = BaseSamplerParams(sigma=tuple(float(x) for x in v['robot.sigma']),
+                                    max_samples=int(v['robot.max_samples']),
+                                    time_budget=float(v['robot.time_budget']),
+                                    standoff=float(v['robot.standoff']),
+                                    base_height=float(v['robot.base_height']),
+                                    yaw_offset=float(v['robot.yaw_offset']))
+        timing = TimingParams(max_grasp_speed=float(v['robot.max_grasp_speed']),
+                              max_grasp_angular_speed=float(v['robot.max_grasp_angular_speed']),
+                              joint_speed_fraction=float(v['robot.joint_speed_fraction']))
+        try:
+            sampler.validate()
+            timing.validate()
+        except RobotCoreError as exc:
+            raise ValueError(f'invalid robot parameter: {exc}') from exc
+        tolerance = float(v['robot.grasp_consistency_tolerance'])
+        if not (math.isfinite(tolerance) and tolerance > 0):
+            raise ValueError('robot.grasp_consistency_tolerance must be > 0')
+        step = float(v['robot.max_limb_step'])
+        if not (math.isfinite(step) and step > 0):
+            raise ValueError('robot.max_limb_step must be > 0')
+        planner = RobotPlannerParams(ik=IKParams(), sampler=sampler, collision=CollisionParams(),
+                                     timing=timing, check_collisions=bool(v['robot.check_collisions']),
+                                     max_limb_step=step,
+                                     other_arm_at_rest=bool(v['robot.other_arm_at_rest']),
+                                     lateral_tilt=tilt, grasp_offset=tuple(float(x) for x in offset))
+        return RobotSettings(planner, tolerance)
+
+    # --- observations -------------------------------------------------------------------------------
+    def _observe(self, joint_names, cancel_requested: bool = False) -> tuple[Observation, list]:
+        """Poll state and status; return the observation and the statuses received since last time."""
+        statuses = self._status.poll(keep_all=True)
+        self._state.poll()
+        status, monitor_age = self._status.latest()
+        state, driver_age = self._state.latest()
+        q = dq = None
+        if state is not None:
+            js = state.measured_joint_state
+            try:
+                q = reorder_joints(js.name, js.position, joint_names)
+                dq = (reorder_joints(js.name, js.velocity, joint_names)
+                      if len(js.velocity) == len(js.position) else np.zeros(len(joint_names)))
+            except ExecutionError:
+                q = np.full(len(joint_names), math.nan)  # malformed state: treated as bad data
+                dq = np.zeros(len(joint_names))
+        obs = Observation(now=time.monotonic(), driver_age=driver_age, q=q, dq=dq,
+                          monitor_age=monitor_age,
+                          safety_state=None if status is None else int(status.state),
+                          safety_reason='' if status is None else status.reason,
+                          cancel_requested=cancel_requested)
+        return obs, statuses
+
+    def _observe_after_startup(self, joint_names) -> Observation:
+        """Observation, waiting up to startup_wait for the first status / state (discovery)."""
+        deadline = time.monotonic() + self.params.startup_wait
+        while True:
+            obs, _ = self._observe(joint_names)
+            never = obs.safety_state is None or obs.q is None
+            if not never or time.monotonic() >= deadline or self._shutdown.is_set():
+                return obs
+            time.sleep(0.02)
+
+    # --- robot-motion service -------------------------------------------------------------------------
+    def _on_plan_robot_motion(self, request, response):
+        try:
+            plan = self._plan_robot_motion(request)
+            response.robot_plan = plan
+            response.success = True
+            response.error_code = ErrorCodes.SUCCESS
+            p = plan.base_pose.pose.position
+            response.message = (
+                f'base at ({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) after {plan.samples_tried} samples; '
+                f'{len(plan.joint_trajectory.points)} waypoints over '
+                f'{rc.duration_to_sec(plan.joint_trajectory.points[-1].time_from_start):.1f} s; '
+                f'planned in {plan.planning_time:.2f} s')
+        except (ExecutionError, RobotCoreError) as exc:
+            response.success = False
+            response.error_code = code_value(exc.code)
+            response.message = str(exc)
+        except Exception as exc:  # noqa: BLE001 - the node keeps serving; the message says what
+            code = getattr(exc, 'code', 'INTERNAL_ERROR')
+            response.success = False
+            response.error_code = code_value(code if isinstance(code, str) else 'INTERNAL_ERROR')
+            response.message = f'{type(exc).__name__}: {exc}'
+            if response.error_code == ErrorCodes.INTERNAL_ERROR:
+                self.get_logger().error(f'plan_robot_motion failed:\n{traceback.format_exc()}')
+        if not response.success:
+            self.get_logger().warn(f'plan_robot_motion({request.plan_id!r}): '
+                                   f'{code_name(response.error_code)}: {response.message}')
+        return response
+
+    def _plan_robot_motion(self, request) -> RobotPlan:
+        plan_id = request.plan_id
+        if not plan_id:
+            raise ExecutionError('INVALID_ARGUMENT', 'plan_id is empty')
+        if request.max_samples < 0:
+            raise ExecutionError('INVALID_ARGUMENT', f'max_samples must be >= 0, got {request.max_samples}')
+        if not (math.isfinite(request.time_budget) and request.time_budget >= 0):
+            raise ExecutionError('INVALID_ARGUMENT', f'time_budget must be >= 0, got {request.time_budget}')
+        if self._running.is_set():
+            raise ExecutionError('BUSY', 'an execution is running; plan the robot motion before or after it')
+        limb = self._fetch_limb_plan(plan_id, self.params.plan_fetch_timeout)
+        arm = self._arm(limb.side or 'right')
+        names, _, thetas, _ = rc.from_joint_trajectory(limb.trajectory)
+        if len(thetas) < 1:
+            raise ExecutionError('INVALID_ARGUMENT', f'plan {plan_id} has no waypoints')
+        thetas = np.array([reorder_joints(names, row, arm.joint_names) for row in thetas])
+        self._check_grasp_consistency(limb, arm, thetas)
+        seed = None if request.seed < 0 else int(request.seed)
+        result = self._planner.plan_limb(arm, thetas, seed=seed,
+                                         max_samples=int(request.max_samples) or None,
+                                         time_budget=float(request.time_budget) or None)
+        msg = self._robot_plan_msg(plan_id, result)
+        with self._plans_lock:
+            self._plans[plan_id] = StoredPlan(limb, msg, result.trajectory)
+            self._plans.move_to_end(plan_id)
+            while len(self._plans) > self.params.max_stored_plans:
+                self._plans.popitem(last=False)
+        self._robot_plan_pub.publish(msg)
+        self.get_logger().info(f'robot plan for {plan_id}: {result.samples_tried} samples, '
+                               f'{len(result.q)} waypoints, {result.trajectory.duration:.1f} s')
+        return msg
+
+    def _fetch_limb_plan(self, plan_id: str, timeout: float) -> LimbTrajectory:
+        try:
+            response = rc.call_service(self, GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id),
+                                       timeout=timeout, client_cache=self._clients)
+        except rc.ServiceCallError as exc:
+            raise ExecutionError('NOT_READY', f'planner not available: {exc}') from exc
+        if not response.success:
+            raise ExecutionError(code_name(response.error_code), f'planner: {response.message}')
+        return response.trajectory
+
+    def _arm(self, side: str):
+        from bioplan_safety.biomech.model import ArmModel  # science core, ROS-free
+        if side not in self._arms:
+            self._arms[side] = ArmModel.default(side)
+        return self._arms[side]
+
+    def _check_grasp_consistency(self, limb: LimbTrajectory, arm, thetas: np.ndarray) -> None:
+        """The planner's grasp poses must be this node's arm model's (else the robot grasps elsewhere)."""
+        if len(limb.grasp_poses) != len(thetas):
+            return
+        from bioplan_safety.biomech.model import grasp_pose_batch
+        ours = grasp_pose_batch(arm, thetas)[:, :3, 3]
+        theirs = np.array([rc.from_vector3(p.position) for p in limb.grasp_poses])
+        gap = float(np.max(np.linalg.norm(ours - theirs, axis=1)))
+        if gap > self.robot.grasp_consistency_tolerance:
+            raise ExecutionError('INVALID_ARGUMENT',
+                                 f'the plan\'s grasp poses are {gap * 1e3:.1f} mm from this node\'s arm '
+                                 'model: the planner and the executor use different arm parameters')
+
+    def _robot_plan_msg(self, plan_id: str, result) -> RobotPlan:
+        msg = RobotPlan()
+        stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = stamp
+        msg.header.frame_id = rc.WORLD_FRAME
+        msg.plan_id = plan_id
+        msg.base_pose.header.stamp = stamp
+        msg.base_pose.header.frame_id = rc.WORLD_FRAME
+        msg.base_pose.pose = rc.pose_msg(result.wMb)
+        traj = result.trajectory
+        msg.joint_trajectory = rc.joint_trajectory_msg(traj.joint_names, traj.times, traj.positions,
+                                                       traj.velocities)
+        msg.hand_to_grasp = rc.pose_msg(result.eMg)
+        msg.samples_tried = int(result.samples_tried)
+        r = result.rejections
+        msg.rejected_ik = int(r.get('ik', 0))
+        msg.rejected_joint_limits = int(r.get('joint_limits', 0))
+        msg.rejected_collision = int(r.get('collision', 0))
+        msg.rejected_discontinuity = int(r.get('discontinuity', 0))
+        msg.planning_time = float(result.planning_time)
+        msg.max_ik_position_error = float(result.max_ik_position_error)
+        msg.max_ik_orientation_error = float(result.max_ik_orientation_error)
+        return msg
+
+    # --- execute action -------------------------------------------------------------------------------
+    def _on_goal(self, goal_request) -> GoalResponse:
+        # Every goal is accepted so that every refusal reaches the operator with its code.
+        return GoalResponse.REJECT if self._shutdown.is_set() else GoalResponse.ACCEPT
+
+    def _on_cancel(self, goal_handle) -> CancelResponse:
+        return CancelResponse.ACCEPT
+
+    def _on_execute(self, goal_handle):
+        result = ExecutePlan.Result()
+        result.min_margin = math.nan
+        result.final_safety_state = SAFETY_FAULT
+        if not self._run_lock.acquire(blocking=False):
+            result.error_code, result.message = ErrorCodes.BUSY, 'another execution is running'
+            return self._finish(goal_handle, result, 'BUSY')
+        self._running.set()
+        try:
+            code = self._execute(goal_handle, result)
+        except Exception as exc:  # noqa: BLE001 - a bug must not leave the goal hanging
+            self.get_logger().error(f'execution failed:\n{traceback.format_exc()}')
+            code = 'INTERNAL_ERROR'
+            result.success, result.error_code = False, ErrorCodes.INTERNAL_ERROR
+            result.message = f'{type(exc).__name__}: {exc}'
+        finally:
+            self._running.clear()
+            self._run_lock.release()
+        return self._finish(goal_handle, result, code)
+
+    def _finish(self, goal_handle, result, code: str):
+        log = self.get_logger().info if result.success else self.get_logger().warn
+        log(f'execute({goal_handle.request.plan_id!r}): {code}: {result.message}')
+        try:
+            if result.success:
+                goal_handle.succeed()
+            elif code == 'CANCELED' and goal_handle.is_cancel_requested:
+                goal_handle.canceled()
+            else:
+                goal_handle.abort()
+        except Exception as exc:  # noqa: BLE001 - e.g. the context is shutting down
+            self.get_logger().warn(f'could not set the goal state: {exc}')
+        return result
+
+    def _lookup(self, plan_id: str) -> StoredPlan:
+        if not plan_id:
+            raise ExecutionError('INVALID_ARGUMENT', 'plan_id is empty')
+        with self._plans_lock:
+            stored = self._plans.get(plan_id)
+            if stored is not None:
+                self._plans.move_to_end(plan_id)
+                return stored
+        try:  # not here: tell an unknown plan from one without a robot motion
+            self._fetch_limb_plan(plan_id, min(self.params.service_timeout, 2.0))
+        except ExecutionError as exc:
+            if exc.code == 'UNKNOWN_PLAN':
+                raise ExecutionError('UNKNOWN_PLAN', f'plan {plan_id!r} is not known to the planner') from exc
+            raise ExecutionError('NO_ROBOT_PLAN', f'no robot plan for {plan_id!r} (and the planner '
+                                 f'could not say whether the plan exists: {exc})') from exc
+        raise ExecutionError('NO_ROBOT_PLAN', f'plan {plan_id!r} has no robot motion yet: call '
+                             f'{rc.PLAN_ROBOT_SERVICE} first')
+
+    def _execute(self, goal_handle, result) -> str:
+        """Run one goal; fill ``result``; return the code name."""
+        p = self.params
+        run = {'recording': False, 'moved': False, 'hold_sent': False, 'supervisor': None, 'names': ()}
+        code = 'INTERNAL_ERROR'
+        try:
+            code = self._run_goal(goal_handle, result, run)
+        except ExecutionError as exc:
+            code = exc.code
+            result.message = str(exc)
+        finally:
+            sup = run['supervisor']
+            if run['moved'] and not run['hold_sent'] and code != 'SUCCESS':
+                self._send_hold(run['names'], run)
+            if sup is not None:
+                result.duration = float(sup.last_elapsed)
+                if math.isfinite(sup.min_margin):
+                    result.min_margin = sup.min_margin
+            if run['recording']:
+                code = self._stop_recording(result, code, tail=run['moved'])
+            status, age = self._status.latest()
+            if status is not None and age <= p.monitor_timeout:
+                result.final_safety_state = int(status.state)
+        result.success = code == 'SUCCESS'
+        result.error_code = code_value(code)
+        return code
+
+    def _run_goal(self, goal_handle, result, run) -> str:
+        goal = goal_handle.request
+        p = self.params
+        scale = effective_speed_scale(goal.speed_scale)
+        stored = self._lookup(goal.plan_id)
+        names = tuple(stored.trajectory.joint_names)
+        run['names'] = names
+        obs = self._observe_after_startup(names)
+        preflight(obs, p)
+        trajectory = build_execution_trajectory(obs.q, stored.trajectory, scale, self.panda.dq_max, p)
+        if goal.dry_run:
+            if goal.record:
+                client = self._clients[rc.RECORDER_START_SERVICE]
+                if not client.wait_for_service(timeout_sec=p.service_timeout):
+                    raise ExecutionError('RECORDER_FAILED', f'recorder {rc.RECORDER_START_SERVICE} '
+                                         'not available')
+            result.message = (f'dry run: plan {goal.plan_id} would take {trajectory.duration:.1f} s '
+                              f'(approach {trajectory.approach_duration:.1f} s, speed scale {scale:g}); '
+                              'monitor and driver live')
+            return 'SUCCESS'
+        if goal_handle.is_cancel_requested:
+            raise ExecutionError('CANCELED', 'canceled before the motion started')
+        if goal.record:
+            self._start_recording(result)
+            run['recording'] = True
+        self._limb_pub.publish(stored.limb)
+        self._robot_plan_pub.publish(stored.robot)
+        # Time has passed (recorder start): check again and approach from where the robot is now.
+        obs, _ = self._observe(names)
+        preflight(obs, p)
+        trajectory = build_execution_trajectory(obs.q, stored.trajectory, scale, self.panda.dq_max, p)
+        supervisor = ExecutionSupervisor(trajectory, p)
+        run['supervisor'] = supervisor
+        code, message = self._supervise(goal_handle, trajectory, supervisor, run)
+        result.message = message
+        return code
+
+    def _supervise(self, goal_handle, trajectory, supervisor, run) -> tuple[str, str]:
+        p = self.params
+        names = trajectory.joint_names
+        msg = rc.joint_trajectory_msg(names, trajectory.commanded.times, trajectory.commanded.positions,
+                                      trajectory.commanded.velocities)
+        self._trajectory_pub.publish(msg)
+        supervisor.start(time.monotonic())
+        run['moved'] = True
+        self.get_logger().info(f'executing {goal_handle.request.plan_id}: {len(msg.points)} points over '
+                               f'{trajectory.duration:.1f} s (approach {trajectory.approach_duration:.1f} s)')
+        period = p.supervise_period
+        next_tick = time.monotonic()
+        next_feedback = next_tick
+        last_q = None
+        while True:
+            obs, statuses = self._observe(names, cancel_requested=goal_handle.is_cancel_requested)
+            for status in statuses:
+                supervisor.note_margin(status.margin)
+            if obs.q is not None and np.all(np.isfinite(obs.q)):
+                last_q = obs.q
+            if self._shutdown.is_set():
+                decision_code, decision_message = 'NOT_READY', 'the executor is shutting down'
+                self._send_hold(names, run, last_q)
+                break
+            decision = supervisor.step(obs)
+            if decision.send_hold:
+                self._send_hold(names, run, last_q)
+            if obs.now >= next_feedback or decision.done:
+                self._publish_feedback(goal_handle, supervisor, obs)
+                next_feedback = obs.now + 1.0 / p.feedback_rate
+            if decision.done:
+                decision_code, decision_message = decision.code, decision.message
+                break
+            next_tick += period
+            time.sleep(max(0.0, next_tick - time.monotonic()))
+        if decision_code in ('CANCELED', 'SAFETY_STOP', 'SAFETY_FAULT', 'NO_MONITOR', 'TRACKING_ERROR'):
+            rest = self._wait_for_rest(names)
+            decision_message += '; robot at rest' if rest else '; robot NOT confirmed at rest'
+        return decision_code, decision_message
+
+    def _wait_for_rest(self, names) -> bool:
+        deadline = time.monotonic() + self.params.stop_settle_timeout
+        while True:
+            obs, _ = self._observe(names)
+            if obs.dq is not None and obs.driver_age <= self.params.driver_timeout and \
+                    float(np.max(np.abs(obs.dq))) <= self.params.rest_velocity:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(self.params.supervise_period)
+
+    def _send_hold(self, names, run, q=None) -> None:
+        """Hold: one point at the measured position (the latest good one) reached in hold_duration."""
+        if q is None:
+            obs, _ = self._observe(names)
+            q = obs.q
+        if q is None or not np.all(np.isfinite(q)):
+            # No usable measurement: an empty trajectory, which joint_trajectory_controller treats
+            # as "stop and hold the current position".
+            msg = JointTrajectory()
+            msg.joint_names = list(names)
+        else:
+            msg = rc.joint_trajectory_msg(names, [self.params.hold_duration], np.asarray(q)[None, :],
+                                          np.zeros((1, len(names))))
+        self._trajectory_pub.publish(msg)
+        run['hold_sent'] = True
+        self.get_logger().warn('hold sent')
+
+    def _publish_feedback(self, goal_handle, supervisor, obs: Observation) -> None:
+        feedback = ExecutePlan.Feedback()
+        feedback.progress = float(supervisor.progress(obs.now))
+        feedback.waypoint = int(supervisor.waypoint(obs.now))
+        feedback.waypoint_count = int(supervisor.trajectory.waypoint_count)
+        status, _ = self._status.latest()
+        if status is not None:
+            feedback.safety_state = int(status.state)
+            feedback.safety_reason = status.reason
+            feedback.forces = status.measured
+            feedback.margin = float(status.margin)
+        else:
+            feedback.safety_state = SAFETY_FAULT
+            feedback.safety_reason = 'no safety status'
+            feedback.margin = math.nan
+        goal_handle.publish_feedback(feedback)
+
+    # --- recorder -------------------------------------------------------------------------------------
+    def _start_recording(self, result) -> None:
+        try:
+            response = rc.call_service(self, StartRecording, rc.RECORDER_START_SERVICE, StartRecording.Request(),
+                                       timeout=self.params.service_timeout, client_cache=self._clients)
+        except rc.ServiceCallError as exc:
+            raise ExecutionError('RECORDER_FAILED', f'recorder not available: {exc}') from exc
+        if not response.success:
+            raise ExecutionError('RECORDER_FAILED', f'recorder refused to start '
+                                 f'({code_name(response.error_code)}): {response.message}')
+        result.run_id, result.bag_path = response.run_id, response.bag_path
+
+    def _stop_recording(self, result, code: str, tail: bool) -> str:
+        """Stop the recorder (after record_tail when the robot moved); return the final code."""
+        if tail and not self._shutdown.is_set():
+            time.sleep(self.params.record_tail)
+        timeout = 1.0 if self._shutdown.is_set() else self.params.service_timeout
+        try:
+            response = rc.call_service(self, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request(),
+                                       timeout=timeout, client_cache=self._clients)
+            ok, why = response.success, response.message
+            if response.bag_path:
+                result.bag_path = response.bag_path
+        except rc.ServiceCallError as exc:
+            ok, why = False, str(exc)
+        if ok:
+            return code
+        self.get_logger().error(f'recorder stop failed: {why}')
+        if code == 'SUCCESS':
+            result.message += f'; but the recording could not be finished: {why}'
+            return 'RECORDER_FAILED'
+        result.message += f'; recorder stop failed: {why}'
+        return code
+
+    # --- lifecycle --------------------------------------------------------------------------------------
+    def request_shutdown(self) -> None:
+        """Stop accepting goals; a running execution holds the robot and ends."""
+        self._shutdown.set()
+
+    def execution_active(self) -> bool:
+        return self._running.is_set()
+
+    def destroy_node(self):
+        self._action_server.destroy()
+        self._poll_node.destroy_node()
+        return super().destroy_node()
+
+
+def main(args=None):
+    """Entry point (`ros2 run bioplan_executor executor`)."""
+    # Own signal handling: on Ctrl-C / SIGTERM the node must still be able to publish the hold and
+    # stop the recorder, which needs a live context (rclpy's handler would shut it down first).
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+
+    def _interrupt(signum, frame):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+    node = executor = None
+    try:
+        node = ExecutorNode()
+        executor = MultiThreadedExecutor(num_threads=6)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.request_shutdown()
+            deadline = time.monotonic() + 5.0
+            try:
+                while node.execution_active() and time.monotonic() < deadline and executor is not None:
+                    executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - shutting down whatever happens
+                pass
+            if executor is not None:
+                executor.shutdown(timeout_sec=2.0)
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
