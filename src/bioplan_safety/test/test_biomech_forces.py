@@ -7,7 +7,7 @@ import pytest
 
 from bioplan_safety.biomech import (
     FORCE_MODELS, PAPER_MODELS, ArmModel, SafetyLimits, arm_points, evaluate_safety,
-    evaluate_safety_batch, reference_poses, solve_measured, solve_measured_batch,
+    evaluate_safety_batch, is_ground_supported, is_ground_supported_batch, reference_poses, solve_measured, solve_measured_batch,
     solve_reactions, solve_reactions_batch,
 )
 
@@ -298,8 +298,14 @@ def test_batched_equals_scalar(side):
     rng = np.random.default_rng(3)
     w = rng.normal(scale=20.0, size=(len(th), 6))
     mb = solve_measured_batch(arm, th, w)
+    sb = evaluate_safety_batch(arm, th, "measured", wrenches=w)
+    gs = is_ground_supported_batch(arm, th)
     for i, t in enumerate(th):
         _assert_same(mb, i, solve_measured(arm, t, w[i]))
+        s = evaluate_safety(arm, t, "measured", wrench=w[i])
+        assert sb.safe[i] == s.safe and sb.margin[i] == pytest.approx(s.margin, abs=1e-12)
+        assert sb[i].reason == s.reason
+        assert gs[i] == is_ground_supported(arm, t)
 
 
 def test_elbow_torque_zero_for_axial_com_and_measured_t2():

@@ -39,6 +39,14 @@ Distribution models (the 13th equation fixes d)
   Well-posed everywhere; r2 = c_a (m_a g)_perp + (m_a g)_par / 2, so |r1| = |r2| = m_a g / 2
   everywhere for the mid-segment CoM (the note's 24.5 N).
 
+Reproducing the force-model note: r1 and r2 depend only on the humerus direction, m_a and c_a
+(r2 is fixed by the upper-arm free body and the rule), not on the forearm, the grasp point or
+the elbow bend. With c_a = 0.5 (Table I arm, mid-segment CoM) and the humerus elevated by e in
+the sagittal plane (theta = (e, 0, 0, bend, 0)) every number of the note is reproduced
+(tested): e = 10 deg shoulder relief 139.1 / 147.5 N, balanced 28.1 / 33.3 N; e = 2 deg
+702 / 704 N and 116.5 / 118.1 N; e = 45 deg straight arm balanced 23.57 / 25.51 N; straight arm
+at 3 deg 468 / 77 N, at 0.5 deg 2810 / 477 N; min_reaction 24.525 N at both joints.
+
 Every paper rule reads r2z = k, so d = (k - P_z) / h_z with P = c_a (m_a g)_perp: it is singular
 when the humerus is horizontal (h_z = 0). That singularity is DIVERGENT (the rule contradicts
 equilibrium, forces grow like 1/h_z): the result says ``well_posed = False`` and the safety
@@ -218,8 +226,9 @@ class Reactions:
         horizontal); a removable straight-arm rank deficiency keeps it True
     rank_deficient : bool, the square system lost rank (divergent or removable)
     rank : int, rank of the 13 x 13 system (13 regular; 12 or 11 singular)
-    condition : float, 2-norm condition number of the dimensionless reduced system
-        (computed on first access)
+    condition : float, 2-norm condition number of the dimensionless reduced system of the
+        model (computed on first access; also reported where the ground rule replaced the
+        prediction, so it can be inf with ``well_posed`` True)
     ground_supported : bool, the ground-support rule applied (predictions) / holds (measured)
     axial_band : (d_min, d_max) admissible axial push along the humerus [N]
     residual : float, measured mode: norm of the equilibrium residual [N, N*m]; 0 otherwise
@@ -464,7 +473,9 @@ def solve_measured(arm: ArmModel, theta: Sequence[float], wrench: Sequence[float
     Parameters
     ----------
     arm, theta : as :func:`solve_reactions`
-    wrench : (6,) robot ON the forearm: force [N], torque about the grasp point [N*m], world
+    wrench : (6,) robot ON the forearm: force [N], torque about the grasp point [N*m], world.
+        This is minus the external wrench the robot measures on itself (tau_ext = J^T w_on_robot),
+        moved from the flange/TCP to the grasp point.
 
     Returns
     -------

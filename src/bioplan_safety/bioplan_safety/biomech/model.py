@@ -250,8 +250,9 @@ class ArmModel:
 
         The lower segment is forearm + hand (the robot carries both): its mass is the sum and its
         CoM the combined one; its length is the forearm's (elbow to wrist). Radii scale from
-        Table I by sqrt(mass / length) (same density and shape), so the default 74 kg / 1.75 m male
-        is close to Table I.
+        Table I by sqrt(mass / length) (same density and shape). Table I's arm (5 + 3 kg) is
+        heavier than de Leva's for usual body masses (74 kg male: 2.0 + 1.7 kg), so these arms are
+        lighter and thinner than the default. The shoulder stays where ``body`` puts it.
         """
         if sex not in _DE_LEVA:
             raise InvalidArgumentError(f"sex must be 'male' or 'female', got {sex!r}")

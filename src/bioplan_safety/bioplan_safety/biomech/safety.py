@@ -6,6 +6,10 @@ prediction (paper model, humerus horizontal, not resting on the ground) is unsaf
 -inf (the limit of the forces as the singularity is approached; clip it if an optimiser needs a
 finite value). A removable straight-arm rank deficiency is usable and judged by its values. The
 ground-support rule of :mod:`.forces` makes a limb lying on the ground safe.
+
+For optimisers: the margin is continuous in theta wherever the prediction is defined, except at
+the boundary of the ground-support rule (the humerus leaving the ground), where it jumps from the
+ground-supported value to the model's value, and it tends to -inf at a divergent state.
 """
 
 from __future__ import annotations
