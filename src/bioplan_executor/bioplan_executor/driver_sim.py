@@ -773,6 +773,7 @@ class DriverSim:
         self._noise = np.zeros((0, 7))
         self._noise_i = 0
         self._filter_init = False
+        self._tau_ext_state = np.zeros(7)
         self.faults = FaultInjector()
         self.start_ns: Optional[int] = None
         # (level, text) for the node to log; deque append/popleft are thread-safe.
@@ -1004,13 +1005,15 @@ class DriverSim:
             s.tau_J += self._noise[self._noise_i]
             self._noise_i += 1
         # libfranka's external torque estimate: filtered tau_J - g(q); its wrench through pinv(J^T).
+        # The filter state lives apart from the sample, which fault injection may overwrite.
         raw = s.tau_J - s.gravity
         if not self._filter_init:
-            s.tau_ext[:] = raw
+            self._tau_ext_state[:] = raw
             self._filter_init = True
         else:
             alpha = 1.0 - math.exp(-2.0 * math.pi * p.tau_ext_filter_hz * dt)
-            s.tau_ext += alpha * (raw - s.tau_ext)
+            self._tau_ext_state += alpha * (raw - self._tau_ext_state)
+        s.tau_ext[:] = self._tau_ext_state
         J = s.J
         try:
             s.o_f_ext[:] = np.linalg.solve(J @ J.T, J @ s.tau_ext)
