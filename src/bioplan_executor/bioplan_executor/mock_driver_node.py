@@ -299,7 +299,7 @@ class MockFrankaDriver(Node):
                                        velocities if has_vel else None, stamp_ns or None)
             self.sim.command(cmd, self._now_ns())
         except ds.MotionLocked as exc:
-            self.get_logger().warn(f'trajectory ignored: {exc}')
+            self.get_logger().warning(f'trajectory ignored: {exc}')
         except (ds.DriverSimError, ValueError) as exc:
             self.get_logger().error(f'trajectory rejected: {exc}')
 
@@ -381,7 +381,13 @@ class MockFrankaDriver(Node):
         events = self.sim.events
         while events:
             level, text = events.popleft()
-            {'info': log.info, 'warn': log.warn, 'error': log.error}.get(level, log.info)(text)
+            # One call site per severity: rclpy refuses a severity change at the same call site.
+            if level == 'error':
+                log.error(text)
+            elif level == 'warn':
+                log.warning(text)
+            else:
+                log.info(text)
 
     def loop_summary(self) -> dict:
         return self.runtime.stats.summary()

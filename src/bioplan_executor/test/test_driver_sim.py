@@ -9,6 +9,7 @@ import pytest
 
 from bioplan_safety import biomech
 from bioplan_executor import driver_sim as ds
+from bioplan_executor.panda import default_hand_to_grasp
 
 MS = 1_000_000
 
@@ -51,9 +52,11 @@ def holding_setup(panda, theta, q=None, model='min_reaction', **flat):
     arm = biomech.ArmModel.default('right')
     wMg = biomech.grasp_pose(arm, theta)
     bMe = panda.tcp_pose(q)
-    wMb = wMg @ np.linalg.inv(sim.eMg) @ np.linalg.inv(bMe)
+    # a grasp point off the TCP, so that moving the wrench to the TCP matters
+    eMg = default_hand_to_grasp('right', 0.3, (0.01, -0.02, 0.03))
+    wMb = wMg @ np.linalg.inv(eMg) @ np.linalg.inv(bMe)
     sim.set_limb_plan('right', theta)
-    sim.set_robot_plan(wMb, sim.eMg, q)
+    sim.set_robot_plan(wMb, eMg, q)
     sim.step(0)          # places the robot at q
     sim.update_load()    # limb IK: attaches
     sim.step(MS)

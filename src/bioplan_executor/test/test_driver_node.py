@@ -1,0 +1,386 @@
+"""Mock Franka driver node in a real process: rate and stamps, trajectory following, the torque
+round trip against the biomech core, stops and the watchdog, fault injection, parameter checks."""
+from __future__ import annotations
+
+import collections
+import threading
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from rcl_interfaces.srv import SetParameters  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+
+from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces,  # noqa: E402
+                              RobotPlan, SafetyStatus, ZeroJacobian)
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from bioplan_safety import biomech  # noqa: E402
+from bioplan_safety import ros_common as rc  # noqa: E402
+from bioplan_safety.processes import wait_until  # noqa: E402
+from bioplan_executor.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp  # noqa: E402
+
+DRIVER = ('bioplan_executor', 'mock_franka_driver')
+MOVE, IDLE, REFLEX, USER_STOPPED = (FrankaRobotState.ROBOT_MODE_MOVE, FrankaRobotState.ROBOT_MODE_IDLE,
+                                    FrankaRobotState.ROBOT_MODE_REFLEX,
+                                    FrankaRobotState.ROBOT_MODE_USER_STOPPED)
+
+
+@pytest.fixture(scope='module')
+def panda():
+    return PandaModel.load()
+
+
+def start_driver(node_process, **params):
+    args = ['--ros-args']
+    base = {'seed': 11, 'tau_noise_std': 0.0}
+    base.update(params)
+    for k, v in base.items():
+        if isinstance(v, bool):
+            v = 'true' if v else 'false'
+        elif isinstance(v, (list, tuple)):
+            v = '[' + ','.join(repr(float(x)) for x in v) + ']'
+        args += ['-p', f'{k}:={v}']
+    return node_process(*DRIVER, *args)
+
+
+class Probe:
+    """Test-side subscriptions to everything the driver publishes (kept in bounded deques)."""
+
+    def __init__(self, node):
+        self.node = node
+        self.states = collections.deque(maxlen=5000)
+        self.jacobians = collections.deque(maxlen=5000)
+        self.true_wrenches = collections.deque(maxlen=2000)
+        self.reactions = collections.deque(maxlen=500)
+        self.lock = threading.Lock()
+        node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC, lambda m, d=self.states: d.append(m),
+                                 rc.ROBOT_STATE_QOS)
+        node.create_subscription(ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC, lambda m, d=self.jacobians: d.append(m),
+                                 rc.ROBOT_STATE_QOS)
+        node.create_subscription(WrenchStamped, '/mock_franka_driver/true_wrench',
+                                 lambda m, d=self.true_wrenches: d.append(m), rc.ROBOT_STATE_QOS)
+        node.create_subscription(ReactionForces, '/mock_franka_driver/true_reactions',
+                                 lambda m, d=self.reactions: d.append(m), rc.ROBOT_STATE_QOS)
+        self.traj_pub = node.create_publisher(JointTrajectory, rc.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
+        self.status_pub = node.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
+        self.robot_plan_pub = node.create_publisher(RobotPlan, rc.ROBOT_PLAN_TOPIC, rc.LATCHED_QOS)
+        self.limb_plan_pub = node.create_publisher(LimbTrajectory, rc.LIMB_PLAN_TOPIC,
+                                                   rc.LATCHED_QOS)
+        self.param_client = node.create_client(SetParameters, '/mock_franka_driver/set_parameters')
+
+    def wait_ready(self, timeout=20.0):
+        assert wait_until(lambda: len(self.states) > 5 and self.traj_pub.get_subscription_count() > 0
+                          and self.param_client.service_is_ready(), timeout), 'driver not up'
+
+    def latest(self) -> FrankaRobotState:
+        return self.states[-1]
+
+    def wait_state(self, predicate, timeout=10.0):
+        """Wait for a state received from now on that satisfies predicate; return the first."""
+        self.states.clear()
+        found = []
+
+        def check():
+            for m in list(self.states):
+                if predicate(m):
+                    found.append(m)
+                    return True
+            return False
+        assert wait_until(check, timeout), 'no robot state matched'
+        return found[0]
+
+    def send_trajectory(self, times, positions, velocities=None, names=ARM_JOINT_NAMES):
+        self.traj_pub.publish(rc.joint_trajectory_msg(names, times, np.asarray(positions),
+                                                      None if velocities is None
+                                                      else np.asarray(velocities)))
+
+    def send_status(self, state, reason=''):
+        self.status_pub.publish(SafetyStatus(state=state, reason=reason))
+
+    def set_params(self, **values):
+        params = [Parameter(k.replace('__', '.'), value=v).to_parameter_msg()
+                  for k, v in values.items()]
+        future = self.param_client.call_async(SetParameters.Request(parameters=params))
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        assert done.wait(10.0), 'set_parameters did not answer'
+        return future.result().results
+
+
+def q_of(msg):
+    return np.array(msg.measured_joint_state.position)
+
+
+def stamp_ns(msg):
+    return rc.stamp_to_ns(msg.header.stamp)
+
+
+# ---------------------------------------------------------------------------------------------
+def test_publishes_state_and_jacobian_at_rate(node_process, ros_node, panda):
+    driver = start_driver(node_process, rate_hz=1000.0)
+    probe = Probe(ros_node)
+    probe.wait_ready()
+    probe.states.clear()
+    probe.jacobians.clear()
+    assert wait_until(lambda: len(probe.states) >= 1000 and len(probe.jacobians) >= 1000, 30.0)
+    states, jacs = list(probe.states), list(probe.jacobians)
+    stamps = np.array([stamp_ns(m) for m in states])
+    assert np.all(np.diff(stamps) > 0)
+    # the samples are 1 ms apart (stamps are data; the median ignores scheduling hiccups)
+    assert np.median(np.diff(stamps)) == pytest.approx(1e6, rel=0.05)
+    by_stamp = {stamp_ns(j): j for j in jacs}
+    paired = [(s, by_stamp[stamp_ns(s)]) for s in states if stamp_ns(s) in by_stamp]
+    assert len(paired) > 0.9 * min(len(states), len(jacs))
+    s, j = paired[len(paired) // 2]
+    q = q_of(s)
+    assert np.array_equal(np.array(j.q), q) and j.end_effector_frame == 'panda_hand_tcp'
+    J = np.array(j.zero_jacobian).reshape((6, 7), order='F')
+    assert np.allclose(J, panda.zero_jacobian(q), atol=1e-12)
+    M = rc.from_pose(s.o_t_ee.pose)
+    assert np.allclose(M, panda.tcp_pose(q), atol=1e-9)
+    assert list(s.measured_joint_state.name) == list(ARM_JOINT_NAMES)
+    assert np.allclose(s.measured_joint_state.effort, panda.gravity_torques(q), atol=1e-9)
+    assert s.robot_mode == IDLE and s.header.frame_id == 'panda_link0'
+    assert driver.alive()
+    assert driver.stop() == 0
+
+
+def test_follows_trajectory_in_commanded_time(node_process, ros_node, panda):
+    start_driver(node_process, rate_hz=500.0, **{'load.enabled': False})
+    probe = Probe(ros_node)
+    probe.wait_ready()
+    q0 = q_of(probe.latest())
+    q1 = q0 + np.array([0.3, -0.2, 0.2, 0.3, -0.3, 0.2, 0.4])
+    mid = 0.5 * (q0 + q1)
+    v_mid = (q1 - q0) / 1.5 * 1.2
+    probe.states.clear()
+    probe.send_trajectory([0.75, 1.5], [mid, q1], [v_mid, np.zeros(7)])
+    first_move = probe.wait_state(lambda m: m.robot_mode == MOVE)
+    done = probe.wait_state(lambda m: m.robot_mode == IDLE, timeout=15.0)
+    duration = (stamp_ns(done) - stamp_ns(first_move)) * 1e-9
+    assert duration == pytest.approx(1.5, abs=0.15)
+    assert np.allclose(q_of(done), q1, atol=1e-9)
+    assert np.allclose(done.desired_joint_state.position, q1, atol=1e-9)
+    assert np.allclose(done.measured_joint_state.velocity, 0.0)
+
+
+def holding_plan(panda, theta, q):
+    """RobotPlan + LimbTrajectory whose hand at q holds the default right arm at theta."""
+    arm = biomech.ArmModel.default('right')
+    eMg = default_hand_to_grasp('right', 0.3, (0.01, -0.02, 0.03))   # grasp point off the TCP
+    wMg = biomech.grasp_pose(arm, theta)
+    wMb = wMg @ np.linalg.inv(eMg) @ np.linalg.inv(panda.tcp_pose(q))
+    plan = RobotPlan(plan_id='test_plan')
+    plan.base_pose.header.frame_id = rc.WORLD_FRAME
+    plan.base_pose.pose = rc.pose_msg(wMb)
+    plan.hand_to_grasp = rc.pose_msg(eMg)
+    plan.joint_trajectory = rc.joint_trajectory_msg(ARM_JOINT_NAMES, [0.0], q[None, :])
+    limb = LimbTrajectory(plan_id='test_plan', side='right', force_model='balanced')
+    limb.trajectory = rc.joint_trajectory_msg(biomech.JOINT_NAMES, [0.0], np.asarray(theta)[None, :])
+    return plan, limb, arm, wMb, eMg
+
+
+def test_tau_round_trip_recovers_the_simulated_wrench(node_process, ros_node, panda):
+    std = 0.05
+    start_driver(node_process, rate_hz=500.0, tau_noise_std=std, ground_truth_decimation=1)
+    probe = Probe(ros_node)
+    probe.wait_ready()
+    theta = np.radians([60.0, 20.0, 0.0, 45.0, 10.0])
+    q = panda.q_neutral + np.array([0.1, 0.2, -0.1, 0.3, 0.0, -0.2, 0.1])
+    plan, limb, arm, wMb, eMg = holding_plan(panda, theta, q)
+    probe.limb_plan_pub.publish(limb)
+    probe.robot_plan_pub.publish(plan)   # the driver places the idle robot at q: the hand holds
+    assert wait_until(lambda: probe.true_wrenches and np.linalg.norm(
+        rc.from_vector3(probe.true_wrenches[-1].wrench.force)) > 10.0, 15.0), 'arm never attached'
+    probe.states.clear()
+    probe.jacobians.clear()
+    assert wait_until(lambda: len(probe.states) > 300 and len(probe.jacobians) > 300, 20.0)
+    # what the arm must do to the robot, computed here from the biomech core
+    rx = biomech.solve_reactions(arm, theta, 'min_reaction')
+    bRw = wMb[:3, :3].T
+    f = -(bRw @ rx.wrench[:3])
+    G_b = (np.linalg.inv(wMb) @ np.append(biomech.arm_points(arm, theta)['grasp'], 1.0))[:3]
+    bMe = panda.tcp_pose(q)
+    expected = np.concatenate([f, -(bRw @ rx.wrench[3:]) + np.cross(G_b - bMe[:3, 3], f)])
+    jac = {stamp_ns(j): j for j in probe.jacobians}
+    errors = []
+    for s in list(probe.states):
+        j = jac.get(stamp_ns(s))
+        if j is None:
+            continue
+        qm = q_of(s)
+        assert np.allclose(qm, q, atol=1e-9)
+        J = np.array(j.zero_jacobian).reshape((6, 7), order='F')
+        P = np.linalg.pinv(J.T)
+        errors.append(P @ (np.array(s.measured_joint_state.effort) - panda.gravity_torques(qm))
+                      - expected)
+    errors = np.array(errors)
+    assert len(errors) > 200
+    sigma = std * np.sqrt(np.diag(P @ P.T))
+    assert np.all(np.abs(errors) < 6.0 * sigma), 'recovered wrench outside the noise'
+    assert np.all(np.abs(errors.mean(axis=0)) < 5.0 * sigma / np.sqrt(len(errors)))
+    assert errors.std(axis=0) == pytest.approx(sigma, rel=0.25)   # the noise is really there
+    truth = probe.true_wrenches[-1].wrench
+    assert np.allclose(rc.from_wrench(truth), expected, atol=1e-6)
+    assert np.linalg.norm(expected[:3]) > 20.0
+    assert wait_until(lambda: len(probe.reactions) > 0, 5.0)
+    r = probe.reactions[-1]
+    assert r.model == 'min_reaction'
+    assert np.allclose(rc.from_vector3(r.shoulder_force), rx.shoulder_force, atol=1e-6)
+
+
+def test_stop_status_holds_and_watchdog(node_process, ros_node, panda):
+    start_driver(node_process, rate_hz=250.0, monitor_timeout_ms=300.0, **{'load.enabled': False})
+    probe = Probe(ros_node)
+    probe.wait_ready()
+    q0 = q_of(probe.latest())
+    probe.send_trajectory([1.0], [q0 + 0.2])   # refused: no monitor status seen yet
+    time.sleep(0.5)
+    assert probe.latest().robot_mode == IDLE and np.allclose(q_of(probe.latest()), q0)
+    probe.send_status(SafetyStatus.OK)
+    assert wait_until(lambda: probe.status_pub.get_subscription_count() > 0, 5.0)
+    time.sleep(0.1)
+    stop_beat = threading.Event()
+
+    def heartbeat():   # the monitor's periodic status
+        while not stop_beat.is_set():
+            probe.send_status(SafetyStatus.OK)
+            time.sleep(0.05)
+    beat = threading.Thread(target=heartbeat, daemon=True)
+    beat.start()
+    try:
+        probe.send_trajectory([3.0], [q0 + 0.4])
+        probe.wait_state(lambda m: m.robot_mode == MOVE)
+        stop_beat.set()
+        beat.join()
+        probe.send_status(SafetyStatus.STOP, 'shoulder force over limit')
+        held = probe.wait_state(lambda m: m.robot_mode == REFLEX)
+        time.sleep(0.3)
+        later = probe.latest()
+        assert later.robot_mode == REFLEX and np.array_equal(q_of(later), q_of(held))
+        assert not np.allclose(q_of(held), q0 + 0.4)   # stopped mid-way
+        probe.send_trajectory([1.0], [q0])            # ignored while the STOP stands
+        time.sleep(0.3)
+        assert probe.latest().robot_mode == REFLEX and np.array_equal(q_of(probe.latest()), q_of(held))
+        stop_beat.clear()
+        beat = threading.Thread(target=heartbeat, daemon=True)
+        beat.start()
+        time.sleep(0.2)
+        assert probe.latest().robot_mode == REFLEX    # OK again, but no new trajectory yet
+        probe.send_trajectory([1.0], [q0])
+        probe.wait_state(lambda m: m.robot_mode == MOVE)
+        done = probe.wait_state(lambda m: m.robot_mode == IDLE, timeout=10.0)
+        assert np.allclose(q_of(done), q0, atol=1e-9)
+        # watchdog: the monitor goes silent during a motion -> REFLEX
+        probe.send_trajectory([3.0], [q0 + 0.3])
+        probe.wait_state(lambda m: m.robot_mode == MOVE)
+        stop_beat.set()
+        beat.join()
+        probe.wait_state(lambda m: m.robot_mode == REFLEX, timeout=5.0)
+    finally:
+        stop_beat.set()
+
+
+def test_fault_injection_via_parameters(node_process, ros_node):
+    start_driver(node_process, rate_hz=250.0, **{'load.enabled': False})
+    probe = Probe(ros_node)
+    probe.wait_ready()
+
+    def fault(**kv):
+        assert all(r.successful for r in probe.set_params(**kv))
+
+    fault(faults__nan_tau=True, faults__nan_joint=3)
+    s = probe.wait_state(lambda m: np.isnan(m.measured_joint_state.effort[3]))
+    assert np.isfinite(np.delete(np.array(s.measured_joint_state.effort), 3)).all()
+    fault(faults__nan_tau=False)
+    probe.wait_state(lambda m: np.all(np.isfinite(m.measured_joint_state.effort)))
+
+    fault(faults__freeze_stamp=True)
+    probe.wait_state(lambda m: True)
+    time.sleep(0.1)
+    probe.states.clear()
+    assert wait_until(lambda: len(probe.states) > 20, 5.0)
+    assert len({stamp_ns(m) for m in list(probe.states)}) == 1
+    fault(faults__freeze_stamp=False)
+
+    fault(faults__out_of_order=True)
+    time.sleep(0.1)
+    probe.states.clear()
+    assert wait_until(lambda: len(probe.states) > 20, 5.0)
+    st = [stamp_ns(m) for m in list(probe.states)]
+    assert any(b < a for a, b in zip(st, st[1:]))
+    fault(faults__out_of_order=False)
+
+    fault(faults__stamp_delay_ms=500.0)
+    s = probe.wait_state(lambda m: True)
+    time.sleep(0.05)
+    s = probe.latest()
+    now = ros_node.get_clock().now().nanoseconds
+    assert now - stamp_ns(s) > 0.45e9
+    fault(faults__stamp_delay_ms=0.0)
+
+    fault(faults__jacobian_stamp_offset_ms=5.0)
+    time.sleep(0.1)
+    probe.states.clear()
+    probe.jacobians.clear()
+    assert wait_until(lambda: len(probe.states) > 30 and len(probe.jacobians) > 30, 5.0)
+    states = {stamp_ns(m) for m in list(probe.states)}
+    jst = [stamp_ns(j) for j in list(probe.jacobians)]
+    assert not states.intersection(jst)
+    assert any(t - 5_000_000 in states for t in jst)
+    fault(faults__jacobian_stamp_offset_ms=0.0)
+
+    fault(faults__drop_jacobian=True)
+    time.sleep(0.1)
+    probe.states.clear()
+    probe.jacobians.clear()
+    assert wait_until(lambda: len(probe.states) > 50, 5.0)
+    assert len(probe.jacobians) == 0
+    fault(faults__drop_jacobian=False)
+    assert wait_until(lambda: len(probe.jacobians) > 0, 5.0)
+
+    fault(faults__silence=True)
+    time.sleep(0.1)
+    probe.states.clear()
+    time.sleep(0.3)
+    assert len(probe.states) == 0
+    fault(faults__silence=False)
+    assert wait_until(lambda: len(probe.states) > 0, 5.0)
+
+    fault(faults__user_stop=True)
+    probe.wait_state(lambda m: m.robot_mode == USER_STOPPED)
+    fault(faults__user_stop=False)
+    probe.wait_state(lambda m: m.robot_mode == IDLE)
+
+
+def test_parameters_are_validated_and_the_node_survives(node_process, ros_node):
+    driver = start_driver(node_process, rate_hz=250.0, **{'load.enabled': False})
+    probe = Probe(ros_node)
+    probe.wait_ready()
+    bad = [dict(load__model='bogus'), dict(rate_hz=-5.0), dict(load__muscle_stiffness=[1.0, 2.0]),
+           dict(tau_bias=[0.0] * 6), dict(interpolation='quintic'), dict(faults__nan_joint=9),
+           dict(rate_hz='fast'), dict(initial_positions=[0.0] * 7)]
+    for values in bad:
+        results = probe.set_params(**values)
+        assert not results[0].successful, values
+    assert driver.alive()
+    probe.states.clear()
+    assert wait_until(lambda: len(probe.states) > 10, 5.0)   # still publishing
+    bias = [0.5, -0.25, 0.0, 0.125, 0.0, 0.0, -1.0]
+    assert probe.set_params(tau_bias=bias)[0].successful
+    s = probe.wait_state(lambda m: True)
+    time.sleep(0.05)
+    s = probe.latest()
+    measured = np.array(s.measured_joint_state.effort)
+    noiseless = np.array(s.desired_joint_state.effort)
+    assert np.allclose(measured - noiseless, bias, atol=1e-12)
+    assert probe.set_params(rate_hz=125.0)[0].successful
+    time.sleep(0.3)
+    probe.states.clear()
+    assert wait_until(lambda: len(probe.states) > 40, 5.0)
+    st = np.array([stamp_ns(m) for m in list(probe.states)])
+    assert np.median(np.diff(st)) == pytest.approx(8e6, rel=0.05)
