@@ -1,0 +1,91 @@
+"""Typed errors of the limb planner core (ROS-free).
+
+Each error carries ``code``: the *name* of a constant of ``bioplan_msgs/msg/ErrorCodes`` (e.g.
+``'UNKNOWN_POSE'``), so the node answers ``error_code = getattr(ErrorCodes, err.code)`` without
+the core importing ROS.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    'PlannerError', 'InvalidArgument', 'UnknownPose', 'UnknownModel', 'UnknownPlanner',
+    'UnknownPlan', 'UnknownSide', 'StartInvalid', 'GoalInvalid', 'NoSolution', 'ScenarioError',
+]
+
+
+class PlannerError(Exception):
+    """Base class: ``code`` names a bioplan_msgs/ErrorCodes constant."""
+
+    code = 'INTERNAL_ERROR'
+
+    def __init__(self, message: str):
+        super().__init__(message)
+        self.message = message
+
+    def __str__(self) -> str:
+        return f'{self.code}: {self.message}'
+
+
+class InvalidArgument(PlannerError, ValueError):
+    """Malformed request: NaN/inf, wrong vector length, value out of its allowed range."""
+
+    code = 'INVALID_ARGUMENT'
+
+
+class UnknownPose(PlannerError, KeyError):
+    """Named pose not in the loaded scenario file."""
+
+    code = 'UNKNOWN_POSE'
+
+
+class UnknownModel(PlannerError, KeyError):
+    """Force model name not known."""
+
+    code = 'UNKNOWN_MODEL'
+
+
+class UnknownPlanner(PlannerError, KeyError):
+    """Planner name not known or not available in this OMPL build."""
+
+    code = 'UNKNOWN_PLANNER'
+
+
+class UnknownPlan(PlannerError, KeyError):
+    """Plan id not stored."""
+
+    code = 'UNKNOWN_PLAN'
+
+
+class UnknownSide(PlannerError, KeyError):
+    """Arm side other than 'right'/'left'."""
+
+    code = 'UNKNOWN_SIDE'
+
+
+class StartInvalid(PlannerError):
+    """Start outside range of motion, in collision, or force-unsafe."""
+
+    code = 'START_INVALID'
+
+
+class GoalInvalid(PlannerError):
+    """Goal outside range of motion, in collision, or force-unsafe."""
+
+    code = 'GOAL_INVALID'
+
+
+class NoSolution(PlannerError):
+    """No safe limb path within the time budget."""
+
+    code = 'NO_SOLUTION'
+
+
+class ScenarioError(PlannerError):
+    """A scenario file is unreadable or malformed (the message says where)."""
+
+    code = 'INVALID_ARGUMENT'
+
+    def __init__(self, message: str, code: str | None = None):
+        super().__init__(message)
+        if code is not None:
+            self.code = code
