@@ -25,8 +25,8 @@ import numpy as np
 from .panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
 from .robot_ik import FAILURE_CAUSES, IKSolver, PathIKResult, tcp_targets_from_grasp_path
 
-__all__ = ['PAPER_SIGMA_DIAG', 'BaseSamplerParams', 'BaseSampleResult', 'base_mean_facing',
-           'sample_base_pose', 'base_pose_matrix']
+__all__ = ['PAPER_SIGMA_DIAG', 'BaseSamplerParams', 'BaseSampleResult', 'BaseSampleStream',
+           'base_mean_facing', 'sample_base_pose', 'base_pose_matrix']
 
 #: Paper, Sec. IV-A: diag(Sigma) over (x, y, z, roll, pitch, yaw) [m^2, rad^2].
 PAPER_SIGMA_DIAG = (0.01, 0.0025, 1e-6, 1e-6, 1e-6, 0.07)
@@ -162,6 +162,22 @@ def base_mean_facing(grasp_positions: np.ndarray, standoff: float = 0.55,
     return np.array([pos[0], pos[1], base_height, 0.0, 0.0, yaw])
 
 
+class BaseSampleStream:
+    """Draws of N(mu, cov) over (x, y, z, roll, pitch, yaw) from a seeded generator.
+
+    ``cov`` may be singular (a fixed coordinate): the factor comes from an eigen decomposition.
+    """
+
+    def __init__(self, mu: Sequence[float], cov: np.ndarray, rng: np.random.Generator):
+        self.mu = np.asarray(mu, dtype=float)
+        w, V = np.linalg.eigh(np.asarray(cov, dtype=float))
+        self.L = V * np.sqrt(np.clip(w, 0.0, None))      # cov = L L^T
+        self.rng = rng
+
+    def draw(self) -> np.ndarray:
+        return self.mu + self.L @ self.rng.standard_normal(6)
+
+
 def sample_base_pose(panda: PandaModel, wMg_path: np.ndarray, mu: Sequence[float],
                      params: Optional[BaseSamplerParams] = None,
                      solver: Optional[IKSolver] = None,
@@ -203,18 +219,16 @@ def sample_base_pose(panda: PandaModel, wMg_path: np.ndarray, mu: Sequence[float
     if not np.all(np.isfinite(wMg_path)):
         raise InvalidArgumentError('grasp path contains NaN or inf')
     solver = solver or IKSolver(panda)
-    cov = p.covariance()
-    w, V = np.linalg.eigh(cov)
-    L = V * np.sqrt(np.clip(w, 0.0, None))      # cov = L L^T, also for a singular cov
     rng = np.random.default_rng(seed)
     # Separate streams: the base samples stay the same when the IK consumes more random numbers.
     ik_rng = np.random.default_rng(rng.integers(2**63))
+    stream = BaseSampleStream(mu, p.covariance(), rng)
     t0 = time.perf_counter()
     rejections = {c: 0 for c in FAILURE_CAUSES}
     best: Optional[PathIKResult] = None
     tried = 0
     for tried in range(1, p.max_samples + 1):
-        x = mu + L @ rng.standard_normal(6)
+        x = stream.draw()
         wMb = base_pose_matrix(x)
         targets = tcp_targets_from_grasp_path(wMg_path, wMb, panda.eMg)
         cfn = collision_factory(wMb) if collision_factory is not None else None

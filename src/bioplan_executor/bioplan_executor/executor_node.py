@@ -247,7 +247,7 @@ class ExecutorNode(Node):
             history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
 
-        self._clients = {
+        self._client_cache = {
             rc.GET_PLAN_SERVICE: self.create_client(GetPlan, rc.GET_PLAN_SERVICE,
                                                     callback_group=self._client_group),
             rc.RECORDER_START_SERVICE: self.create_client(StartRecording, rc.RECORDER_START_SERVICE,
@@ -413,7 +413,7 @@ class ExecutorNode(Node):
     def _fetch_limb_plan(self, plan_id: str, timeout: float) -> LimbTrajectory:
         try:
             response = rc.call_service(self, GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id),
-                                       timeout=timeout, client_cache=self._clients)
+                                       timeout=timeout, client_cache=self._client_cache)
         except rc.ServiceCallError as exc:
             raise ExecutionError('NOT_READY', f'planner not available: {exc}') from exc
         if not response.success:
@@ -562,7 +562,7 @@ class ExecutorNode(Node):
         trajectory = build_execution_trajectory(obs.q, stored.trajectory, scale, self.panda.dq_max, p)
         if goal.dry_run:
             if goal.record:
-                client = self._clients[rc.RECORDER_START_SERVICE]
+                client = self._client_cache[rc.RECORDER_START_SERVICE]
                 if not client.wait_for_service(timeout_sec=p.service_timeout):
                     raise ExecutionError('RECORDER_FAILED', f'recorder {rc.RECORDER_START_SERVICE} '
                                          'not available')
@@ -676,7 +676,7 @@ class ExecutorNode(Node):
     def _start_recording(self, result) -> None:
         try:
             response = rc.call_service(self, StartRecording, rc.RECORDER_START_SERVICE, StartRecording.Request(),
-                                       timeout=self.params.service_timeout, client_cache=self._clients)
+                                       timeout=self.params.service_timeout, client_cache=self._client_cache)
         except rc.ServiceCallError as exc:
             raise ExecutionError('RECORDER_FAILED', f'recorder not available: {exc}') from exc
         if not response.success:
@@ -691,7 +691,7 @@ class ExecutorNode(Node):
         timeout = 1.0 if self._shutdown.is_set() else self.params.service_timeout
         try:
             response = rc.call_service(self, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request(),
-                                       timeout=timeout, client_cache=self._clients)
+                                       timeout=timeout, client_cache=self._client_cache)
             ok, why = response.success, response.message
             if response.bag_path:
                 result.bag_path = response.bag_path

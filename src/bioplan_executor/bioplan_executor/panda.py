@@ -474,9 +474,12 @@ class PandaModel:
 
     def grasp_jacobian(self, q: np.ndarray, data: Optional[pin.Data] = None) -> np.ndarray:
         """6x7 Jacobian of the grasp frame's origin (base axes), from the TCP one by a shift."""
-        J = self.zero_jacobian(q, data)
-        bMe = self.tcp_pose(q, data)
-        r = bMe[:3, :3] @ self.eMg[:3, 3]  # TCP -> grasp point, base axes
+        q = self.check_q(q)
+        data = data or self.create_data()
+        J = pin.computeFrameJacobian(self.model, data, q, self.tcp_fid, pin.LOCAL_WORLD_ALIGNED)
+        r = data.oMf[self.tcp_fid].rotation @ self.eMg[:3, 3]  # TCP -> grasp point, base axes
+        if not np.any(r):
+            return J.copy()
         Jg = J.copy()
         Jg[:3] = J[:3] + np.cross(J[3:].T, r).T  # v_g = v_e + w x r
         return Jg

@@ -24,8 +24,9 @@ would need a joint beyond it), ``'discontinuity'`` (a joint step above the bound
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from typing import Callable, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -43,8 +44,8 @@ __all__ = ['IKParams', 'IKResult', 'PathIKResult', 'IKSolver', 'tcp_targets_from
 
 FAILURE_CAUSES = ('ik', 'joint_limits', 'collision', 'discontinuity')
 
-#: Collision callback: (waypoint index, q, pin.Data with oMf updated for q) -> (ok, clearance [m]).
-CollisionFn = Callable[[int, np.ndarray, pin.Data], 'tuple[bool, float]']
+#: Collision callback on a whole joint path (N, 7) -> PathClearance (ok, slack, failed_index...).
+CollisionFn = Callable[[np.ndarray], 'PathClearance']
 
 
 @dataclass
@@ -55,7 +56,8 @@ class IKParams:
     orientation_tolerance: float = 1e-2    #: accepted TCP orientation error [rad]
     #: the iteration stops at this fraction of the tolerances, so accepted errors are well inside
     convergence_fraction: float = 0.1
-    max_iterations: int = 60               #: per target
+    max_iterations: int = 60               #: per target from a cold seed (first waypoint)
+    max_iterations_warm: int = 25          #: per target warm-started from the previous waypoint
     damping: float = 1e-6                  #: constant part of the LM damping
     error_damping: float = 1e-2            #: damping per squared (weighted) error
     max_step: float = 0.4                  #: largest joint change per iteration [rad]
@@ -159,7 +161,7 @@ class IKSolver:
 
     # ----------------------------------------------------------------------------------------
     def solve(self, bMe: np.ndarray, q_seed: np.ndarray, q_pref: Optional[np.ndarray] = None,
-              ) -> IKResult:
+              max_iterations: Optional[int] = None) -> IKResult:
         """Solve one TCP target from a seed.
 
         Parameters
@@ -170,6 +172,8 @@ class IKSolver:
             Start configuration (clipped into the limits).
         q_pref : (7,), optional
             Configuration the null-space term pulls towards (default: the seed).
+        max_iterations : int, optional
+            Default ``params.max_iterations``.
         """
         p = self.params
         model, data, fid = self.panda.model, self.data, self._fid
@@ -181,21 +185,27 @@ class IKSolver:
         eye6 = np.eye(6)
         dp = dr = np.inf
         it = 0
-        for it in range(1, p.max_iterations + 1):
-            pin.framesForwardKinematics(model, data, q)
+        Rt, pt = target.rotation, target.translation
+        for it in range(1, (max_iterations or p.max_iterations) + 1):
+            # In LOCAL_WORLD_ALIGNED, computeFrameJacobian also places the frame (data.oMf[fid])
+            # at q (it does not in LOCAL): one kinematics pass per step, rotated to LOCAL below.
+            Jw = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
             M = data.oMf[fid]
-            dp = float(np.linalg.norm(M.translation - target.translation))
-            dr = float(np.linalg.norm(pin.log3(M.rotation.T @ target.rotation)))
+            dpv = M.translation - pt
+            dp = math.sqrt(float(dpv @ dpv))
+            c = min(1.0, max(-1.0, 0.5 * (float(np.sum(M.rotation * Rt)) - 1.0)))
+            dr = math.acos(c)
             if dp <= tol_p and dr <= tol_r:
                 return IKResult(q, True, dp, dr, it - 1, self._at_limit(q))
             dMi = target.actInv(M)
             err = pin.log6(dMi).vector
-            J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
+            Rm_t = M.rotation.T
+            J = np.vstack([Rm_t @ Jw[:3], Rm_t @ Jw[3:]])
             J = pin.Jlog6(dMi) @ J
             e2 = float(err @ self._W @ err)
             lam = p.damping + p.error_damping * e2
             JJt = J @ J.T + lam * eye6
-            Jpinv = J.T @ np.linalg.solve(JJt, eye6)
+            Jpinv = np.linalg.solve(JJt, J).T          # J^T (J J^T + lam I)^-1, JJt symmetric
             v = -Jpinv @ err
             # Redundancy: stay near the preferred posture (continuity along the path) and away
             # from the joint limits, without disturbing the task (null-space projection).
@@ -254,7 +264,7 @@ class IKSolver:
     def _solve_continuation(self, T_prev: np.ndarray, T: np.ndarray, q_prev: np.ndarray,
                             depth: int) -> IKResult:
         """Solve T from q_prev; on failure bisect the SE(3) segment T_prev -> T."""
-        res = self.solve(T, q_prev)
+        res = self.solve(T, q_prev, max_iterations=self.params.max_iterations_warm)
         if res.converged or depth <= 0:
             return res
         M0, M1 = pin.SE3(T_prev), pin.SE3(T)
@@ -279,7 +289,8 @@ class IKSolver:
         q_seed : (7,), optional
             Tried first on waypoint 0 (e.g. the robot's current configuration).
         collision_fn : callable, optional
-            ``collision_fn(k, q, data) -> (ok, clearance)``; ``data.oMf`` holds the frames at q.
+            ``collision_fn(Q) -> PathClearance`` for the whole joint path, called once the IK
+            holds at every waypoint (e.g. a :class:`RobotCollisionChecker`).
         rng : numpy Generator, optional
             For the random first-waypoint seeds (reproducibility).
         prefilter : bool
@@ -376,30 +387,28 @@ class IKSolver:
                 if step > p.max_joint_step:
                     return fail(k, 'discontinuity',
                                 f'joint step {step:.3f} rad > {p.max_joint_step} at waypoint {k}')
-            if collision_fn is not None:
-                # solve() left data at the last iterate, which is q
-                pin.framesForwardKinematics(self.panda.model, self.data, q)
-                ok, clearance = collision_fn(k, q, self.data)
-                min_clear = min(min_clear, clearance)
-                if not ok:
-                    return fail(k, 'collision', f'robot in collision at waypoint {k} '
-                                f'(clearance {clearance * 1e3:.1f} mm)')
             Q[k], ep[k], er[k] = q, res.position_error, res.orientation_error
             q_prev = q
+        if collision_fn is not None:
+            # Once per path, vectorised over the waypoints (cheaper than per waypoint in Python).
+            c = collision_fn(Q)
+            min_clear = c.slack
+            if not c.ok:
+                return fail(c.failed_index, 'collision',
+                            f'robot in collision at waypoint {c.failed_index} with the {c.worst} '
+                            f'(clearance {c.slack * 1e3:.1f} mm below the required one)')
         return PathIKResult(True, Q, ep, er, None, -1, 'ok', min_clear, iters)
 
 
 # --------------------------------------------------------------------------------------------
 # Robot-vs-casualty collision checking
 # --------------------------------------------------------------------------------------------
-def segment_distances(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray) -> np.ndarray:
-    """Distances between segments a1-b1 (n, 3) and a2-b2 (m, 3), all pairs -> (n, m).
+def _segment_distance(a1, b1, a2, b2) -> np.ndarray:
+    """Distance between segments a1-b1 and a2-b2, broadcasting over the leading axes (..., 3).
 
     Closest points of two segments (Ericson, Real-Time Collision Detection, 5.1.9), vectorised;
     degenerate segments (points) are handled, so spheres are capsules of zero length.
     """
-    a1, b1 = np.asarray(a1, float)[:, None, :], np.asarray(b1, float)[:, None, :]
-    a2, b2 = np.asarray(a2, float)[None, :, :], np.asarray(b2, float)[None, :, :]
     d1, d2 = b1 - a1, b2 - a2
     r = a1 - a2
     A = np.sum(d1 * d1, -1)
@@ -407,20 +416,26 @@ def segment_distances(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.nda
     F = np.sum(d2 * r, -1)
     C = np.sum(d1 * r, -1)
     B = np.sum(d1 * d2, -1)
+    A, E, F, C, B = np.broadcast_arrays(A, E, F, C, B)
     eps = 1e-12
-    A_, E_ = np.broadcast_to(A, B.shape), np.broadcast_to(E, B.shape)
-    denom = A_ * E_ - B * B
+    denom = A * E - B * B
     with np.errstate(divide='ignore', invalid='ignore'):
-        s = np.where(denom > eps, np.clip((B * F - C * E_) / denom, 0.0, 1.0), 0.0)
-        s = np.where(A_ > eps, s, 0.0)
-        t = np.where(E_ > eps, (B * s + F) / E_, 0.0)
+        s = np.where(denom > eps, np.clip((B * F - C * E) / denom, 0.0, 1.0), 0.0)
+        s = np.where(A > eps, s, 0.0)
+        t = np.where(E > eps, (B * s + F) / E, 0.0)
         # t outside [0, 1]: clamp it and recompute s for the clamped t
         t_c = np.clip(t, 0.0, 1.0)
-        s = np.where((t != t_c) & (A_ > eps), np.clip((B * t_c - C) / A_, 0.0, 1.0), s)
-    t = t_c
+        s = np.where((t != t_c) & (A > eps), np.clip((B * t_c - C) / A, 0.0, 1.0), s)
     p1 = a1 + d1 * s[..., None]
-    p2 = a2 + d2 * t[..., None]
+    p2 = a2 + d2 * t_c[..., None]
     return np.linalg.norm(p1 - p2, axis=-1)
+
+
+def segment_distances(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """Distances between segments a1-b1 (n, 3) and a2-b2 (m, 3), all pairs -> (n, m)."""
+    a1, b1 = np.asarray(a1, float)[:, None, :], np.asarray(b1, float)[:, None, :]
+    a2, b2 = np.asarray(a2, float)[None, :, :], np.asarray(b2, float)[None, :, :]
+    return _segment_distance(a1, b1, a2, b2)
 
 
 @dataclass
@@ -470,15 +485,28 @@ class Box:
 def _capsule_transform(a: np.ndarray, b: np.ndarray):
     """(R, centre) placing an FCL capsule (axis z, centred) on segment a-b."""
     d = b - a
-    L = float(np.linalg.norm(d))
+    L = math.sqrt(float(d @ d))
     z = d / L if L > 1e-12 else np.array([0.0, 0.0, 1.0])
-    x = np.cross(z, [1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.cross(z, [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z]), 0.5 * (a + b)
+    # any unit x perpendicular to z
+    x = np.array([0.0, -z[2], z[1]]) if abs(z[0]) < 0.9 else np.array([z[2], 0.0, -z[0]])
+    x /= math.sqrt(float(x @ x))
+    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
+    return np.column_stack([x, y, z]), 0.5 * (a + b)
+
+
+@dataclass
+class PathClearance:
+    """Result of a collision check along a joint path."""
+
+    ok: bool
+    slack: float                 #: smallest clearance minus the required one [m] (< 0: collision)
+    failed_index: int = -1       #: first waypoint in collision (-1: none)
+    worst: str = ''              #: obstacle group of the smallest slack
+    per_group: Dict[str, float] = field(default_factory=dict)  #: smallest clearance per group [m]
 
 
 class RobotCollisionChecker:
-    """Signed clearance of the Panda capsules against the casualty and the ground.
+    """Clearance of the Panda capsules against the casualty, the ground and the robot's platform.
 
     Parameters
     ----------
@@ -498,10 +526,12 @@ class RobotCollisionChecker:
     Notes
     -----
     Robot capsules (from panda_collision.urdf) against capsules and spheres: exact
-    segment-segment distances minus the radii. Against boxes: FCL distance queries, skipped when a
-    bounding-sphere bound already proves the clearance. The call signature matches
-    ``IKSolver.solve_path``'s ``collision_fn``. Checked at the waypoints only: the path must be
-    dense enough (bounded joint steps) for the clearances to cover the motion in between.
+    segment-segment distances minus the radii, vectorised over the whole path. Against boxes:
+    FCL distance queries, only where a bounding-sphere bound cannot already prove the clearance.
+    The platform (a box from the ground up to panda_link0) is checked with the closed-form
+    segment-box distance of bioplan_safety.biomech.collision. Checked at the waypoints: the path
+    must be dense (bounded joint steps) for the clearances to cover the motion in between.
+    Use as ``collision_fn`` of :meth:`IKSolver.solve_path` (``check_path``).
     """
 
     def __init__(self, panda: PandaModel, wMb: np.ndarray, body: CapsuleSet,
@@ -509,13 +539,13 @@ class RobotCollisionChecker:
                  params: Optional[CollisionParams] = None, boxes: Sequence[Box] = (),
                  limb_sweep: Optional[CapsuleSet] = None):
         self.panda = panda
-        self.limb_sweep = limb_sweep
-        self._platform: Optional[float] = None
         self.wMb = np.asarray(wMb, dtype=float)
         self.body = body
         self.limb = limb
         self.p = params or CollisionParams()
         self.boxes = list(boxes)
+        self.limb_sweep = limb_sweep
+        self._platform: Optional[float] = None
         if self.boxes and fcl is None:
             raise InvalidArgumentError('box obstacles need python-fcl')
         self._box_objs = []
@@ -526,57 +556,92 @@ class RobotCollisionChecker:
             self._box_objs.append((obj, M[:3, 3], 0.5 * float(np.linalg.norm(bx.size))))
         self._cap_objs = [fcl.CollisionObject(fcl.Capsule(c.radius, float(np.linalg.norm(c.b - c.a))))
                           for c in panda.capsules] if self.boxes else []
-        self._req = fcl.DistanceRequest(enable_signed_distance=True) if self.boxes else None
+        self._req = fcl.DistanceRequest(enable_signed_distance=True) if fcl is not None else None
         names = [c.link for c in panda.capsules]
+        self.names = names
         self._ground_mask = np.array([n not in self.p.ground_exempt_links for n in names])
         self._forearm_mask = np.array([n not in self.p.grasp_links for n in names])
+        self._radius = np.array([c.radius for c in panda.capsules])
+        self._fids = [c.frame_id for c in panda.capsules]
+        self._ca = np.array([c.a for c in panda.capsules])
+        self._cb = np.array([c.b for c in panda.capsules])
+        self._data = panda.create_data()
 
+    # ----------------------------------------------------------------------------------------
     def robot_capsules(self, data: pin.Data) -> CapsuleSet:
         """The robot capsules in the world frame (data.oMf must hold the configuration)."""
         names, A, B, R = self.panda.capsules_from_data(data)
         Rw, pw = self.wMb[:3, :3], self.wMb[:3, 3]
         return CapsuleSet(A @ Rw.T + pw, B @ Rw.T + pw, R, names)
 
-    def clearances(self, k: int, data: pin.Data) -> dict:
-        """Clearance [m] (distance minus radii minus nothing) per obstacle group at waypoint k."""
-        rc = self.robot_capsules(data)
-        out = {}
-        z = np.minimum(rc.a[:, 2], rc.b[:, 2]) - rc.radius
-        out['ground'] = float(np.min(z[self._ground_mask])) if self._ground_mask.any() else np.inf
+    def capsules_along(self, Q: np.ndarray):
+        """World capsule end points along a path: A, B of shape (N, C, 3)."""
+        m, d = self.panda.model, self._data
+        N, C = len(Q), len(self._fids)
+        A = np.empty((N, C, 3))
+        B = np.empty((N, C, 3))
+        Rw, pw = self.wMb[:3, :3], self.wMb[:3, 3]
+        for k, q in enumerate(Q):
+            pin.framesForwardKinematics(m, d, q)
+            Rs = np.array([d.oMf[f].rotation for f in self._fids])      # (C, 3, 3)
+            ps = np.array([d.oMf[f].translation for f in self._fids])   # (C, 3)
+            A[k] = np.einsum('cij,cj->ci', Rs, self._ca) + ps
+            B[k] = np.einsum('cij,cj->ci', Rs, self._cb) + ps
+        return A @ Rw.T + pw, B @ Rw.T + pw
+
+    def path_clearances(self, Q: np.ndarray) -> Dict[str, np.ndarray]:
+        """Clearance [m] per obstacle group and waypoint: dict of (N,) arrays."""
+        Q = np.asarray(Q, dtype=float)
+        N = len(Q)
+        A, B = self.capsules_along(Q)
+        r = self._radius
+        out: Dict[str, np.ndarray] = {}
+        if self._ground_mask.any():
+            z = np.minimum(A[..., 2], B[..., 2]) - r
+            out['ground'] = z[:, self._ground_mask].min(axis=1)
+        body = np.full(N, np.inf)
         if len(self.body):
-            d = segment_distances(rc.a, rc.b, self.body.a, self.body.b)
-            out['body'] = float(np.min(d - rc.radius[:, None] - self.body.radius[None, :]))
+            d = _segment_distance(A[:, :, None], B[:, :, None], self.body.a[None, None],
+                                  self.body.b[None, None])
+            body = np.minimum(body, (d - r[None, :, None] - self.body.radius[None, None]).min(axis=(1, 2)))
         if self._box_objs:
-            out['body'] = min(out.get('body', np.inf), self._box_clearance(rc))
+            body = np.minimum(body, self._box_clearances(A, B))
+        if len(self.body) or self._box_objs:
+            out['body'] = body
         if self.limb is not None:
-            upper, fore = self.limb(k)
-            if len(upper):
-                d = segment_distances(rc.a, rc.b, upper.a, upper.b)
-                out['upper_arm'] = float(np.min(d - rc.radius[:, None] - upper.radius[None, :]))
-            if len(fore) and self._forearm_mask.any():
-                m = self._forearm_mask
-                d = segment_distances(rc.a[m], rc.b[m], fore.a, fore.b)
-                out['forearm'] = float(np.min(d - rc.radius[m][:, None] - fore.radius[None, :]))
+            ups = [self.limb(k) for k in range(N)]
+            for key, idx, mask in (('upper_arm', 0, None), ('forearm', 1, self._forearm_mask)):
+                if not len(ups[0][idx]):
+                    continue
+                la = np.array([u[idx].a for u in ups])      # (N, L, 3)
+                lb = np.array([u[idx].b for u in ups])
+                lr = np.array([u[idx].radius for u in ups])  # (N, L)
+                Am, Bm, rm = (A, B, r) if mask is None else (A[:, mask], B[:, mask], r[mask])
+                if Am.shape[1] == 0:
+                    continue
+                d = _segment_distance(Am[:, :, None], Bm[:, :, None], la[:, None], lb[:, None])
+                out[key] = (d - rm[None, :, None] - lr[:, None, :]).min(axis=(1, 2))
         return out
 
-    def _box_clearance(self, rc: CapsuleSet) -> float:
-        best = np.inf
-        centres = np.array([c for _, c, _ in self._box_objs])
-        # Lower bound: segment-to-box-centre distance minus the box's half diagonal.
-        lb = (segment_distances(rc.a, rc.b, centres, centres) - rc.radius[:, None]
-              - np.array([r for _, _, r in self._box_objs])[None, :])
-        for j, (obj, _, _) in enumerate(self._box_objs):
-            for i in range(len(rc)):
-                if lb[i, j] >= min(best, self.p.body_clearance + 0.05):
-                    best = min(best, lb[i, j])
-                    continue
-                R, c = _capsule_transform(rc.a[i], rc.b[i])
+    def _box_clearances(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        N, C = A.shape[:2]
+        best = np.full(N, np.inf)
+        r = self._radius
+        margin = self.p.body_clearance + 0.05
+        for obj, centre, half_diag in self._box_objs:
+            # Lower bound: segment-to-box-centre distance minus the box's half diagonal.
+            lb = _segment_distance(A, B, centre, centre) - r[None, :] - half_diag
+            best = np.minimum(best, np.where(lb >= margin, lb, np.inf).min(axis=1))
+            for k, i in zip(*np.nonzero(lb < margin)):
+                R, c = _capsule_transform(A[k, i], B[k, i])
                 cap = self._cap_objs[i]
                 cap.setTransform(fcl.Transform(R, c))
-                d = fcl.distance(cap, obj, self._req, fcl.DistanceResult())
-                best = min(best, float(d))
+                d = float(fcl.distance(cap, obj, self._req, fcl.DistanceResult()))
+                if d < best[k]:
+                    best[k] = d
         return best
 
+    # ----------------------------------------------------------------------------------------
     def platform_box(self) -> Optional[Box]:
         """The mobile platform as a world-frame box (None: no platform / base on the ground)."""
         sx, sy = self.p.platform_size
@@ -600,10 +665,18 @@ class RobotCollisionChecker:
             half = 0.5 * box.size
             sets = [self.body] + ([self.limb_sweep] if self.limb_sweep is not None else [])
             for cs in sets:
+                if not len(cs):
+                    continue
+                # cheap reject: bounding-sphere bound of the box against each capsule
+                lb = (_segment_distance(cs.a, cs.b, c, c) - cs.radius
+                      - float(np.linalg.norm(half)))
                 A = (cs.a - c) @ R          # into the platform frame
                 B = (cs.b - c) @ R
-                for a, b, r in zip(A, B, cs.radius):
-                    best = min(best, segment_box_signed_distance(a, b, (0.0, 0.0, 0.0), half) - r)
+                for a, b, rad, low in zip(A, B, cs.radius, lb):
+                    if low >= min(best, 0.2):
+                        best = min(best, low)
+                        continue
+                    best = min(best, segment_box_signed_distance(a, b, (0.0, 0.0, 0.0), half) - rad)
             if self.boxes:
                 obj = fcl.CollisionObject(fcl.Box(*box.size), fcl.Transform(R, c))
                 for o, _, _ in self._box_objs:
@@ -611,13 +684,31 @@ class RobotCollisionChecker:
         self._platform = float(best)
         return self._platform
 
-    def __call__(self, k: int, q: np.ndarray, data: pin.Data):
-        """(ok, smallest clearance above the required one [m]) at waypoint k."""
-        plat = self.platform_clearance() - self.p.platform_clearance
-        if plat < 0.0:
-            return False, float(plat)
-        c = self.clearances(k, data)
-        need = {'ground': self.p.ground_clearance, 'body': self.p.body_clearance,
-                'upper_arm': self.p.limb_clearance, 'forearm': self.p.limb_clearance}
-        slack = min(min((v - need[key] for key, v in c.items()), default=np.inf), plat)
-        return slack >= 0.0, float(slack)
+    def required(self) -> Dict[str, float]:
+        return {'ground': self.p.ground_clearance, 'body': self.p.body_clearance,
+                'upper_arm': self.p.limb_clearance, 'forearm': self.p.limb_clearance,
+                'platform': self.p.platform_clearance}
+
+    def check_path(self, Q: np.ndarray) -> PathClearance:
+        """Check a whole joint path (N, 7); the first failing waypoint and the worst slack."""
+        need = self.required()
+        plat = self.platform_clearance()
+        per = {'platform': plat}
+        if plat - need['platform'] < 0.0:
+            return PathClearance(False, plat - need['platform'], 0, 'platform', per)
+        cl = self.path_clearances(Q)
+        slack = np.full(len(Q), plat - need['platform'])
+        worst = np.full(len(Q), 'platform', dtype=object)
+        for key, v in cl.items():
+            per[key] = float(np.min(v))
+            s = v - need[key]
+            worse = s < slack
+            slack = np.where(worse, s, slack)
+            worst[worse] = key
+        bad = np.nonzero(slack < 0.0)[0]
+        k = int(bad[0]) if len(bad) else -1
+        j = k if k >= 0 else int(np.argmin(slack))
+        return PathClearance(len(bad) == 0, float(slack.min()), k, str(worst[j]), per)
+
+    def __call__(self, Q: np.ndarray) -> PathClearance:
+        return self.check_path(Q)
