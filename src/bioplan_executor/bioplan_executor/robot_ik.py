@@ -418,14 +418,21 @@ def _segment_distance(a1, b1, a2, b2) -> np.ndarray:
     B = np.sum(d1 * d2, -1)
     A, E, F, C, B = np.broadcast_arrays(A, E, F, C, B)
     eps = 1e-12
+    a_pt, e_pt = A <= eps, E <= eps
     denom = A * E - B * B
     with np.errstate(divide='ignore', invalid='ignore'):
+        # general case (parallel segments: start from s = 0)
         s = np.where(denom > eps, np.clip((B * F - C * E) / denom, 0.0, 1.0), 0.0)
-        s = np.where(A > eps, s, 0.0)
-        t = np.where(E > eps, (B * s + F) / E, 0.0)
+        t = (B * s + F) / E
         # t outside [0, 1]: clamp it and recompute s for the clamped t
         t_c = np.clip(t, 0.0, 1.0)
-        s = np.where((t != t_c) & (A > eps), np.clip((B * t_c - C) / A, 0.0, 1.0), s)
+        s = np.where(t != t_c, np.clip((B * t_c - C) / A, 0.0, 1.0), s)
+        # first segment a point: s = 0, t from the projection on the second
+        s = np.where(a_pt, 0.0, s)
+        t_c = np.where(a_pt, np.clip(F / E, 0.0, 1.0), t_c)
+        # second segment a point: t = 0, s from the projection on the first
+        s = np.where(e_pt & ~a_pt, np.clip(-C / A, 0.0, 1.0), s)
+        t_c = np.where(e_pt, 0.0, t_c)
     p1 = a1 + d1 * s[..., None]
     p2 = a2 + d2 * t_c[..., None]
     return np.linalg.norm(p1 - p2, axis=-1)
@@ -527,7 +534,8 @@ class RobotCollisionChecker:
     -----
     Robot capsules (from panda_collision.urdf) against capsules and spheres: exact
     segment-segment distances minus the radii, vectorised over the whole path. Against boxes:
-    FCL distance queries, only where a bounding-sphere bound cannot already prove the clearance.
+    FCL distance queries, only where a bounding-sphere bound cannot already prove the clearance
+    (box clearances above ``body_clearance + 0.05`` m are therefore lower bounds, not exact).
     The platform (a box from the ground up to panda_link0) is checked with the closed-form
     segment-box distance of bioplan_safety.biomech.collision. Checked at the waypoints: the path
     must be dense (bounded joint steps) for the clearances to cover the motion in between.

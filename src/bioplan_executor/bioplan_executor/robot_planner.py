@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Dict, Optional, Sequence
 
 import numpy as np
+import pinocchio as pin
 
 from .base_sampler import BaseSamplerParams, base_mean_facing, sample_base_pose
 from .panda import (DEFAULT_LATERAL_TILT, InvalidArgumentError, PandaModel, RobotCoreError,
@@ -34,7 +35,7 @@ from .robot_ik import (Box, CapsuleSet, CollisionParams, IKParams, IKSolver, Rob
 from .timing import TimedTrajectory, TimingParams, time_parameterize
 
 __all__ = ['RobotPlannerParams', 'CasualtyScene', 'RobotPlanResult', 'RobotPlanner',
-           'densify_joint_path', 'interpolate_joint_path']
+           'densify_joint_path', 'densify_pose_path', 'interpolate_joint_path', 'error_code_of']
 
 
 @dataclass
@@ -48,6 +49,9 @@ class RobotPlannerParams:
     check_collisions: bool = True
     #: largest limb joint change between consecutive waypoints after densification [rad]
     max_limb_step: float = 0.05
+    #: plan(): grasp poses further apart than this (position [m], angle [rad]) are densified by
+    #: SE(3) interpolation, so that the IK steps and the checks at the waypoints stay fine
+    max_grasp_step: Sequence[float] = (0.025, 0.06)
     #: include the other arm, lying at rest, as an obstacle
     other_arm_at_rest: bool = True
     #: hand roll about the forearm axis away from the body [rad] (plan_limb's eMg)
@@ -62,6 +66,29 @@ def interpolate_joint_path(a: Sequence[float], b: Sequence[float], n: int) -> np
         raise InvalidArgumentError('n must be >= 2')
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     return a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+
+
+def densify_pose_path(wMg: np.ndarray, max_position_step: float, max_angle_step: float):
+    """Insert SE(3)-interpolated poses (constant twist) between poses further apart than the bounds.
+
+    Returns
+    -------
+    dense : (M, 4, 4) array
+    source_index : (M,) float array, position of each dense pose on the original path.
+    """
+    out, idx = [wMg[0]], [0.0]
+    for k in range(1, len(wMg)):
+        M0 = pin.SE3(wMg[k - 1])
+        d = pin.log6(M0.actInv(pin.SE3(wMg[k])))
+        dp = float(np.linalg.norm(wMg[k][:3, 3] - wMg[k - 1][:3, 3]))
+        m = max(1, int(np.ceil(max(dp / max_position_step,
+                                   float(np.linalg.norm(d.angular)) / max_angle_step) - 1e-9)))
+        for j in range(1, m):
+            out.append((M0 * pin.exp6(d * (j / m))).homogeneous)
+            idx.append(k - 1 + j / m)
+        out.append(np.asarray(wMg[k], dtype=float))
+        idx.append(float(k))
+    return np.array(out), np.array(idx)
 
 
 def densify_joint_path(thetas: np.ndarray, max_step: float):
@@ -209,7 +236,7 @@ class RobotPlanner:
              time_budget: Optional[float] = None, side_sign: float = -1.0,
              limb_thetas: Optional[np.ndarray] = None,
              source_index: Optional[np.ndarray] = None,
-             eMg: Optional[np.ndarray] = None) -> RobotPlanResult:
+             eMg: Optional[np.ndarray] = None, densify: bool = True) -> RobotPlanResult:
         """Base pose + joint trajectory that carry the grasp along wMg_path.
 
         Parameters
@@ -230,6 +257,10 @@ class RobotPlanner:
             Side of the body to stand on when the path centre is on the body axis (-1: -y).
         eMg : (4, 4), optional
             Hand TCP -> grasp transform; default the model's.
+        densify : bool
+            Interpolate (SE(3)) between grasp poses further apart than ``params.max_grasp_step``;
+            the result's ``source_index`` maps the dense waypoints to the input ones (a scene's
+            per-waypoint limb is then taken at the nearest input waypoint).
 
         Raises
         ------
@@ -247,6 +278,21 @@ class RobotPlanner:
             raise InvalidArgumentError(f'grasp path must have shape (N, 4, 4), got {wMg.shape}')
         if not np.all(np.isfinite(wMg)):
             raise InvalidArgumentError('grasp path contains NaN or inf')
+        if densify and len(wMg) > 1:
+            n_in = len(wMg)
+            wMg, idx = densify_pose_path(wMg, *P.max_grasp_step)
+            if len(wMg) != n_in:
+                near = np.rint(idx).astype(int)
+                if scene is not None and scene.upper_arm is not None:
+                    scene = CasualtyScene(scene.static, scene.boxes,
+                                          [scene.upper_arm[i] for i in near],
+                                          [scene.forearm[i] for i in near] if scene.forearm else None)
+                src = np.arange(n_in, dtype=float)
+                source_index = np.interp(idx, src, source_index) if source_index is not None else idx
+                if limb_thetas is not None:
+                    lt = np.asarray(limb_thetas, dtype=float)
+                    limb_thetas = np.stack([np.interp(idx, src, lt[:, j]) for j in range(lt.shape[1])],
+                                           axis=1)
         sp = P.sampler
         if max_samples or time_budget:
             sp = dataclasses.replace(sp, max_samples=max_samples or sp.max_samples,
@@ -318,7 +364,7 @@ class RobotPlanner:
         scene = CasualtyScene.from_arm(arm, th, self.params.other_arm_at_rest)
         kwargs.setdefault('eMg', self.hand_to_grasp(arm.side))
         return self.plan(wMg, scene=scene, seed=seed, side_sign=-arm.sign,
-                         limb_thetas=th, source_index=idx, **kwargs)
+                         limb_thetas=th, source_index=idx, densify=False, **kwargs)
 
     def hand_to_grasp(self, side: str) -> np.ndarray:
         """eMg used for an arm side (the parameters' lateral tilt and grasp offset)."""
