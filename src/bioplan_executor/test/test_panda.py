@@ -151,12 +151,12 @@ def test_frames_and_default_grasp(panda):
             assert bMe[:3, 2] @ bMg[:3, 2] == pytest.approx(np.cos(tilt))
             assert abs(bMe[:3, 1] @ bMg[:3, 0]) < 1e-12
             np.testing.assert_allclose(bMe[:3, 0], bMg[:3, 0], atol=1e-12)
+            np.testing.assert_allclose(p2.tcp_target_from_grasp(bMg), bMe, atol=1e-12)
     # mirror images: opposite roll
     np.testing.assert_allclose(default_hand_to_grasp('left', 0.3),
                                np.linalg.inv(default_hand_to_grasp('right', 0.3)), atol=1e-12)
     with pytest.raises(InvalidArgumentError):
         default_hand_to_grasp('middle')
-    np.testing.assert_allclose(panda.tcp_target_from_grasp(bMg), bMe, atol=1e-12)
 
 
 def test_pose_helpers_round_trip():
