@@ -161,7 +161,11 @@ class MPResult:
     iterations, batches : int
         Planner progress counters (0 where the planner has none).
     stop_reason : str
-        'stall', 'time_budget' or 'planner' (the planner returned by itself).
+        'stall', 'time_budget', 'canceled' or 'planner' (the planner returned by itself).
+    edges_checked, states_checked : int
+        Calls of the motion validator and configurations it checked.
+    motion_cost_calls, heuristic_calls : int
+        Calls of the objective's ``motionCost`` and ``motionCostHeuristic`` from OMPL.
     """
 
     path: np.ndarray
@@ -173,6 +177,10 @@ class MPResult:
     iterations: int
     batches: int
     stop_reason: str
+    edges_checked: int = 0
+    states_checked: int = 0
+    motion_cost_calls: int = 0
+    heuristic_calls: int = 0
 
 
 def _make_objective_class(ob):
@@ -443,4 +451,5 @@ def plan_motion(problem: LimbProblem, start: np.ndarray, goal: np.ndarray, confi
         time=elapsed, planner_cost=planner_cost,
         iterations=planner.numIterations() if has_iters else 0,
         batches=planner.numBatches() if has_batches else 0,
-        stop_reason=state['stop'])
+        stop_reason=state['stop'], edges_checked=mv.calls, states_checked=mv.states_checked,
+        motion_cost_calls=objective.motion_cost_calls, heuristic_calls=objective.heuristic_calls)

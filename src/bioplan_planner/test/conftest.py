@@ -1,0 +1,32 @@
+"""Shared fixtures of the bioplan_planner tests.
+
+``short_config`` keeps every planning call to a fraction of a second so the suite stays fast on
+the shared 2-core machine; tests assert on properties (validity, monotone cost, codes), never on
+timings.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from bioplan_safety.biomech import ArmModel, reference_poses
+
+from bioplan_planner.limb_planner import PlannerConfig
+
+DEG = math.pi / 180.0
+
+
+@pytest.fixture(scope='session')
+def arm():
+    return ArmModel.default('right')
+
+
+@pytest.fixture(scope='session')
+def poses():
+    return reference_poses('right')
+
+
+@pytest.fixture(scope='session')
+def short_config():
+    return PlannerConfig(mp_time_budget=0.8, to_time_budget=0.5, stall_batches=2)
