@@ -1,0 +1,233 @@
+"""Benchmark of the robot side (``ros2 run bioplan_executor robot_bench --json FILE``).
+
+Part 1 (this module, ROS-free): stage 3 per default scenario (the planner's scenario file plus
+two robot-side extras) - base-pose sampling + Panda IK along a 50-waypoint grasp path, then the
+time parameterisation. The limb path of a scenario is the
+straight line in limb joint space from its start to its goal pose (the real plans come from the
+planner; this isolates stage 3). Per run: wall time of sampling + IK, total planning time,
+samples tried, rejections per cause, success, IK errors, trajectory duration.
+
+Part 2 (hook, see :func:`driver_rate_benchmark`): the mock Franka driver's achieved publish rate
+and period jitter. It belongs to the driver's engineer; until it is filled in, ``--driver``
+reports it as not available.
+
+The aim of issue 5: median <= 1 s for sampling + IK of a 50-waypoint path. Prints a table and
+writes JSON; no pass/fail (benchmarks are not tests).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .panda import PandaModel, RobotCoreError, UnreachableError
+from .robot_planner import RobotPlanner, RobotPlannerParams, interpolate_joint_path
+
+__all__ = ['default_scenarios', 'bench_robot_planning', 'driver_rate_benchmark', 'main']
+
+
+#: Robot-side scenarios added to the planner's (grasp reachable from above along the whole path).
+EXTRA_SCENARIOS = [('extra:rest_to_abducted_90', 'rest', 'abducted_90'),
+                   ('extra:rest_to_elbow_bent_90_raised', 'rest', 'elbow_bent_90_raised')]
+
+
+def default_scenarios() -> List[Tuple[str, str, str]]:
+    """(name, start, goal) of the planner's scenario file (if installed) plus EXTRA_SCENARIOS."""
+    try:
+        from bioplan_planner.scenarios import load_scenarios
+
+        sc = load_scenarios()
+        base = [(s.name, s.start, s.goal) for s in sc.scenarios.values()]
+    except Exception:  # the planner package is optional for this benchmark
+        base = [('rest_to_raised_vertical', 'rest', 'raised_vertical')]
+    return base + EXTRA_SCENARIOS
+
+
+def _pose_table(side: str) -> Dict[str, np.ndarray]:
+    try:
+        from bioplan_planner.scenarios import load_scenarios
+
+        return {n: p.theta for n, p in load_scenarios().poses.items()}
+    except Exception:
+        from bioplan_safety.biomech.model import reference_poses
+
+        return reference_poses(side)
+
+
+def bench_robot_planning(scenarios: Sequence[Tuple[str, str, str]], sides: Sequence[str],
+                         seeds: Sequence[int], waypoints: int = 50,
+                         max_samples: Optional[int] = None, time_budget: Optional[float] = None,
+                         params: Optional[RobotPlannerParams] = None) -> List[Dict]:
+    """Run stage 3 for every scenario, side and seed; one dict per run."""
+    from bioplan_safety.biomech.model import ArmModel
+
+    planner = RobotPlanner(PandaModel.load(), params)
+    runs = []
+    for side in sides:
+        arm = ArmModel.default(side)
+        poses = _pose_table(side)
+        for name, start, goal in scenarios:
+            th = interpolate_joint_path(poses[start], poses[goal], waypoints)
+            for seed in seeds:
+                t0 = time.perf_counter()
+                row = {'scenario': name, 'side': side, 'seed': int(seed), 'waypoints': waypoints}
+                try:
+                    r = planner.plan_limb(arm, th, seed=int(seed), max_samples=max_samples,
+                                          time_budget=time_budget)
+                    row.update(success=True, sampling_ik_time=r.sampling_time,
+                               planning_time=r.planning_time, samples_tried=r.samples_tried,
+                               rejections=r.rejections, robot_waypoints=len(r.q),
+                               max_ik_position_error=r.max_ik_position_error,
+                               max_ik_orientation_error=r.max_ik_orientation_error,
+                               min_clearance=r.min_clearance,
+                               trajectory_duration=r.trajectory.duration,
+                               max_joint_step=float(np.max(np.abs(np.diff(r.q, axis=0))))
+                               if len(r.q) > 1 else 0.0,
+                               base_pose=[float(v) for v in r.base_pose])
+                except UnreachableError as e:
+                    res = getattr(e, 'result', None)
+                    row.update(success=False, error_code=e.code, message=str(e),
+                               sampling_ik_time=time.perf_counter() - t0,
+                               planning_time=time.perf_counter() - t0,
+                               samples_tried=res.samples_tried if res else 0,
+                               rejections=res.rejections if res else {})
+                except RobotCoreError as e:
+                    row.update(success=False, error_code=e.code, message=str(e),
+                               sampling_ik_time=time.perf_counter() - t0,
+                               planning_time=time.perf_counter() - t0, samples_tried=0,
+                               rejections={})
+                runs.append(row)
+    return runs
+
+
+def summarise(runs: List[Dict]) -> List[Dict]:
+    """Per (scenario, side): success rate and medians."""
+    out = []
+    keys = []
+    for r in runs:
+        k = (r['scenario'], r['side'])
+        if k not in keys:
+            keys.append(k)
+    for k in keys:
+        rs = [r for r in runs if (r['scenario'], r['side']) == k]
+        ok = [r for r in rs if r['success']]
+        rej: Dict[str, int] = {}
+        for r in rs:
+            for c, n in r.get('rejections', {}).items():
+                rej[c] = rej.get(c, 0) + n
+        out.append({
+            'scenario': k[0], 'side': k[1], 'runs': len(rs), 'successes': len(ok),
+            'median_sampling_ik_time': statistics.median(r['sampling_ik_time'] for r in rs),
+            'median_sampling_ik_time_success': statistics.median(r['sampling_ik_time'] for r in ok)
+            if ok else None,
+            'max_sampling_ik_time': max(r['sampling_ik_time'] for r in rs),
+            'median_samples_tried': statistics.median(r['samples_tried'] for r in rs),
+            'rejections': rej,
+            'max_ik_position_error': max((r['max_ik_position_error'] for r in ok), default=None),
+            'max_ik_orientation_error': max((r['max_ik_orientation_error'] for r in ok),
+                                            default=None),
+            'median_trajectory_duration': statistics.median(r['trajectory_duration'] for r in ok)
+            if ok else None,
+        })
+    return out
+
+
+# ============================================================================================
+# Part 2 - driver rate / jitter: HOOK for the mock-driver engineer.
+# Fill in: start the mock driver (real process), subscribe to /panda/robot_state for a few
+# seconds, return e.g. {'rate_hz': ..., 'period_p50_ms': ..., 'period_p99_jitter_ms': ...,
+# 'samples': ...}. main() stores whatever dict it returns under "driver" in the JSON.
+# ============================================================================================
+def driver_rate_benchmark(duration: float = 5.0) -> Optional[Dict]:
+    """Achieved publish rate and period jitter of the mock Franka driver (not implemented here).
+
+    Returns
+    -------
+    dict or None
+        None: not available (the driver part of the benchmark is added by the driver's owner).
+    """
+    return None
+
+
+# ============================================================================================
+def _fmt(v, spec='.3f'):
+    return '-' if v is None else format(v, spec)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog='robot_bench', description=__doc__.split('\n')[0])
+    ap.add_argument('--json', metavar='FILE', help='write the results as JSON to FILE')
+    ap.add_argument('--sides', nargs='+', default=['right'], choices=['right', 'left'])
+    ap.add_argument('--seeds', type=int, default=5, help='runs per scenario (seeds 0..n-1)')
+    ap.add_argument('--waypoints', type=int, default=50)
+    ap.add_argument('--scenarios', nargs='*', help='scenario names (default: all defaults)')
+    ap.add_argument('--max-samples', type=int, default=None)
+    ap.add_argument('--time-budget', type=float, default=None, help='[s] per planning run')
+    ap.add_argument('--driver', action='store_true', help='also run the driver rate benchmark')
+    ap.add_argument('--driver-duration', type=float, default=5.0)
+    args = ap.parse_args(argv)
+
+    scen = default_scenarios()
+    if args.scenarios:
+        known = {s[0]: s for s in scen}
+        missing = [n for n in args.scenarios if n not in known]
+        if missing:
+            ap.error(f'unknown scenario(s) {missing}; known: {sorted(known)}')
+        scen = [known[n] for n in args.scenarios]
+    t0 = time.perf_counter()
+    runs = bench_robot_planning(scen, args.sides, range(args.seeds), args.waypoints,
+                                args.max_samples, args.time_budget)
+    summary = summarise(runs)
+    all_t = [r['sampling_ik_time'] for r in runs]
+    ok_t = [r['sampling_ik_time'] for r in runs if r['success']]
+
+    hdr = (f"{'scenario':32s} {'side':5s} {'ok':>5s} {'med t[s]':>9s} {'max t[s]':>9s} "
+           f"{'med smp':>8s} {'ik':>4s} {'lim':>4s} {'col':>4s} {'dis':>4s} {'err mm':>7s} "
+           f"{'err rad':>8s} {'T[s]':>6s}")
+    print(hdr)
+    print('-' * len(hdr))
+    for s in summary:
+        rj = s['rejections']
+        ep = s['max_ik_position_error']
+        print(f"{s['scenario']:32s} {s['side']:5s} {s['successes']:>2d}/{s['runs']:<2d} "
+              f"{s['median_sampling_ik_time']:9.3f} {s['max_sampling_ik_time']:9.3f} "
+              f"{s['median_samples_tried']:8.1f} {rj.get('ik', 0):4d} {rj.get('joint_limits', 0):4d} "
+              f"{rj.get('collision', 0):4d} {rj.get('discontinuity', 0):4d} "
+              f"{_fmt(ep * 1e3 if ep is not None else None, '7.3f'):>7s} "
+              f"{_fmt(s['max_ik_orientation_error'], '8.5f'):>8s} "
+              f"{_fmt(s['median_trajectory_duration'], '6.1f'):>6s}")
+    med_all = statistics.median(all_t) if all_t else None
+    med_ok = statistics.median(ok_t) if ok_t else None
+    print(f'\nmedian sampling+IK time: all runs {_fmt(med_all)} s, successful runs {_fmt(med_ok)} s '
+          f'({len(ok_t)}/{len(runs)} successful; aim: median <= 1 s)')
+
+    driver = None
+    if args.driver:
+        driver = driver_rate_benchmark(args.driver_duration)
+        print('driver benchmark:', driver if driver is not None else 'not available (hook)')
+
+    if args.json:
+        doc = {
+            'benchmark': 'robot_bench', 'created': time.strftime('%Y-%m-%dT%H:%M:%S'),
+            'host': {'python': sys.version.split()[0], 'machine': platform.machine(),
+                     'processor': platform.processor()},
+            'config': {'sides': args.sides, 'seeds': args.seeds, 'waypoints': args.waypoints,
+                       'max_samples': args.max_samples, 'time_budget': args.time_budget},
+            'median_sampling_ik_time_all': med_all, 'median_sampling_ik_time_success': med_ok,
+            'successes': len(ok_t), 'runs': len(runs), 'wall_time': time.perf_counter() - t0,
+            'summary': summary, 'runs_detail': runs, 'driver': driver,
+        }
+        with open(args.json, 'w') as f:
+            json.dump(doc, f, indent=2, default=float)
+        print(f'wrote {args.json}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
