@@ -73,7 +73,7 @@ __all__ = [
     'ROBOT_MODE_USER_STOPPED', 'ROBOT_MODE_NAMES',
     'LoadParams', 'FaultParams', 'DriverParams', 'TrajectoryCommand', 'JointSpline',
     'LoadState', 'LimbLoadModel', 'RobotSample', 'PublishPlan', 'FaultInjector', 'DriverSim',
-    'LoopStats', 'PeriodicLoop', 'DriverRuntime', 'wrench_on_robot_at_tcp', 'limb_jacobian',
+    'LoopStats', 'PeriodicLoop', 'DriverRuntime', 'set_realtime_priority', 'wrench_on_robot_at_tcp', 'limb_jacobian',
     'ARM_JOINT_NAMES', 'PandaModel',
 ]
 
@@ -1122,6 +1122,21 @@ def _reduce_timer_slack() -> None:
         pass
 
 
+def set_realtime_priority(priority: int) -> bool:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (1..99); False if not permitted.
+
+    Threads started afterwards by this thread inherit the policy. 0 leaves the thread alone.
+    """
+    if priority <= 0:
+        return False
+    import os
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(99, int(priority))))
+        return True
+    except (OSError, AttributeError):
+        return False
+
+
 class PeriodicLoop:
     """Run ``step(now_monotonic_ns)`` every period on absolute deadlines in its own thread.
 
@@ -1140,6 +1155,7 @@ class PeriodicLoop:
         self._on_error = on_error
         self._priority = realtime_priority
         self._stop = threading.Event()
+        self.realtime = False   # SCHED_FIFO obtained (set once the thread runs)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> 'PeriodicLoop':
@@ -1157,12 +1173,7 @@ class PeriodicLoop:
 
     def _run(self) -> None:
         _reduce_timer_slack()
-        if self._priority > 0:
-            try:
-                import os
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._priority))
-            except (OSError, AttributeError, PermissionError):
-                pass
+        self.realtime = set_realtime_priority(self._priority)
         monotonic_ns, sleep = time.monotonic_ns, time.sleep
         period = self._period_ns()
         deadline = monotonic_ns()
@@ -1221,8 +1232,12 @@ class DriverRuntime:
         self.load_stats = LoopStats(int(1e9 / sim.params.load.rate_hz))
         self.control = PeriodicLoop('driver_control', period, self._control_step, self.stats,
                                     on_error, realtime_priority)
+        # The load worker (and the node's executor thread, see the node) run one step below the
+        # control loop: all holders of the GIL must be protected from other processes, or a
+        # preempted low-priority holder would stall the control loop (priority inversion).
         self.worker = PeriodicLoop('driver_load', lambda: int(round(1e9 / sim.params.load.rate_hz)),
-                                   self._load_step, self.load_stats, on_error)
+                                   self._load_step, self.load_stats, on_error,
+                                   max(0, realtime_priority - 1) if realtime_priority > 1 else 0)
 
     def _load_step(self, _monotonic_ns: int) -> None:
         state = self.sim.update_load()

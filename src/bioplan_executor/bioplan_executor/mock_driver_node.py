@@ -23,8 +23,7 @@ Parameters: every field of driver_sim.DriverParams under its name (``rate_hz``, 
 
 from __future__ import annotations
 
-import array
-import math
+import struct
 import sys
 import traceback
 
@@ -121,6 +120,183 @@ def _param_value(value):
     return value
 
 
+class CdrTemplate:
+    """A serialized message whose numeric fields are overwritten in place before each publish.
+
+    Why: filling a FrankaRobotState through the Python message classes and serialising it costs
+    ~150 us per cycle (seven headers, 21 joint-name strings, type checks on every setter), a sixth
+    of the 1 ms budget. Every field the driver updates has a fixed size and, with the strings
+    and sequence lengths fixed by the template, a fixed offset in the CDR buffer; so the buffer
+    is serialised once and each cycle only copies the new numbers to their offsets. The offsets
+    are found by serialising the template with unique marker values and locating them, and a test
+    checks that the patched bytes deserialise to the message built the ordinary way.
+
+    Parameters
+    ----------
+    template : the message with every string and sequence length as it will be published
+    fields : {name: (setter(msg, values), n_float64)} for float64 blocks, and
+        {name: (setter(msg, (sec, nanosec)), 'stamp')} for builtin_interfaces/Time fields
+    """
+
+    def __init__(self, template, fields: dict):
+        from rclpy.serialization import serialize_message
+        rng = np.random.default_rng(12345)
+        self.offsets = {}
+        markers = {}
+        for name, (setter, kind) in fields.items():
+            if kind == 'stamp':
+                value = (int(rng.integers(1 << 29, 1 << 30)), int(rng.integers(1 << 29, 1 << 30)))
+                markers[name] = struct.pack('<iI', *value)
+            else:
+                value = rng.uniform(1e3, 1e6, kind)
+                markers[name] = value.astype('<f8').tobytes()
+            setter(template, value)
+        buf = serialize_message(template)
+        for name, marker in markers.items():
+            at = buf.find(marker)
+            if at < 0 or buf.find(marker, at + 1) >= 0:
+                raise RuntimeError(f'CDR template: field {name} not found exactly once')
+            self.offsets[name] = at
+        self.buffer = bytearray(buf)
+
+    def set_floats(self, name: str, values: np.ndarray) -> None:
+        o = self.offsets[name]
+        data = np.ascontiguousarray(values, dtype='<f8').tobytes()
+        self.buffer[o:o + len(data)] = data
+
+    def set_stamp(self, name: str, ns: int) -> None:
+        struct.pack_into('<iI', self.buffer, self.offsets[name], int(ns // 1_000_000_000),
+                         int(ns % 1_000_000_000))
+
+    def set_byte(self, offset: int, value: int) -> None:
+        self.buffer[offset] = value
+
+    def bytes(self) -> bytes:
+        return bytes(self.buffer)
+
+
+def _pose_values(M: np.ndarray) -> np.ndarray:
+    """(x, y, z, qx, qy, qz, qw) of a pose, the CDR order of geometry_msgs/Pose."""
+    return np.concatenate([M[:3, 3], quaternion_from_matrix(M[:3, :3])])
+
+
+def state_template() -> tuple:
+    """(CdrTemplate of FrankaRobotState, offset of robot_mode), names and frames filled in."""
+    from rclpy.serialization import serialize_message
+    m = FrankaRobotState()
+    m.header.frame_id = rc.BASE_FRAME
+    names = list(ds.ARM_JOINT_NAMES)
+    for js in (m.measured_joint_state, m.desired_joint_state, m.tau_ext_hat_filtered):
+        js.name = names
+    for stamped in (m.o_f_ext_hat_k, m.o_t_ee, m.o_t_ee_d):
+        stamped.header.frame_id = rc.BASE_FRAME
+
+    def stamp(get):
+        def setter(msg, v):
+            get(msg).sec, get(msg).nanosec = v
+        return setter
+
+    def floats(obj, attr):
+        def setter(msg, v):
+            setattr(obj(msg), attr, [float(x) for x in v])
+        return setter
+
+    def pose(get):
+        def setter(msg, v):
+            p = get(msg)
+            p.position.x, p.position.y, p.position.z = (float(x) for x in v[:3])
+            p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(x) for x in v[3:])
+        return setter
+
+    def wrench(msg, v):
+        w = msg.o_f_ext_hat_k.wrench
+        w.force.x, w.force.y, w.force.z = (float(x) for x in v[:3])
+        w.torque.x, w.torque.y, w.torque.z = (float(x) for x in v[3:])
+
+    def scalars(msg, v):
+        msg.time, msg.control_command_success_rate = float(v[0]), float(v[1])
+
+    fields = {
+        'stamp': (stamp(lambda x: x.header.stamp), 'stamp'),
+        'stamp_mjs': (stamp(lambda x: x.measured_joint_state.header.stamp), 'stamp'),
+        'stamp_djs': (stamp(lambda x: x.desired_joint_state.header.stamp), 'stamp'),
+        'stamp_ext': (stamp(lambda x: x.tau_ext_hat_filtered.header.stamp), 'stamp'),
+        'stamp_wrench': (stamp(lambda x: x.o_f_ext_hat_k.header.stamp), 'stamp'),
+        'stamp_ee': (stamp(lambda x: x.o_t_ee.header.stamp), 'stamp'),
+        'stamp_ee_d': (stamp(lambda x: x.o_t_ee_d.header.stamp), 'stamp'),
+        'q': (floats(lambda x: x.measured_joint_state, 'position'), 7),
+        'dq': (floats(lambda x: x.measured_joint_state, 'velocity'), 7),
+        'tau_J': (floats(lambda x: x.measured_joint_state, 'effort'), 7),
+        'q_d': (floats(lambda x: x.desired_joint_state, 'position'), 7),
+        'dq_d': (floats(lambda x: x.desired_joint_state, 'velocity'), 7),
+        'tau_J_d': (floats(lambda x: x.desired_joint_state, 'effort'), 7),
+        'tau_ext': (floats(lambda x: x.tau_ext_hat_filtered, 'effort'), 7),
+        'o_f_ext': (wrench, 6),
+        'o_t_ee': (pose(lambda x: x.o_t_ee.pose), 7),
+        'o_t_ee_d': (pose(lambda x: x.o_t_ee_d.pose), 7),
+        'time': (scalars, 2),
+    }
+    t = CdrTemplate(m, fields)
+    # robot_mode (uint8): the one byte that takes the values set (the buffer rmw returns may end
+    # in a few bytes of slack whose content is arbitrary, so a plain diff is not enough).
+    bufs = []
+    for value in (0, 5, 0xA5):
+        m.robot_mode = value
+        bufs.append(serialize_message(m))
+    n = min(len(b) for b in bufs)
+    at = [i for i in range(n) if (bufs[0][i], bufs[1][i], bufs[2][i]) == (0, 5, 0xA5)]
+    if len(at) != 1:
+        raise RuntimeError('CDR template: robot_mode byte not found')
+    return t, at[0]
+
+
+def jacobian_template() -> CdrTemplate:
+    """CdrTemplate of ZeroJacobian (base frame, TCP end-effector frame)."""
+    m = ZeroJacobian()
+    m.header.frame_id = rc.BASE_FRAME
+    m.end_effector_frame = TCP_FRAME
+
+    def stamp(msg, v):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = v
+
+    def q(msg, v):
+        msg.q = np.asarray(v, dtype=float)
+
+    def jac(msg, v):
+        msg.zero_jacobian = np.asarray(v, dtype=float)
+    return CdrTemplate(m, {'stamp': (stamp, 'stamp'), 'q': (q, 7), 'J': (jac, 42)})
+
+
+def fill_state_template(t: CdrTemplate, mode_offset: int, s: 'ds.RobotSample', stamp_ns: int,
+                        success_rate: float = 1.0) -> bytes:
+    """Serialized FrankaRobotState of a sample (see :class:`CdrTemplate`)."""
+    for name in ('stamp', 'stamp_mjs', 'stamp_djs', 'stamp_ext', 'stamp_wrench', 'stamp_ee',
+                 'stamp_ee_d'):
+        t.set_stamp(name, stamp_ns)
+    t.set_floats('q', s.q)
+    t.set_floats('dq', s.dq)
+    t.set_floats('tau_J', s.tau_J)
+    t.set_floats('q_d', s.q_d)
+    t.set_floats('dq_d', s.dq_d)
+    t.set_floats('tau_J_d', s.tau_J_d)
+    t.set_floats('tau_ext', s.tau_ext)
+    t.set_floats('o_f_ext', s.o_f_ext)
+    ee = _pose_values(s.bMe)
+    t.set_floats('o_t_ee', ee)
+    t.set_floats('o_t_ee_d', ee if np.array_equal(s.bMe_d, s.bMe) else _pose_values(s.bMe_d))
+    t.set_floats('time', np.array([s.time_s, success_rate]))
+    t.set_byte(mode_offset, s.robot_mode)
+    return t.bytes()
+
+
+def fill_jacobian_template(t: CdrTemplate, s: 'ds.RobotSample', stamp_ns: int) -> bytes:
+    """Serialized ZeroJacobian of a sample (column-major, libfranka's layout)."""
+    t.set_stamp('stamp', stamp_ns)
+    t.set_floats('q', s.q)
+    t.set_floats('J', s.J.ravel(order='F'))
+    return t.bytes()
+
+
 class MockFrankaDriver(Node):
     """Thin ROS wrapper around :class:`driver_sim.DriverRuntime` (see the module docstring)."""
 
@@ -173,12 +349,17 @@ class MockFrankaDriver(Node):
         self.create_timer(0.05, self._drain_events)
         self.create_timer(1.0, self._publish_diagnostics)
 
+        priority = int(self.get_parameter('realtime_priority').value)
+        # The executor thread (this one) two steps below the control loop (see DriverRuntime).
+        main_rt = ds.set_realtime_priority(max(1, priority - 2)) if priority > 0 else False
         clock = self.get_clock()
         self.runtime = ds.DriverRuntime(
             self.sim, self._publish, clock_ns=lambda: clock.now().nanoseconds,
             on_error=self._on_loop_error,
-            realtime_priority=int(self.get_parameter('realtime_priority').value),
-            on_load=self._publish_load).start()
+            realtime_priority=priority, on_load=self._publish_load).start()
+        if priority > 0 and not main_rt:
+            self.get_logger().warning(f'realtime_priority {priority} not permitted (needs '
+                                      'CAP_SYS_NICE or an rtprio limit): normal scheduling')
         self.get_logger().info(
             f'mock Franka driver at {params.rate_hz:.0f} Hz, true load model '
             f"'{params.load.model}', noise {params.tau_noise_std} N*m, watchdog "
@@ -186,83 +367,25 @@ class MockFrankaDriver(Node):
 
     # ---------------------------------------------------------------- messages (reused)
     def _make_messages(self) -> None:
-        names = list(ds.ARM_JOINT_NAMES)
-        self.state_msg = FrankaRobotState()
-        m = self.state_msg
-        m.header.frame_id = rc.BASE_FRAME
-        for js in (m.measured_joint_state, m.desired_joint_state, m.tau_ext_hat_filtered):
-            js.name = names
-        m.o_f_ext_hat_k.header.frame_id = rc.BASE_FRAME
-        m.o_t_ee.header.frame_id = rc.BASE_FRAME
-        m.o_t_ee_d.header.frame_id = rc.BASE_FRAME
-        self.jac_msg = ZeroJacobian()
-        self.jac_msg.header.frame_id = rc.BASE_FRAME
-        self.jac_msg.end_effector_frame = TCP_FRAME
+        self.state_cdr, self._mode_offset = state_template()
+        self.jac_cdr = jacobian_template()
         self.wrench_msg = WrenchStamped()
         self.wrench_msg.header.frame_id = rc.BASE_FRAME
 
-    @staticmethod
-    def _set_stamp(stamp, ns: int) -> None:
-        stamp.sec = int(ns // 1_000_000_000)
-        stamp.nanosec = int(ns % 1_000_000_000)
-
-    @staticmethod
-    def _set_pose(pose, M: np.ndarray) -> None:
-        q = quaternion_from_matrix(M[:3, :3])
-        pose.position.x, pose.position.y, pose.position.z = (float(M[0, 3]), float(M[1, 3]),
-                                                             float(M[2, 3]))
-        o = pose.orientation
-        o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
-
     def _publish(self, s: ds.RobotSample, plan: ds.PublishPlan) -> None:
-        """Control thread: fill the reused messages and publish (publish() serialises at once)."""
+        """Control thread: patch the serialized templates and publish them (publish copies)."""
         self._cycle += 1
         if plan.state:
-            m = self.state_msg
-            st = plan.state_stamp_ns
-            for header in (m.header, m.measured_joint_state.header, m.desired_joint_state.header,
-                           m.tau_ext_hat_filtered.header, m.o_f_ext_hat_k.header,
-                           m.o_t_ee.header, m.o_t_ee_d.header):
-                self._set_stamp(header.stamp, st)
-            js = m.measured_joint_state
-            js.position = array.array('d', s.q.tobytes())
-            js.velocity = array.array('d', s.dq.tobytes())
-            js.effort = array.array('d', s.tau_J.tobytes())
-            jd = m.desired_joint_state
-            jd.position = array.array('d', s.q_d.tobytes())
-            jd.velocity = array.array('d', s.dq_d.tobytes())
-            jd.effort = array.array('d', s.tau_J_d.tobytes())
-            m.tau_ext_hat_filtered.effort = array.array('d', s.tau_ext.tobytes())
-            w = m.o_f_ext_hat_k.wrench
-            f = s.o_f_ext
-            w.force.x, w.force.y, w.force.z = float(f[0]), float(f[1]), float(f[2])
-            w.torque.x, w.torque.y, w.torque.z = float(f[3]), float(f[4]), float(f[5])
-            self._set_pose(m.o_t_ee.pose, s.bMe)
-            if np.array_equal(s.bMe_d, s.bMe):   # ideal tracking: copy, do not recompute
-                a, b = m.o_t_ee.pose, m.o_t_ee_d.pose
-                b.position.x, b.position.y, b.position.z = a.position.x, a.position.y, a.position.z
-                b.orientation.x, b.orientation.y = a.orientation.x, a.orientation.y
-                b.orientation.z, b.orientation.w = a.orientation.z, a.orientation.w
-            else:
-                self._set_pose(m.o_t_ee_d.pose, s.bMe_d)
-            m.time = s.time_s
-            m.control_command_success_rate = 1.0
-            m.robot_mode = s.robot_mode
-            self.state_pub.publish(m)
+            self.state_pub.publish(fill_state_template(self.state_cdr, self._mode_offset, s,
+                                                       plan.state_stamp_ns))
         if plan.jacobian:
-            j = self.jac_msg
-            self._set_stamp(j.header.stamp, plan.jacobian_stamp_ns)
-            j.q = s.q
-            j.zero_jacobian = s.J.ravel(order='F')
-            self.jacobian_pub.publish(j)
+            self.jacobian_pub.publish(fill_jacobian_template(self.jac_cdr, s,
+                                                             plan.jacobian_stamp_ns))
         if plan.state and self._gt_decimation > 0 and self._cycle % self._gt_decimation == 0:
             g = self.wrench_msg
-            self._set_stamp(g.header.stamp, plan.state_stamp_ns)
-            w = s.wrench_true
-            g.wrench.force.x, g.wrench.force.y, g.wrench.force.z = (float(w[0]), float(w[1]),
-                                                                    float(w[2]))
-            g.wrench.torque.x, g.wrench.torque.y, g.wrench.torque.z = (float(w[3]), float(w[4]),
-                                                                       float(w[5]))
+            g.header.stamp.sec = int(plan.state_stamp_ns // 1_000_000_000)
+            g.header.stamp.nanosec = int(plan.state_stamp_ns % 1_000_000_000)
+            g.wrench = rc.wrench_msg(s.wrench_true)
             self.true_wrench_pub.publish(g)
         if s.robot_mode != self._last_mode:
             self._last_mode = s.robot_mode

@@ -150,7 +150,8 @@ def test_publishes_state_and_jacobian_at_rate(node_process, ros_node, panda):
 
 
 def test_follows_trajectory_in_commanded_time(node_process, ros_node, panda):
-    start_driver(node_process, rate_hz=500.0, **{'load.enabled': False})
+    # 100 Hz so that this Python subscriber keeps up and sees every sample of the motion
+    start_driver(node_process, rate_hz=100.0, **{'load.enabled': False})
     probe = Probe(ros_node)
     probe.wait_ready()
     q0 = q_of(probe.latest())
@@ -159,10 +160,18 @@ def test_follows_trajectory_in_commanded_time(node_process, ros_node, panda):
     v_mid = (q1 - q0) / 1.5 * 1.2
     probe.states.clear()
     probe.send_trajectory([0.75, 1.5], [mid, q1], [v_mid, np.zeros(7)])
-    first_move = probe.wait_state(lambda m: m.robot_mode == MOVE)
-    done = probe.wait_state(lambda m: m.robot_mode == IDLE, timeout=15.0)
-    duration = (stamp_ns(done) - stamp_ns(first_move)) * 1e-9
-    assert duration == pytest.approx(1.5, abs=0.15)
+    assert wait_until(lambda: any(m.robot_mode == MOVE for m in list(probe.states))
+                      and probe.latest().robot_mode == IDLE, 15.0)
+    seq = list(probe.states)
+    i_move = next(i for i, m in enumerate(seq) if m.robot_mode == MOVE)
+    i_done = next(i for i in range(i_move, len(seq)) if seq[i].robot_mode == IDLE)
+    assert i_move >= 1
+    done = seq[i_done]
+    duration = (stamp_ns(done) - stamp_ns(seq[i_move])) * 1e-9
+    # the first MOVE / IDLE samples come at most one sample gap after the true start / end
+    gap_start = (stamp_ns(seq[i_move]) - stamp_ns(seq[i_move - 1])) * 1e-9
+    gap_end = (stamp_ns(done) - stamp_ns(seq[i_done - 1])) * 1e-9
+    assert 1.5 - gap_start - 0.005 <= duration <= 1.5 + gap_end + 0.005
     assert np.allclose(q_of(done), q1, atol=1e-9)
     assert np.allclose(done.desired_joint_state.position, q1, atol=1e-9)
     assert np.allclose(done.measured_joint_state.velocity, 0.0)
@@ -384,3 +393,46 @@ def test_parameters_are_validated_and_the_node_survives(node_process, ros_node):
     assert wait_until(lambda: len(probe.states) > 40, 5.0)
     st = np.array([stamp_ns(m) for m in list(probe.states)])
     assert np.median(np.diff(st)) == pytest.approx(8e6, rel=0.05)
+
+
+def test_cdr_templates_equal_ordinary_serialisation(panda):
+    """The patched CDR buffers deserialise to exactly what the message classes would carry."""
+    from rclpy.serialization import deserialize_message
+    from bioplan_executor import driver_sim as ds
+    from bioplan_executor import mock_driver_node as mdn
+    sim = ds.DriverSim(panda, ds.DriverParams(seed=3, tau_noise_std=0.1,
+                                              tracking_time_constant=0.02))
+    q0 = sim.sample.q.copy()
+    sim.command(ds.TrajectoryCommand(ARM_JOINT_NAMES, np.array([1.0]), (q0 + 0.2)[None, :]), 0)
+    for k in range(1, 300):
+        s = sim.step(k * 1_000_000)
+    s.robot_mode = FrankaRobotState.ROBOT_MODE_REFLEX
+    s.tau_J[4] = np.nan
+    tmpl, mode_at = mdn.state_template()
+    stamp = 1_700_000_123_456_789_012
+    m = deserialize_message(mdn.fill_state_template(tmpl, mode_at, s, stamp, 0.5), FrankaRobotState)
+    for header in (m.header, m.measured_joint_state.header, m.desired_joint_state.header,
+                   m.tau_ext_hat_filtered.header, m.o_f_ext_hat_k.header, m.o_t_ee.header,
+                   m.o_t_ee_d.header):
+        assert rc.stamp_to_ns(header.stamp) == stamp
+    for header in (m.header, m.o_f_ext_hat_k.header, m.o_t_ee.header, m.o_t_ee_d.header):
+        assert header.frame_id == 'panda_link0'
+    js = m.measured_joint_state
+    assert list(js.name) == list(ARM_JOINT_NAMES)
+    assert np.array_equal(js.position, s.q) and np.array_equal(js.velocity, s.dq)
+    assert np.array_equal(js.effort, s.tau_J, equal_nan=True) and np.isnan(js.effort[4])
+    jd = m.desired_joint_state
+    assert np.array_equal(jd.position, s.q_d) and np.array_equal(jd.velocity, s.dq_d)
+    assert np.array_equal(jd.effort, s.tau_J_d)
+    assert np.array_equal(m.tau_ext_hat_filtered.effort, s.tau_ext)
+    assert np.array_equal(rc.from_wrench(m.o_f_ext_hat_k.wrench), s.o_f_ext)
+    assert np.allclose(rc.from_pose(m.o_t_ee.pose), s.bMe, atol=1e-12)
+    assert np.allclose(rc.from_pose(m.o_t_ee_d.pose), s.bMe_d, atol=1e-12)
+    assert not np.allclose(s.bMe, s.bMe_d)   # the lag makes them differ: both really written
+    assert m.time == s.time_s and m.control_command_success_rate == 0.5
+    assert m.robot_mode == FrankaRobotState.ROBOT_MODE_REFLEX
+    jt = mdn.jacobian_template()
+    j = deserialize_message(mdn.fill_jacobian_template(jt, s, stamp + 5), ZeroJacobian)
+    assert rc.stamp_to_ns(j.header.stamp) == stamp + 5 and j.end_effector_frame == 'panda_hand_tcp'
+    assert np.array_equal(j.q, s.q)
+    assert np.array_equal(np.array(j.zero_jacobian).reshape((6, 7), order='F'), s.J)
