@@ -36,7 +36,7 @@ from .errors import (GoalInvalid, InvalidArgument, NoSolution, StartInvalid, Unk
                      UnknownPlanner)
 from .mp import PLANNER_CLASSES, MPConfig, available_planners, plan_motion
 from .objective import PathCost, dense_path, lower_bound, path_cost
-from .optimizer import TOConfig, optimize_path
+from .optimizer import TOConfig, optimize_path, resample_keeping_vertices
 
 __all__ = ['PlannerConfig', 'SafetyProblem', 'PathStats', 'PlanResult', 'plan_limb_path',
            'validate_joints', 'DEFAULT_PLANNER', 'DEFAULT_FORCE_MODEL']
@@ -447,6 +447,9 @@ def plan_limb_path(arm: ArmModel, start: Sequence[float], goal: Sequence[float],
             to_stats = replace(mp_stats, time=0.0)
             to_improved, to_status, to_msg, to_iters = False, 'disabled', 'TO disabled', 0
 
+    # Same polyline, at least to_waypoints points: the per-waypoint forces and grasp poses of
+    # the answer then sample the whole motion (the executor densifies further for IK).
+    final = resample_keeping_vertices(final, config.to_waypoints)
     valid, min_margin, min_clear, n_dense = _summarise(problem, final, config.resolution)
     if not valid:
         # Both stages only return densely re-checked paths: this is a bug, never ship it.

@@ -112,7 +112,8 @@ def default_scenario_file() -> str:
             return path
     except Exception:  # ament index absent (plain PYTHONPATH use) or package not installed
         pass
-    here = os.path.dirname(os.path.abspath(__file__))
+    # realpath: under a symlink install the module lives in build/ but links to the source tree
+    here = os.path.dirname(os.path.realpath(__file__))
     return os.path.join(os.path.dirname(here), 'config', 'scenarios.yaml')
 
 

@@ -1,0 +1,387 @@
+"""Planner node: plans biomechanically safe limb trajectories (MP + TO) and keeps them by id.
+
+Interfaces
+----------
+- service ``/planner/plan_limb_trajectory`` (bioplan_msgs/PlanLimbTrajectory): start and goal
+  as named poses of the scenario file or joint values, side, force model, planner, budgets,
+  seed; answers the LimbTrajectory (joints, grasp poses, predicted forces and margins per
+  waypoint, MP/TO lengths and times) and its plan id.
+- service ``/planner/get_plan`` (bioplan_msgs/GetPlan): a stored plan by id.
+- service ``/planner/list_scenarios`` (bioplan_msgs/ListScenarios): poses, scenarios, force
+  models, planners, default scenario.
+
+Every answer carries ``success``, ``error_code`` (bioplan_msgs/ErrorCodes) and ``message``; a bad
+request (NaN, wrong length, unknown pose/model/planner/side, start or goal outside the range of
+motion / in collision / force-unsafe, no solution in budget, a budget out of range) is answered
+with its code and the node keeps serving; an unexpected exception is answered INTERNAL_ERROR.
+When TO fails (not when it merely cannot improve) the MP path is returned with success = true
+and error_code = OPTIMIZATION_FAILED.
+
+Concurrency
+-----------
+Planning runs in its own callback group, the other two services in another, on a
+MultiThreadedExecutor, so get_plan and list_scenarios answer while a plan is being computed.
+One plan at a time: planning is CPU-bound (two cores, the GIL) and a queue would only make every
+caller wait longer without telling them.  A plan request that arrives while another is running
+is answered at once with ``BUSY`` (retry later); the running plan is not disturbed.  (The plan
+service's group is reentrant so the executor can dispatch the second request to be refused;
+the lock around the planner is what serialises.)
+
+Parameters (read-only, validated at start; an invalid value stops the node with a message)
+--------------------------------------------------------------------------------------------
+scenario_file ("" = the packaged config/scenarios.yaml), default_side, force_model, planner,
+mp_time_budget, to_time_budget [s], max_time_budget [s] (largest budget a request may ask),
+min_force_margin, c_p, c_o, stall_batches, resolution_deg, to_waypoints, shoulder_force_max,
+elbow_force_max [N], elbow_torque_max [N*m], max_stored_plans, limb_joint_speed [rad/s] (the
+nominal speed that sets time_from_start of the returned trajectory; the executor re-times it).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+import traceback
+import uuid
+from collections import OrderedDict
+from dataclasses import dataclass, fields
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType)
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+
+from bioplan_msgs.msg import ErrorCodes, LimbTrajectory, NamedPose as NamedPoseMsg
+from bioplan_msgs.msg import Scenario as ScenarioMsg
+from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
+from bioplan_safety import ros_common as rc
+from bioplan_safety.biomech import FORCE_MODELS, SIDES, ArmModel, SafetyLimits
+
+from .errors import InvalidArgument, PlannerError, UnknownPlan, UnknownSide
+from .limb_planner import PlannerConfig, PlanResult, plan_limb_path, validate_joints
+from .mp import available_planners
+from .scenarios import ScenarioSet, load_scenarios
+
+_DEG = math.pi / 180.0
+_TO_FAILED = ('slsqp_failed', 'recheck_failed', 'error')
+
+
+@dataclass(frozen=True)
+class NodeParams:
+    """The node's parameters (see the module docstring); defaults from the paper."""
+
+    scenario_file: str = ''
+    default_side: str = 'right'
+    force_model: str = 'balanced'
+    planner: str = 'bitstar'
+    mp_time_budget: float = 1.5
+    to_time_budget: float = 1.0
+    max_time_budget: float = 60.0
+    min_force_margin: float = 0.0
+    c_p: float = 1.0
+    c_o: float = 1.0
+    stall_batches: int = 3
+    resolution_deg: float = 1.0
+    to_waypoints: int = 20
+    shoulder_force_max: float = 150.0
+    elbow_force_max: float = 400.0
+    elbow_torque_max: float = 10.0
+    max_stored_plans: int = 100
+    limb_joint_speed: float = 0.2
+
+    def planner_config(self) -> PlannerConfig:
+        """The core's configuration (validates names and ranges)."""
+        limits = SafetyLimits(self.shoulder_force_max, self.elbow_force_max,
+                              self.elbow_torque_max)
+        return PlannerConfig(planner=self.planner, force_model=self.force_model, limits=limits,
+                             min_force_margin=self.min_force_margin, c_p=self.c_p, c_o=self.c_o,
+                             mp_time_budget=self.mp_time_budget,
+                             to_time_budget=self.to_time_budget,
+                             stall_batches=self.stall_batches,
+                             resolution=self.resolution_deg * _DEG,
+                             to_waypoints=self.to_waypoints)
+
+
+_DESCRIPTIONS = {
+    'scenario_file': 'YAML of named poses and scenarios ("" = packaged config/scenarios.yaml)',
+    'default_side': 'arm side when a request leaves it empty (right | left)',
+    'force_model': 'default force distribution model (' + ' | '.join(FORCE_MODELS) + ')',
+    'planner': 'default OMPL planner',
+    'mp_time_budget': 'default MP wall-time budget [s]',
+    'to_time_budget': 'default TO wall-time budget [s]',
+    'max_time_budget': 'largest MP or TO budget a request may ask for [s]',
+    'min_force_margin': 'required force margin, 0 = strictly below the limits (paper)',
+    'c_p': 'objective weight of the grasp position length [1/m]',
+    'c_o': 'objective weight of the grasp orientation length [1/rad]',
+    'stall_batches': 'MP early stop: batches without 1 % improvement',
+    'resolution_deg': 'edge check / dense re-check step per joint [deg]',
+    'to_waypoints': 'minimum number of TO waypoints',
+    'shoulder_force_max': 'limit of |r1| [N] (paper Eq. 16)',
+    'elbow_force_max': 'limit of |r2| [N] (paper Eq. 16)',
+    'elbow_torque_max': 'limit of |t2| [N*m] (paper Eq. 16)',
+    'max_stored_plans': 'plans kept for get_plan (oldest dropped first)',
+    'limb_joint_speed': 'nominal joint speed for time_from_start of the limb trajectory [rad/s]',
+}
+_FLOAT_RANGES = {
+    'mp_time_budget': (0.01, 600.0), 'to_time_budget': (0.0, 600.0),
+    'max_time_budget': (0.01, 3600.0), 'min_force_margin': (0.0, 0.99), 'c_p': (0.0, 100.0),
+    'c_o': (0.0, 100.0), 'resolution_deg': (0.05, 10.0), 'shoulder_force_max': (1.0, 1e4),
+    'elbow_force_max': (1.0, 1e4), 'elbow_torque_max': (0.01, 1e3),
+    'limb_joint_speed': (0.001, 10.0),
+}
+_INT_RANGES = {'stall_batches': (0, 1000), 'to_waypoints': (3, 200),
+               'max_stored_plans': (1, 100000)}
+
+
+class ConfigError(Exception):
+    """The node's parameters or scenario file are invalid (the node does not start)."""
+
+
+class PlannerNode(Node):
+    """See the module docstring."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('planner', **kwargs)
+        self.params = self._declare_and_read()
+        try:
+            self.config = self.params.planner_config()
+            if self.params.planner not in available_planners():
+                raise InvalidArgument(f'planner {self.params.planner!r} is not available; '
+                                      f'available: {", ".join(available_planners())}')
+            if self.params.default_side not in SIDES:
+                raise InvalidArgument(f'default_side must be right or left, '
+                                      f'got {self.params.default_side!r}')
+            self.scenarios: ScenarioSet = load_scenarios(self.params.scenario_file or None)
+        except PlannerError as exc:
+            raise ConfigError(str(exc)) from None
+        self.arms = {side: ArmModel.default(side) for side in SIDES}
+        self._plans: OrderedDict[str, LimbTrajectory] = OrderedDict()
+        self._plans_lock = threading.Lock()
+        self._planning = threading.Lock()
+        self._closing = False
+        self._counter = 0
+        self.plan_group = ReentrantCallbackGroup()
+        self.query_group = MutuallyExclusiveCallbackGroup()
+        self.create_service(PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE, self._on_plan,
+                            callback_group=self.plan_group)
+        self.create_service(GetPlan, rc.GET_PLAN_SERVICE, self._on_get_plan,
+                            callback_group=self.query_group)
+        self.create_service(ListScenarios, rc.LIST_SCENARIOS_SERVICE, self._on_list,
+                            callback_group=self.query_group)
+        self.get_logger().info(
+            f'planner ready: {len(self.scenarios.poses)} poses, {len(self.scenarios.scenarios)} '
+            f'scenarios from {self.scenarios.source}; default {self.params.planner} / '
+            f'{self.params.force_model}, budgets MP {self.params.mp_time_budget} s + TO '
+            f'{self.params.to_time_budget} s; planners: {", ".join(available_planners())}')
+
+    # ------------------------------------------------------------------------------ parameters
+    def _declare_and_read(self) -> NodeParams:
+        values = {}
+        for f in fields(NodeParams):
+            default = f.default
+            desc = ParameterDescriptor(description=_DESCRIPTIONS.get(f.name, ''),
+                                       read_only=True)
+            if f.name in _FLOAT_RANGES:
+                lo, hi = _FLOAT_RANGES[f.name]
+                desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi)]
+            if f.name in _INT_RANGES:
+                lo, hi = _INT_RANGES[f.name]
+                desc.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=1)]
+            desc.type = {str: ParameterType.PARAMETER_STRING,
+                         float: ParameterType.PARAMETER_DOUBLE,
+                         int: ParameterType.PARAMETER_INTEGER}[type(default)]
+            try:
+                param = self.declare_parameter(f.name, default, desc)
+            except Exception as exc:  # out of range or wrong type given on the command line
+                raise ConfigError(f'parameter {f.name}: {exc}') from None
+            values[f.name] = param.value
+        return NodeParams(**values)
+
+    # ------------------------------------------------------------------------------ services
+    def _on_plan(self, request, response):
+        if not self._planning.acquire(blocking=False):
+            response.success = False
+            response.error_code = ErrorCodes.BUSY
+            response.message = 'another plan is being computed; retry when it is done'
+            return response
+        t0 = time.monotonic()
+        try:
+            result, side, note = self._plan(request)
+            traj = self._trajectory_msg(result, self._new_id())
+            with self._plans_lock:
+                self._plans[traj.plan_id] = traj
+                while len(self._plans) > self.params.max_stored_plans:
+                    self._plans.popitem(last=False)
+            response.success = True
+            response.plan_id = traj.plan_id
+            response.trajectory = traj
+            if result.to_status in _TO_FAILED:
+                response.error_code = ErrorCodes.OPTIMIZATION_FAILED
+                response.message = f'TO failed, MP path returned: {result.to_message}'
+            else:
+                response.error_code = ErrorCodes.SUCCESS
+                response.message = (
+                    f'{traj.plan_id}: {len(result.path)} waypoints, MP '
+                    f'{result.mp.position_length:.2f} m / {result.mp.orientation_length:.2f} rad '
+                    f'in {result.mp.time:.2f} s, TO {result.to.position_length:.2f} m / '
+                    f'{result.to.orientation_length:.2f} rad in {result.to.time:.2f} s '
+                    f'({result.to_status}); min force margin {result.min_force_margin:.3f}')
+            response.message += note
+            self.get_logger().info(f'plan {traj.plan_id} ({side}, {result.force_model}, '
+                                   f'{result.planner}): {response.message}')
+        except PlannerError as exc:
+            self._fail(response, exc.code, exc.message)
+        except Exception as exc:  # a bug: say what, keep serving
+            self.get_logger().error(f'plan request failed unexpectedly:\n{traceback.format_exc()}')
+            code = getattr(exc, 'code', 'INTERNAL_ERROR')
+            self._fail(response, code if hasattr(ErrorCodes, str(code)) else 'INTERNAL_ERROR',
+                       f'{type(exc).__name__}: {exc}')
+        finally:
+            self._planning.release()
+        if not response.success:
+            self.get_logger().warn(f'plan request refused after {time.monotonic() - t0:.2f} s: '
+                                   f'{response.message}')
+        return response
+
+    def _fail(self, response, code: str, message: str) -> None:
+        response.success = False
+        response.error_code = getattr(ErrorCodes, code, ErrorCodes.INTERNAL_ERROR)
+        response.message = f'{code}: {message}'
+
+    def _on_get_plan(self, request, response):
+        with self._plans_lock:
+            traj = self._plans.get(request.plan_id)
+        if traj is None:
+            self._fail(response, UnknownPlan.code,
+                       f'no stored plan {request.plan_id!r} ({len(self._plans)} stored)')
+            return response
+        response.success = True
+        response.error_code = ErrorCodes.SUCCESS
+        response.message = ''
+        response.trajectory = traj
+        return response
+
+    def _on_list(self, request, response):
+        side = self.params.default_side
+        ss = self.scenarios
+        response.poses = [NamedPoseMsg(name=p.name, description=p.description, side=side,
+                                       joint_names=list(ss.joint_names),
+                                       positions=[float(v) for v in p.positions])
+                          for p in ss.poses.values()]
+        response.scenarios = [ScenarioMsg(name=s.name, description=s.description,
+                                          start_pose=s.start, goal_pose=s.goal)
+                              for s in ss.scenarios.values()]
+        response.force_models = list(FORCE_MODELS)
+        response.planners = available_planners()
+        response.default_scenario = ss.default_scenario
+        response.success = True
+        response.error_code = ErrorCodes.SUCCESS
+        response.message = (f'{len(response.poses)} poses (valid on both sides), '
+                            f'{len(response.scenarios)} scenarios')
+        return response
+
+    # ------------------------------------------------------------------------------ planning
+    def _budget(self, value: float, default: float, what: str) -> float:
+        if not math.isfinite(value) or value < 0.0:
+            raise InvalidArgument(f'{what} must be >= 0 (0 = node default), got {value}')
+        if value > self.params.max_time_budget:
+            raise InvalidArgument(f'{what} {value} s exceeds max_time_budget '
+                                  f'{self.params.max_time_budget} s')
+        return default if value == 0.0 else float(value)
+
+    def _joints(self, name: str, values, what: str) -> np.ndarray:
+        if name:
+            return self.scenarios.pose(name).theta
+        return validate_joints(values, len(self.scenarios.joint_names), f'{what}_joints')
+
+    def _plan(self, req) -> tuple[PlanResult, str, str]:
+        side = req.side or self.params.default_side
+        if side not in SIDES:
+            raise UnknownSide(f'unknown side {req.side!r}; expected right or left')
+        start = self._joints(req.start_pose, req.start_joints, 'start')
+        goal = self._joints(req.goal_pose, req.goal_joints, 'goal')
+        config = self.config.with_overrides(
+            force_model=req.force_model or None, planner=req.planner or None,
+            mp_time_budget=self._budget(req.mp_time_budget, self.config.mp_time_budget,
+                                        'mp_time_budget'),
+            to_time_budget=self._budget(req.to_time_budget, self.config.to_time_budget,
+                                        'to_time_budget'))
+        seed = int(req.seed) if req.seed >= 0 else None
+        note = ''
+        if req.start_pose and len(req.start_joints):
+            note += ' (start_joints ignored: start_pose given)'
+        if req.goal_pose and len(req.goal_joints):
+            note += ' (goal_joints ignored: goal_pose given)'
+        result = plan_limb_path(self.arms[side], start, goal, config, seed=seed,
+                                cancel=lambda: self._closing)
+        return result, side, note
+
+    def _new_id(self) -> str:
+        self._counter += 1
+        return f'limb-{self._counter:04d}-{uuid.uuid4().hex[:8]}'
+
+    def _trajectory_msg(self, r: PlanResult, plan_id: str) -> LimbTrajectory:
+        stamp = self.get_clock().now().to_msg()
+        msg = LimbTrajectory()
+        msg.header.stamp = stamp
+        msg.header.frame_id = rc.WORLD_FRAME
+        msg.plan_id = plan_id
+        msg.side = r.side
+        msg.force_model = r.force_model
+        msg.planner = r.planner
+        steps = np.max(np.abs(np.diff(r.path, axis=0)), axis=1) if len(r.path) > 1 else []
+        times = np.concatenate([[0.0], np.cumsum(steps) / self.params.limb_joint_speed])
+        msg.trajectory = rc.joint_trajectory_msg(r.joint_names, times, r.path,
+                                                 frame_id=rc.WORLD_FRAME)
+        msg.trajectory.header.stamp = stamp
+        msg.grasp_poses = [rc.pose_msg(T) for T in r.grasp_poses]
+        rx = r.reactions
+        msg.predicted_forces = [
+            rc.reaction_forces_msg(rx[i], r.force_model, stamp=stamp, frame_id=rc.WORLD_FRAME,
+                                   axis=rx.elbow_torque_axis[i])
+            for i in range(len(r.path))]
+        msg.force_margins = [float(m) for m in r.force_margins]
+        msg.min_force_margin = float(r.min_force_margin)
+        msg.mp_position_length = float(r.mp.position_length)
+        msg.mp_orientation_length = float(r.mp.orientation_length)
+        msg.mp_time = float(r.mp.time)
+        msg.to_position_length = float(r.to.position_length)
+        msg.to_orientation_length = float(r.to.orientation_length)
+        msg.to_time = float(r.to.time)
+        msg.to_improved = bool(r.to_improved)
+        msg.to_message = f'{r.to_status}: {r.to_message}'
+        return msg
+
+    def shutdown(self) -> None:
+        """Make a running plan stop at its next check (MP fails, TO keeps the MP path)."""
+        self._closing = True
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = PlannerNode()
+        executor = MultiThreadedExecutor(num_threads=3)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as exc:
+        print(f'planner: invalid configuration: {exc}', file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
