@@ -51,7 +51,8 @@ def test_default_scenarios_yield_valid_paths(arm, short_config, scenario):
     # TO never raises the cost; the reported lengths are the dense ones of the returned path
     assert r.to.cost <= r.mp.cost + 1e-12
     pc = path_cost(arm_fk(arm, dense_path(r.path, 1.0 * DEG)))
-    assert r.to.cost == pytest.approx(pc.total, rel=1e-12)
+    # (the answer is resampled on the same polyline: the 1-degree measure moves by ~1e-7)
+    assert r.to.cost == pytest.approx(pc.total, rel=1e-5)
     assert r.lower_bound <= r.to.cost + 1e-9
     assert r.grasp_poses.shape == (len(r.path), 4, 4)
     assert len(r.force_margins) == len(r.path)

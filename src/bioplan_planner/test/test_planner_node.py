@@ -1,0 +1,131 @@
+"""The planner node in a real process, called over ROS from the test process.
+
+Uses the repository's shared fixtures (root conftest.py): ``node_process`` starts an installed
+executable the way `ros2 run` does, ``ros_node`` is a spun rclpy node in the test process.
+"""
+
+import math
+import threading
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from bioplan_msgs.msg import ErrorCodes  # noqa: E402
+from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory  # noqa: E402
+from bioplan_safety import ros_common as rc  # noqa: E402
+from bioplan_safety.processes import wait_until  # noqa: E402
+
+PLANNER = ('bioplan_planner', 'planner')
+FAST = ['--ros-args', '-p', 'mp_time_budget:=0.8', '-p', 'to_time_budget:=0.4']
+DEG = math.pi / 180.0
+
+
+def _plan(node, timeout=30.0, **fields):
+    return rc.call_service(node, PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE,
+                           PlanLimbTrajectory.Request(**fields), timeout=timeout)
+
+
+@pytest.fixture
+def planner(node_process, ros_node):
+    proc = node_process(*PLANNER, *FAST)
+    client = ros_node.create_client(ListScenarios, rc.LIST_SCENARIOS_SERVICE)
+    assert wait_until(lambda: client.service_is_ready() or not proc.alive(), 30.0)
+    assert proc.alive(), proc.log_text()
+    return proc
+
+
+def test_list_plan_and_get(planner, ros_node):
+    ls = rc.call_service(ros_node, ListScenarios, rc.LIST_SCENARIOS_SERVICE,
+                         ListScenarios.Request())
+    assert ls.success and ls.error_code == ErrorCodes.SUCCESS
+    assert ls.default_scenario == 'rest_to_raised_vertical' and len(ls.scenarios) == 5
+    assert 'bitstar' in ls.planners and 'balanced' in ls.force_models
+    names = {p.name for p in ls.poses}
+    assert {'rest', 'raised_vertical', 'across_chest'} <= names
+
+    r = _plan(ros_node, start_pose='rest', goal_pose='raised_vertical', seed=3)
+    assert r.success, r.message
+    assert r.error_code in (ErrorCodes.SUCCESS, ErrorCodes.OPTIMIZATION_FAILED)
+    t = r.trajectory
+    n = len(t.trajectory.points)
+    assert n >= 2 and len(t.grasp_poses) == n and len(t.predicted_forces) == n
+    assert len(t.force_margins) == n and t.min_force_margin > 0.0
+    assert t.plan_id == r.plan_id and t.side == 'right' and t.force_model == 'balanced'
+    assert list(t.trajectory.joint_names)[0] == 'shoulder_flexion'
+    assert t.trajectory.points[-1].positions[0] == pytest.approx(90 * DEG, abs=1e-12)
+    assert t.to_position_length <= t.mp_position_length + 1e-6 or t.to_improved
+    g = rc.call_service(ros_node, GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id=r.plan_id))
+    assert g.success and g.trajectory.plan_id == r.plan_id
+    assert len(g.trajectory.trajectory.points) == n
+
+    # joint values instead of names, left side
+    j = _plan(ros_node, start_joints=[0.0] * 5, goal_joints=[90 * DEG, 0, 0, 0, 0], side='left',
+              planner='rrtconnect', seed=1)
+    assert j.success, j.message
+    assert j.trajectory.side == 'left' and j.trajectory.planner == 'rrtconnect'
+
+
+def test_bad_requests_answered_with_codes_and_node_keeps_serving(planner, ros_node):
+    nan = float('nan')
+    cases = [
+        (dict(start_joints=[0, 0, nan, 0, 0], goal_pose='rest'), ErrorCodes.INVALID_ARGUMENT),
+        (dict(start_joints=[0.0, 0, 0], goal_pose='rest'), ErrorCodes.INVALID_ARGUMENT),
+        (dict(start_pose='handstand', goal_pose='rest'), ErrorCodes.UNKNOWN_POSE),
+        (dict(start_pose='rest', goal_pose='raised_vertical', force_model='magic'),
+         ErrorCodes.UNKNOWN_MODEL),
+        (dict(start_pose='rest', goal_pose='raised_vertical', planner='dijkstra'),
+         ErrorCodes.UNKNOWN_PLANNER),
+        (dict(start_pose='rest', goal_pose='raised_vertical', side='middle'),
+         ErrorCodes.UNKNOWN_SIDE),
+        (dict(start_pose='rest', goal_joints=[0, 0, 0, 170 * DEG, 0]), ErrorCodes.GOAL_INVALID),
+        (dict(start_pose='rest', goal_joints=[0, -30 * DEG, 0, 0, 0]), ErrorCodes.GOAL_INVALID),
+        (dict(start_joints=[0, -30 * DEG, 0, 0, 0], goal_pose='rest'), ErrorCodes.START_INVALID),
+        (dict(start_pose='rest', goal_pose='raised_vertical', mp_time_budget=-1.0),
+         ErrorCodes.INVALID_ARGUMENT),
+        (dict(start_pose='rest', goal_pose='raised_vertical', to_time_budget=1e6),
+         ErrorCodes.INVALID_ARGUMENT),
+        (dict(start_pose='rest', goal_pose='raised_vertical', force_model='shoulder_relief',
+              mp_time_budget=0.3, seed=1), ErrorCodes.NO_SOLUTION),
+    ]
+    for fields, code in cases:
+        r = _plan(ros_node, **fields)
+        assert not r.success and r.error_code == code, (fields, r.error_code, r.message)
+        assert r.message and r.plan_id == ''
+    g = rc.call_service(ros_node, GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id='nope'))
+    assert not g.success and g.error_code == ErrorCodes.UNKNOWN_PLAN
+    ok = _plan(ros_node, start_pose='rest', goal_pose='abducted_90', seed=2)
+    assert ok.success, ok.message
+    assert planner.alive()
+
+
+def test_second_concurrent_plan_is_busy_and_queries_stay_responsive(planner, ros_node):
+    # A request that always uses its whole MP budget (no solution exists under shoulder relief).
+    slow = PlanLimbTrajectory.Request(start_pose='rest', goal_pose='raised_vertical',
+                                      force_model='shoulder_relief', mp_time_budget=3.0, seed=1)
+    client = ros_node.create_client(PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE)
+    assert client.wait_for_service(timeout_sec=10.0)
+    done = threading.Event()
+    first = client.call_async(slow)
+    first.add_done_callback(lambda _: done.set())
+    time.sleep(0.5)      # let the node start planning the first request
+    t0 = time.monotonic()
+    second = _plan(ros_node, start_pose='rest', goal_pose='abducted_90', seed=1)
+    ls = rc.call_service(ros_node, ListScenarios, rc.LIST_SCENARIOS_SERVICE,
+                         ListScenarios.Request())
+    answered_while_planning = not done.is_set()
+    assert second.error_code == ErrorCodes.BUSY and not second.success, second.message
+    assert ls.success
+    assert answered_while_planning, f'queries waited for the plan ({time.monotonic() - t0:.2f} s)'
+    assert done.wait(20.0)
+    assert first.result().error_code == ErrorCodes.NO_SOLUTION
+    # and once it is done the node plans again
+    assert _plan(ros_node, start_pose='rest', goal_pose='abducted_90', seed=1).success
+
+
+def test_invalid_parameter_stops_the_node(node_process):
+    proc = node_process(*PLANNER, '--ros-args', '-p', 'planner:=nope', log_name='bad_planner')
+    assert wait_until(lambda: not proc.alive(), 30.0)
+    assert proc.returncode() == 1
+    assert 'nope' in proc.log_text()
