@@ -31,7 +31,7 @@ __all__ = ['PAPER_SIGMA_DIAG', 'BaseSamplerParams', 'BaseSampleResult', 'BaseSam
 #: Paper, Sec. IV-A: diag(Sigma) over (x, y, z, roll, pitch, yaw) [m^2, rad^2].
 PAPER_SIGMA_DIAG = (0.01, 0.0025, 1e-6, 1e-6, 1e-6, 0.07)
 
-#: (k, wMb) -> collision callback for IKSolver.solve_path (or None: no collision check)
+#: wMb -> collision callback on a joint path for IKSolver.solve_path (None: no collision check)
 CollisionFactory = Callable[[np.ndarray], Optional[Callable]]
 
 
@@ -97,6 +97,7 @@ class BaseSampleResult:
     rejections: Dict[str, int] = field(default_factory=lambda: {c: 0 for c in FAILURE_CAUSES})
     elapsed: float = 0.0
     message: str = ''
+    eMg: Optional[np.ndarray] = None             #: hand -> grasp transform of the accepted sample
 
 
 def base_pose_matrix(p: Sequence[float]) -> np.ndarray:
@@ -183,7 +184,7 @@ def sample_base_pose(panda: PandaModel, wMg_path: np.ndarray, mu: Sequence[float
                      solver: Optional[IKSolver] = None,
                      collision_factory: Optional[CollisionFactory] = None,
                      seed: Optional[int] = None, q_seed: Optional[np.ndarray] = None,
-                     ) -> BaseSampleResult:
+                     grasp_options: Optional[Sequence[np.ndarray]] = None) -> BaseSampleResult:
     """Rejection-sample a base pose from N(mu, Sigma) until the IK holds along the whole path.
 
     Parameters
@@ -197,11 +198,16 @@ def sample_base_pose(panda: PandaModel, wMg_path: np.ndarray, mu: Sequence[float
     solver : IKSolver, optional
         Reused between calls (it owns a pin.Data); default a new one.
     collision_factory : callable, optional
-        ``collision_factory(wMb)`` -> collision callback for that base (see RobotCollisionChecker).
+        ``collision_factory(wMb)`` -> collision callback on the joint path for that base
+        (a :class:`robot_ik.RobotCollisionChecker`).
     seed : int, optional
         Seeds both the base samples and the IK's random restarts: same seed, same result.
     q_seed : (7,), optional
         First IK seed of every sample (e.g. the robot's current configuration).
+    grasp_options : sequence of (4, 4), optional
+        Equivalent hand->grasp transforms tried in turn for each sample (e.g. the parallel
+        gripper turned by pi about its approach axis); default ``[panda.eMg]``. The one that
+        works is kept fixed along the whole path and returned as ``eMg``.
 
     Returns
     -------
@@ -227,19 +233,25 @@ def sample_base_pose(panda: PandaModel, wMg_path: np.ndarray, mu: Sequence[float
     rejections = {c: 0 for c in FAILURE_CAUSES}
     best: Optional[PathIKResult] = None
     tried = 0
+    options = [np.asarray(e, dtype=float) for e in (grasp_options or [panda.eMg])]
     for tried in range(1, p.max_samples + 1):
         x = stream.draw()
         wMb = base_pose_matrix(x)
-        targets = tcp_targets_from_grasp_path(wMg_path, wMb, panda.eMg)
         cfn = collision_factory(wMb) if collision_factory is not None else None
-        res = solver.solve_path(targets, q_seed=q_seed, collision_fn=cfn, rng=ik_rng)
-        if res.success:
-            return BaseSampleResult(True, x, wMb, res, mu, tried, rejections,
-                                    time.perf_counter() - t0,
-                                    f'base pose found after {tried} samples')
-        rejections[res.cause] += 1
-        if best is None or res.failed_index > best.failed_index:
-            best = res
+        sample_best: Optional[PathIKResult] = None
+        for eMg in options:
+            targets = tcp_targets_from_grasp_path(wMg_path, wMb, eMg)
+            res = solver.solve_path(targets, q_seed=q_seed, collision_fn=cfn, rng=ik_rng)
+            if res.success:
+                return BaseSampleResult(True, x, wMb, res, mu, tried, rejections,
+                                        time.perf_counter() - t0,
+                                        f'base pose found after {tried} samples', eMg.copy())
+            if sample_best is None or res.progress > sample_best.progress:
+                sample_best = res
+        # one rejection per sample: the cause of the grasp option that got furthest
+        rejections[sample_best.cause] += 1
+        if best is None or sample_best.progress > best.progress:
+            best = sample_best
         if time.perf_counter() - t0 > p.time_budget:
             break
     summary = ', '.join(f'{k} {v}' for k, v in rejections.items() if v)

@@ -6,17 +6,22 @@ frame; :func:`tcp_targets_from_grasp_path` turns a world grasp path ``wMg`` and 
 ``wMb`` into them (``bMe = inv(wMb) @ wMg @ gMe``).
 
 Method: damped least squares (Levenberg-Marquardt damping that grows with the squared error)
-on the SE(3) log error, Pinocchio kinematics, joint-limit projection after every step and a
-null-space pull towards the seed, so that the redundant (7th) degree of freedom does not drift.
-Along a path each waypoint is seeded with the previous solution; when a warm start fails the
-segment is bisected in SE(3) (continuation) before the waypoint is declared unreachable. Only the
-first waypoint gets restarts from several seeds; each restart is tried on the whole path, so a
-first solution that leads into a joint limit later does not doom the sample.
+on the SE(3) log error, Pinocchio kinematics, joint-limit projection after every step, and in
+the Jacobian's null space a pull towards the seed plus a push away from the joint limits, so
+that the redundant (7th) degree of freedom neither drifts nor runs into a limit later on the path.
+Cheap prefilter first: a path whose joint-7 origin would leave the arm's reach sphere is rejected
+before any iteration. The first waypoint is solved from several seeds (the "ready" posture
+turned towards the target, elbow variants, random ones); the distinct solutions are ranked by
+their joint-limit margin and the best ``path_attempts`` are carried along the whole path. Every
+later waypoint is warm-started from the previous solution; when that fails the segment is
+bisected in SE(3) (continuation) before the waypoint is declared unreachable.
 
 A path solution is accepted only when, at every waypoint, the position error is <= the tolerance
 (default 1 mm), the orientation error is <= the tolerance (default 0.01 rad), the joints are inside
 their limits, no joint moves more than ``max_joint_step`` between consecutive waypoints (no
-flips), and an optional collision callback accepts the configuration.
+flips), and the optional collision callback accepts the whole joint path
+(:class:`RobotCollisionChecker`: Panda capsules vs body, limb except at the grasp, ground, and the
+mobile platform vs the casualty).
 
 Failure causes (``PathIKResult.cause``): ``'ik'`` (no convergence, or the target is outside the
 arm's reach), ``'joint_limits'`` (no convergence while a joint sat at a limit: the solution
@@ -106,10 +111,18 @@ class PathIKResult:
     cause: Optional[str] = None        #: one of FAILURE_CAUSES on failure
     failed_index: int = -1
     message: str = ''
-    min_clearance: float = float('inf')  #: smallest collision clearance reported by the callback [m]
+    #: smallest clearance minus the required one along the path [m] (inf: no collision check)
+    min_clearance: float = float('inf')
     iterations: int = 0                #: LM iterations spent
     restarts: int = 0                  #: first-waypoint seeds tried
     causes_seen: List[str] = field(default_factory=list)  #: failure cause of every restart
+
+    @property
+    def progress(self) -> int:
+        """How far the attempt got: a collision comes after IK held along the whole path."""
+        if self.success or self.cause == 'collision':
+            return len(self.q) + (1 if self.success else 0)
+        return self.failed_index
 
     @property
     def max_position_error(self) -> float:
@@ -218,8 +231,9 @@ class IKSolver:
             q = np.clip(q + v, self._lo, self._hi)
         pin.framesForwardKinematics(model, data, q)
         dp, dr = pose_errors(data.oMf[fid].homogeneous, target.homogeneous)
-        # Out of iterations: still accept what meets the real tolerances.
-        ok = dp <= p.position_tolerance and dr <= p.orientation_tolerance
+        # Out of iterations: still accept what meets half the real tolerances (slow convergence
+        # near a singularity), keeping a margin to the bound.
+        ok = dp <= 0.5 * p.position_tolerance and dr <= 0.5 * p.orientation_tolerance
         return IKResult(q, ok, dp, dr, it, self._at_limit(q))
 
     def _at_limit(self, q: np.ndarray) -> bool:
@@ -344,7 +358,7 @@ class IKSolver:
                 res.iterations, res.causes_seen = total_it, causes
                 return res
             causes.append(res.cause)
-            if best is None or res.failed_index > best.failed_index:
+            if best is None or res.progress > best.progress:
                 best = res
         assert best is not None
         best.iterations, best.causes_seen = total_it, causes

@@ -29,7 +29,7 @@ import pinocchio as pin
 
 from .base_sampler import BaseSamplerParams, base_mean_facing, sample_base_pose
 from .panda import (DEFAULT_LATERAL_TILT, InvalidArgumentError, PandaModel, RobotCoreError,
-                    UnreachableError, default_hand_to_grasp)
+                    UnreachableError, default_hand_to_grasp, pose_from_xyz_rpy)
 from .robot_ik import (Box, CapsuleSet, CollisionParams, IKParams, IKSolver, RobotCollisionChecker,
                        pose_errors)
 from .timing import TimedTrajectory, TimingParams, time_parameterize
@@ -58,6 +58,9 @@ class RobotPlannerParams:
     lateral_tilt: float = DEFAULT_LATERAL_TILT
     #: grasp point in the TCP frame [m] (plan_limb's eMg)
     grasp_offset: Sequence[float] = (0.0, 0.0, 0.0)
+    #: the parallel gripper holds the forearm the same way turned by pi about its approach axis:
+    #: try eMg and Rz(pi) @ eMg per base sample (the one used is fixed along the path, reported)
+    symmetric_grasp: bool = True
 
 
 def interpolate_joint_path(a: Sequence[float], b: Sequence[float], n: int) -> np.ndarray:
@@ -303,18 +306,23 @@ class RobotPlanner:
                                   min_standoff=sp.min_standoff, max_reach=sp.max_reach)
         factory = None
         if P.check_collisions:
-            sc = scene
-            factory = (lambda wMb: RobotCollisionChecker(
-                panda, wMb, sc.static if sc else CapsuleSet.empty(),
-                sc.limb if sc and sc.upper_arm is not None else None, P.collision,
-                sc.boxes if sc else (), sweep))
+            static = scene.static if scene is not None else CapsuleSet.empty()
+            limb = scene.limb if scene is not None and scene.upper_arm is not None else None
+            boxes = scene.boxes if scene is not None else ()
             sweep = scene.sweep() if scene is not None else None
-        res = sample_base_pose(panda, wMg, mu, sp, self.solver, factory, seed, q_seed)
+
+            def factory(wMb: np.ndarray) -> RobotCollisionChecker:
+                return RobotCollisionChecker(panda, wMb, static, limb, P.collision, boxes, sweep)
+        options = [panda.eMg]
+        if P.symmetric_grasp:
+            options.append(pose_from_xyz_rpy((0.0, 0.0, 0.0), (0.0, 0.0, np.pi)) @ panda.eMg)
+        res = sample_base_pose(panda, wMg, mu, sp, self.solver, factory, seed, q_seed, options)
         t_sample = time.perf_counter() - t0
         if not res.success:
             err = UnreachableError(res.message)
             err.result = res
             raise err
+        panda = panda.with_hand_to_grasp(res.eMg)
         Q = res.ik.q
         # Independent re-measurement of the accuracy by forward kinematics.
         d = self._data

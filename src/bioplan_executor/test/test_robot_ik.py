@@ -181,3 +181,22 @@ def test_collision_rejection_counts_with_a_wall(panda):
     assert e.value.code == 'UNREACHABLE'
     assert sum(rej.values()) == e.value.result.samples_tried == 5
     assert rej['collision'] > 0
+
+
+def test_grasp_used_is_one_of_the_equivalent_holds(panda):
+    from bioplan_executor.robot_planner import RobotPlannerParams
+    arm = ArmModel.default('left')
+    R = reference_poses('left')
+    th = interpolate_joint_path(R['rest'], R['raised_vertical'], 30)
+    for symmetric in (False, True):
+        planner = RobotPlanner(panda, RobotPlannerParams(symmetric_grasp=symmetric))
+        res = planner.plan_limb(arm, th, seed=3)
+        e0 = planner.hand_to_grasp('left')
+        flipped = pose_from_xyz_rpy((0, 0, 0), (0, 0, np.pi)) @ e0
+        if symmetric:
+            assert np.allclose(res.eMg, e0) or np.allclose(res.eMg, flipped)
+            # both holds approach along the same axis with the fingers across the forearm
+            np.testing.assert_allclose(np.linalg.inv(res.eMg)[:3, 2], np.linalg.inv(e0)[:3, 2],
+                                       atol=1e-12)
+        else:
+            np.testing.assert_allclose(res.eMg, e0)
