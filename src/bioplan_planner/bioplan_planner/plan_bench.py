@@ -1,0 +1,270 @@
+"""Limb-planning benchmark: the scenarios x seeds, a table like the paper's Table II, JSON.
+
+Usage::
+
+    plan_bench --json FILE [--scenarios FILE] [--seeds N] [--planner NAME ...]
+               [--model NAME] [--mp-budget S] [--to-budget S] [--side right|left]
+
+``--planner`` may be repeated (or comma-separated) to compare planners side by side in one run.
+Every run is planned with :func:`limb_planner.plan_limb_path` (MP then TO, the node's defaults
+unless overridden) and its returned path is re-checked here, independently of the planner's own
+checker, at <= 1 degree per joint: range of motion, ``CollisionModel.is_collision_free`` and
+``evaluate_safety_batch``.
+
+JSON: ``{"config", "machine", "planners", "scenarios": [...], "targets"}``; each scenario entry
+(one per scenario and planner) has "name", "planner", "runs", "successes", "total_time_s"
+{"median", "p95"}, "mp" and "to" {"pos_len_m", "ori_len_rad", "time_s"} (medians over the
+successful runs), "min_force_margin" (minimum over the dense re-checks of all returned paths),
+"cost_ratio_to_lower_bound" (median of J_TO / LB, LB = c_p |p_goal - p_start| + c_o
+angle(R_start^-1 R_goal) of the grasp pose), plus the per-run records and the paper's column.
+
+The paper's numbers (Table II) come from ~100 s of BIT* and 2-72 s of SLSQP per trajectory on
+other hardware and an unpublished model; only trajectory 1's start and goal are known (Fig. 4).
+They are printed beside ours for scale, not as a like-for-like comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from typing import Optional
+
+import numpy as np
+
+from bioplan_safety.biomech import ArmModel, CollisionModel, evaluate_safety_batch
+
+from .errors import PlannerError
+from .limb_planner import PlannerConfig, plan_limb_path
+from .mp import available_planners
+from .objective import dense_path
+from .scenarios import load_scenarios
+
+__all__ = ['PAPER_TABLE_II', 'run_benchmark', 'main']
+
+#: The paper's Table II, trajectory k -> stage -> (pos. length m, ori. length rad, run time s).
+PAPER_TABLE_II = {
+    1: {'mp': (1.47, 3.16, 100.69), 'to': (1.18, 1.37, 2.37)},
+    2: {'mp': (1.18, 1.23, 104.45), 'to': (0.44, 0.38, 31.0)},
+    3: {'mp': (1.47, 2.09, 102.95), 'to': (0.91, 0.98, 31.36)},
+    4: {'mp': (3.1, 4.13, 101.82), 'to': (1.28, 1.2, 47.66)},
+    5: {'mp': (1.82, 2.99, 111.61), 'to': (1.55, 2.39, 72.64)},
+}
+
+_DEG = math.pi / 180.0
+
+
+def _recheck(arm: ArmModel, cm: CollisionModel, path: np.ndarray, model: str, limits,
+             min_margin: float) -> tuple[bool, float]:
+    """Independent dense re-check (<= 1 deg per joint): (all valid, minimum force margin)."""
+    dense = dense_path(path, 1.0 * _DEG)
+    lo, hi = np.asarray(arm.lower), np.asarray(arm.upper)
+    ok = bool(np.all(dense >= lo - 1e-12) and np.all(dense <= hi + 1e-12))
+    ok = ok and all(cm.is_collision_free(t) for t in dense)
+    sb = evaluate_safety_batch(arm, dense, model, limits)
+    ok = ok and bool(np.all(sb.safe & (sb.margin > min_margin)))
+    return ok, float(np.min(sb.margin))
+
+
+def _median(values) -> Optional[float]:
+    return float(np.median(values)) if len(values) else None
+
+
+def _p95(values) -> Optional[float]:
+    return float(np.percentile(values, 95)) if len(values) else None
+
+
+def run_benchmark(scenario_file: Optional[str], seeds: int, planners: list,
+                  base: PlannerConfig, side: str = 'right', log=print) -> dict:
+    """Plan every scenario with every planner and seed; return the JSON-ready report."""
+    ss = load_scenarios(scenario_file)
+    arm = ArmModel.default(side)
+    cm = CollisionModel(arm, contact_tolerance=base.contact_tolerance)
+    entries = []
+    for planner in planners:
+        cfg = base.with_overrides(planner=planner)
+        for sc in ss.scenarios.values():
+            start, goal = ss.pose(sc.start).theta, ss.pose(sc.goal).theta
+            runs = []
+            for seed in range(seeds):
+                t0 = time.monotonic()
+                rec = {'seed': seed}
+                try:
+                    r = plan_limb_path(arm, start, goal, cfg, seed=seed)
+                except PlannerError as exc:
+                    rec.update(success=False, code=exc.code, message=exc.message,
+                               total_time_s=time.monotonic() - t0)
+                    runs.append(rec)
+                    log(f'  {sc.name:32s} {planner:12s} seed {seed}: {exc.code}')
+                    continue
+                wall = time.monotonic() - t0
+                valid, margin = _recheck(arm, cm, r.path, cfg.force_model, cfg.limits,
+                                         cfg.min_force_margin)
+                rec.update(
+                    success=True, total_time_s=wall, recheck_valid=valid,
+                    min_force_margin=margin, min_clearance_m=r.min_clearance,
+                    mp={'pos_len_m': r.mp.position_length, 'ori_len_rad': r.mp.orientation_length,
+                        'time_s': r.mp.time, 'cost': r.mp.cost, 'stop': r.mp_stop_reason,
+                        'vertices': int(len(r.mp_path))},
+                    to={'pos_len_m': r.to.position_length, 'ori_len_rad': r.to.orientation_length,
+                        'time_s': r.to.time, 'cost': r.to.cost, 'status': r.to_status,
+                        'improved': r.to_improved, 'message': r.to_message},
+                    lower_bound=r.lower_bound,
+                    cost_ratio_to_lower_bound=r.to.cost / r.lower_bound,
+                    mp_cost_ratio_to_lower_bound=r.mp.cost / r.lower_bound,
+                    to_reduction=1.0 - r.to.cost / r.mp.cost if r.mp.cost > 0 else 0.0)
+                runs.append(rec)
+                log(f'  {sc.name:32s} {planner:12s} seed {seed}: MP {r.mp.cost:.3f} -> TO '
+                    f'{r.to.cost:.3f} (LB {r.lower_bound:.3f}) {wall:.2f} s '
+                    f'{"valid" if valid else "INVALID"} {r.to_status}')
+            ok = [x for x in runs if x['success']]
+            paper = PAPER_TABLE_II.get(sc.paper_trajectory or -1)
+
+            def stage(key):
+                return {k: _median([x[key][k] for x in ok])
+                        for k in ('pos_len_m', 'ori_len_rad', 'time_s')}
+
+            entries.append({
+                'name': sc.name, 'planner': planner, 'start': sc.start, 'goal': sc.goal,
+                'runs': len(runs), 'successes': len(ok),
+                'total_time_s': {'median': _median([x['total_time_s'] for x in ok]),
+                                 'p95': _p95([x['total_time_s'] for x in ok])},
+                'mp': stage('mp'), 'to': stage('to'),
+                'min_force_margin': min((x['min_force_margin'] for x in ok), default=None),
+                'cost_ratio_to_lower_bound': _median([x['cost_ratio_to_lower_bound'] for x in ok]),
+                'mp_cost_ratio_to_lower_bound': _median([x['mp_cost_ratio_to_lower_bound']
+                                                         for x in ok]),
+                'to_reduction': {'median': _median([x['to_reduction'] for x in ok]),
+                                 'min': min((x['to_reduction'] for x in ok), default=None),
+                                 'max': max((x['to_reduction'] for x in ok), default=None)},
+                'to_never_worse': all(x['to']['cost'] <= x['mp']['cost'] + 1e-12 for x in ok),
+                'all_recheck_valid': all(x['recheck_valid'] for x in ok),
+                'paper_trajectory': sc.paper_trajectory,
+                'paper': None if paper is None else {
+                    stage_name: dict(zip(('pos_len_m', 'ori_len_rad', 'time_s'), vals))
+                    for stage_name, vals in paper.items()},
+                'records': runs,
+            })
+    return {
+        'config': {'seeds': seeds, 'side': side, 'force_model': base.force_model,
+                   'mp_time_budget': base.mp_time_budget, 'to_time_budget': base.to_time_budget,
+                   'c_p': base.c_p, 'c_o': base.c_o, 'resolution_deg': base.resolution / _DEG,
+                   'scenario_file': ss.source},
+        'machine': {'cpus': os.cpu_count(), 'python': platform.python_version(),
+                    'platform': platform.platform(),
+                    'load_avg_at_end': list(os.getloadavg()) if hasattr(os, 'getloadavg') else None},
+        'planners': planners,
+        'scenarios': entries,
+        'targets': {p: _targets([e for e in entries if e['planner'] == p]) for p in planners},
+    }
+
+
+def _targets(entries: list) -> dict:
+    ok = [e for e in entries]
+    runs = sum(e['runs'] for e in ok)
+    succ = sum(e['successes'] for e in ok)
+    reductions = [r['to_reduction'] for e in ok for r in e['records'] if r['success']]
+    med_times = [e['total_time_s']['median'] for e in ok if e['total_time_s']['median'] is not None]
+    return {
+        'success_rate': succ / runs if runs else None,
+        'max_median_total_time_s': max(med_times) if med_times else None,
+        'to_never_worse': all(e['to_never_worse'] for e in ok),
+        'median_to_reduction': _median(reductions),
+        'all_recheck_valid': all(e['all_recheck_valid'] for e in ok),
+    }
+
+
+def _fmt(v, nd=2) -> str:
+    return '-' if v is None else f'{v:.{nd}f}'
+
+
+def print_table(report: dict, out=None) -> None:
+    """Table II layout: one column per scenario, ours (paper) in each cell."""
+    out = out or sys.stdout
+    for planner in report['planners']:
+        cols = [e for e in report['scenarios'] if e['planner'] == planner]
+        width = 17
+        print(f'\nplanner {planner}, model {report["config"]["force_model"]}, '
+              f'{report["config"]["seeds"]} seeds, budgets MP {report["config"]["mp_time_budget"]}'
+              f' s + TO {report["config"]["to_time_budget"]} s; cells: ours median (paper '
+              f'Table II)', file=out)
+        print(f'{"Table II trajectory":24s}' + ''.join(
+            f'{"#" + str(e["paper_trajectory"] or "-"):>{width}s}' for e in cols), file=out)
+        print(f'{"scenario":24s}' + ''.join(f'{e["name"][:width - 2]:>{width}s}' for e in cols),
+              file=out)
+        rows = [('MP pos. length (m)', 'mp', 'pos_len_m', 0), ('MP ori. length (rad)', 'mp', 'ori_len_rad', 1),
+                ('MP run time (s)', 'mp', 'time_s', 2), ('TO pos. length (m)', 'to', 'pos_len_m', 0),
+                ('TO ori. length (rad)', 'to', 'ori_len_rad', 1), ('TO run time (s)', 'to', 'time_s', 2)]
+        for label, stage, key, idx in rows:
+            cells = []
+            for e in cols:
+                paper = e['paper'][stage][key] if e['paper'] else None
+                cells.append(f'{_fmt(e[stage][key])} ({_fmt(paper)})')
+            print(f'{label:24s}' + ''.join(f'{c:>{width}s}' for c in cells), file=out)
+        extra = [('success', lambda e: f'{e["successes"]}/{e["runs"]}'),
+                 ('total median/p95 (s)', lambda e: f'{_fmt(e["total_time_s"]["median"])}/'
+                                                    f'{_fmt(e["total_time_s"]["p95"])}'),
+                 ('TO reduction median',
+                  lambda e: f'{_fmt(None if e["to_reduction"]["median"] is None else 100 * e["to_reduction"]["median"], 1)} %'),
+                 ('J_MP / LB', lambda e: _fmt(e['mp_cost_ratio_to_lower_bound'], 3)),
+                 ('J_TO / LB', lambda e: _fmt(e['cost_ratio_to_lower_bound'], 3)),
+                 ('min force margin', lambda e: _fmt(e['min_force_margin'], 3)),
+                 ('feasible (re-check)', lambda e: 'yes' if e['all_recheck_valid'] and e['successes'] else 'NO')]
+        for label, fn in extra:
+            print(f'{label:24s}' + ''.join(f'{fn(e):>{width}s}' for e in cols), file=out)
+        t = report['targets'][planner]
+        pct = (lambda v: None if v is None else 100 * v)
+        print(f'targets ({planner}): success {_fmt(pct(t["success_rate"]), 1)} % (100 %), '
+              f'worst median MP+TO {_fmt(t["max_median_total_time_s"])} s (<= 2 s), '
+              f'TO <= MP on every run: {t["to_never_worse"]}, median TO reduction '
+              f'{_fmt(pct(t["median_to_reduction"]), 1)} % (>= 20 %), every path safe on the '
+              f're-check: {t["all_recheck_valid"]}', file=out)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog='plan_bench', description=__doc__.split('\n')[0])
+    parser.add_argument('--json', required=True, help='write the report here')
+    parser.add_argument('--scenarios', default=None, help='scenario YAML (default: packaged)')
+    parser.add_argument('--seeds', type=int, default=10, help='seeds per scenario (default 10)')
+    parser.add_argument('--planner', action='append', default=None,
+                        help='planner (repeat or comma-separate to compare; default bitstar)')
+    parser.add_argument('--model', default=None, help='force model (default balanced)')
+    parser.add_argument('--mp-budget', type=float, default=None, help='MP budget [s]')
+    parser.add_argument('--to-budget', type=float, default=None, help='TO budget [s]')
+    parser.add_argument('--side', default='right', choices=('right', 'left'))
+    parser.add_argument('--quiet', action='store_true', help='no per-run lines')
+    args = parser.parse_args(argv)
+    planners = []
+    for p in args.planner or ['bitstar']:
+        planners += [x.strip().lower() for x in p.split(',') if x.strip()]
+    unknown = [p for p in planners if p not in available_planners()]
+    if unknown:
+        print(f'plan_bench: planners not available: {unknown}; available: '
+              f'{available_planners()}', file=sys.stderr)
+        return 2
+    if args.seeds < 1:
+        print('plan_bench: --seeds must be >= 1', file=sys.stderr)
+        return 2
+    try:
+        base = PlannerConfig().with_overrides(force_model=args.model,
+                                              mp_time_budget=args.mp_budget,
+                                              to_time_budget=args.to_budget)
+        report = run_benchmark(args.scenarios, args.seeds, planners, base, args.side,
+                               log=(lambda *_: None) if args.quiet else print)
+    except PlannerError as exc:
+        print(f'plan_bench: {exc}', file=sys.stderr)
+        return 2
+    print_table(report)
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    with open(args.json, 'w', encoding='utf-8') as fh:
+        json.dump(report, fh, indent=1, allow_nan=True)
+    print(f'wrote {args.json}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
