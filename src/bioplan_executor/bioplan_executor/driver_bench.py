@@ -1,7 +1,7 @@
 """Benchmark of the mock Franka driver: achieved publish rate and period jitter.
 
 `robot_bench` calls :func:`run_driver_benchmark`; standalone:
-`python -m bioplan_executor.driver_bench [--duration 30] [--rate 1000] [--json FILE]`.
+`python -m bioplan_executor.driver_bench [--duration 30] [--rate 1000] [--priority 40] [--json FILE]`.
 
 The driver runs as its own process (the installed ``mock_franka_driver``, as `ros2 run` starts it)
 under a realistic load: the simulated arm is attached (robot plan + limb plan published) and the
@@ -43,6 +43,34 @@ def _cpu_seconds(pid: int) -> Optional[float]:
         return (int(parts[11]) + int(parts[12])) / os.sysconf('SC_CLK_TCK')
     except (OSError, IndexError, ValueError):
         return None
+
+
+def _steal_ticks() -> Optional[int]:
+    """Cumulative steal time of all CPUs [clock ticks] (time the hypervisor ran someone else)."""
+    try:
+        with open('/proc/stat') as f:
+            return int(f.readline().split()[8])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def reference_sleeper(duration_s: float, rate_hz: float, priority: int) -> dict:
+    """The machine's own floor: a bare Python loop that only sleeps to absolute deadlines.
+
+    Whatever this loop suffers (preemption by other processes, hypervisor steal, timer slack)
+    the driver suffers too; its figures put the driver's next to what the machine allows.
+    """
+    from bioplan_executor.driver_sim import LoopStats, PeriodicLoop
+    period = int(round(1e9 / rate_hz))
+    stats = LoopStats(period)
+    loop = PeriodicLoop('reference', lambda: period, lambda _: None, stats,
+                        realtime_priority=priority).start()
+    time.sleep(duration_s)
+    loop.stop()
+    s = stats.summary()
+    return {'rate_hz': s['rate_hz'], 'missed_deadlines': s['missed_deadlines'],
+            'jitter_ms': {k[:-3]: v for k, v in s['jitter'].items() if k != 'mean_ms'},
+            'realtime': loop.realtime}
 
 
 def _interval_stats(t_ns: np.ndarray, period_ns: float) -> dict:
@@ -120,7 +148,9 @@ def _motion(q0: np.ndarray, duration: float):
 
 def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
                          warmup_s: float = 3.0, log_dir: Optional[str] = None,
-                         extra_params: Optional[dict] = None) -> dict:
+                         extra_params: Optional[dict] = None,
+                         realtime_priority: int = 0, subscriber_priority: Optional[int] = None,
+                         reference_s: float = 5.0) -> dict:
     """Run the driver in its own process for ``duration_s`` at ``rate_hz`` and measure it.
 
     Parameters
@@ -129,12 +159,17 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
     rate_hz : the driver's rate_hz
     log_dir : where the driver's log goes (default: a temporary directory)
     extra_params : more driver parameters, e.g. ``{'load.rate_hz': 200.0}``
+    realtime_priority : the driver's realtime_priority (SCHED_FIFO; 0: normal scheduling)
+    subscriber_priority : SCHED_FIFO priority of this process's receiving thread (default: the
+        driver's), so that the subscriber's own scheduling does not dominate what it measures
+    reference_s : afterwards, run :func:`reference_sleeper` this long (0: skip)
 
     Returns
     -------
     dict with "rate_hz", "duration_s", "driver" (its own loop statistics), "subscriber"
     ("state", "jacobian" arrival statistics, "state_stamps", "latency_ms", "paired_fraction"),
-    "driver_cpu_percent" (of one core), "load_attached".
+    "driver_cpu_percent" (of one core), "load_attached", "environment" (load average, hypervisor
+    steal during the window, the reference sleeper's figures).
     """
     import tempfile
 
@@ -150,7 +185,8 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
 
     panda = PandaModel.load()
     period_ns = 1e9 / rate_hz
-    params = {'rate_hz': float(rate_hz), 'tau_noise_std': 0.05, 'seed': 1}
+    params = {'rate_hz': float(rate_hz), 'tau_noise_std': 0.05, 'seed': 1,
+              'realtime_priority': int(realtime_priority)}
     params.update(extra_params or {})
     args = ['--ros-args']
     for k, v in params.items():
@@ -178,9 +214,18 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
     reset = node.create_client(Trigger, '/mock_franka_driver/reset_loop_stats')
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    spin = threading.Thread(target=executor.spin, daemon=True)
+    from bioplan_executor.driver_sim import set_realtime_priority
+    sub_prio = realtime_priority if subscriber_priority is None else subscriber_priority
+    sub_rt = []
+
+    def spin_target():
+        sub_rt.append(set_realtime_priority(sub_prio))
+        executor.spin()
+    spin = threading.Thread(target=spin_target, daemon=True)
     spin.start()
-    result: dict = {'rate_hz': float(rate_hz), 'duration_s': float(duration_s)}
+    result: dict = {'rate_hz': float(rate_hz), 'duration_s': float(duration_s),
+                    'realtime_priority': int(realtime_priority),
+                    'subscriber_priority': int(sub_prio)}
     try:
         driver.start()
         if not wait_until(lambda: states.total > 10 and reset.service_is_ready()
@@ -199,10 +244,10 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
         states.reset()
         jacobians.reset()
         states.recording = jacobians.recording = True
-        cpu0, t0 = _cpu_seconds(driver.pid), time.monotonic()
+        cpu0, t0, steal0 = _cpu_seconds(driver.pid), time.monotonic(), _steal_ticks()
         time.sleep(duration_s)
         states.recording = jacobians.recording = False
-        cpu1, t1 = _cpu_seconds(driver.pid), time.monotonic()
+        cpu1, t1, steal1 = _cpu_seconds(driver.pid), time.monotonic(), _steal_ticks()
         n_diag = len(diagnostics)
         wait_until(lambda: len(diagnostics) > n_diag, 3.0)
         driver_stats = _driver_stats(diagnostics)
@@ -231,7 +276,15 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
     }
     if cpu0 is not None and cpu1 is not None:
         result['driver_cpu_percent'] = 100.0 * (cpu1 - cpu0) / (t1 - t0)
+    env = {'load_average': list(os.getloadavg()), 'cpus': os.cpu_count()}
+    if steal0 is not None and steal1 is not None:
+        env['steal_ms_per_s'] = 1000.0 * (steal1 - steal0) / os.sysconf('SC_CLK_TCK') / (t1 - t0)
+    if reference_s > 0:
+        env['reference_sleeper'] = reference_sleeper(reference_s, rate_hz, int(realtime_priority))
+    result['environment'] = env
     result['load_attached'] = driver_stats.get('arm_attached') == 'True'
+    result['driver_realtime'] = driver_stats.get('realtime') == 'True'
+    result['subscriber_realtime'] = bool(sub_rt and sub_rt[0])
     result['log'] = driver.log_path and str(driver.log_path)
     return result
 
@@ -255,6 +308,9 @@ def format_table(r: dict) -> str:
     """Human-readable table of a :func:`run_driver_benchmark` result."""
     d, s = r.get('driver', {}), r['subscriber']
     rows = [('target rate [Hz]', f"{r['rate_hz']:.0f}"),
+            ('SCHED_FIFO driver / subscriber', f"{r.get('realtime_priority', 0)} "
+             f"({'on' if r.get('driver_realtime') else 'off'}) / {r.get('subscriber_priority', 0)} "
+             f"({'on' if r.get('subscriber_realtime') else 'off'})"),
             ('driver loop rate [Hz]', f"{d.get('rate_hz', float('nan')):.1f}"),
             ('driver period jitter p50/p99/max [ms]',
              f"{d.get('jitter_p50_ms', float('nan')):.3f} / {d.get('jitter_p99_ms', float('nan')):.3f}"
@@ -280,6 +336,19 @@ def format_table(r: dict) -> str:
     if 'driver_cpu_percent' in r:
         rows.append(('driver CPU [% of one core]', f"{r['driver_cpu_percent']:.1f}"))
     rows.append(('arm attached (load simulated)', str(r.get('load_attached'))))
+    env = r.get('environment', {})
+    if env:
+        rows.append(('machine load average (1/5/15 min)',
+                     ' / '.join(f'{v:.2f}' for v in env['load_average'])))
+        if 'steal_ms_per_s' in env:
+            rows.append(('hypervisor steal [ms/s]', f"{env['steal_ms_per_s']:.1f}"))
+        ref = env.get('reference_sleeper')
+        if ref:
+            rows.append(('reference bare sleep loop: rate [Hz], missed',
+                         f"{ref['rate_hz']:.1f}, {ref['missed_deadlines']}"))
+            rows.append(('reference bare sleep loop: jitter p50/p99/max [ms]',
+                         f"{ref['jitter_ms']['p50']:.3f} / {ref['jitter_ms']['p99']:.3f} / "
+                         f"{ref['jitter_ms']['max']:.3f}"))
     width = max(len(a) for a, _ in rows)
     return '\n'.join(f'{a:<{width}}  {b}' for a, b in rows)
 
@@ -288,9 +357,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--duration', type=float, default=30.0, help='measurement window [s]')
     parser.add_argument('--rate', type=float, default=1000.0, help='driver rate_hz')
+    parser.add_argument('--priority', type=int, default=40,
+                        help="the driver's realtime_priority (SCHED_FIFO; 0: normal scheduling)")
     parser.add_argument('--json', help='write the result to this file')
     args = parser.parse_args(argv)
-    result = run_driver_benchmark(args.duration, args.rate)
+    result = run_driver_benchmark(args.duration, args.rate, realtime_priority=args.priority)
     print(format_table(result))
     if args.json:
         with open(args.json, 'w') as f:

@@ -615,6 +615,14 @@ def _shifted_reactions(rx, shift: np.ndarray, wrench: np.ndarray):
                              rx.residual, rx.humerus_axis)
 
 
+def _pose7(M: 'pin.SE3', out: np.ndarray) -> None:
+    """(x, y, z, qx, qy, qz, qw) of an SE3 into ``out``, with qw >= 0 (geometry_msgs order)."""
+    out[:3] = M.translation
+    out[3:] = pin.Quaternion(M.rotation).coeffs()
+    if out[6] < 0.0:
+        out[3:] *= -1.0
+
+
 def wrench_on_robot_at_tcp(wrench_on_forearm_world: np.ndarray, bRw: np.ndarray,
                            r_tcp_to_grasp_base: np.ndarray) -> np.ndarray:
     """The wrench the forearm exerts on the robot, base axes, torque about the TCP.
@@ -649,6 +657,7 @@ class RobotSample:
     o_f_ext : external wrench estimate on the robot at the TCP, base axes (from tau_ext)
     wrench_true : the simulated wrench on the robot at the TCP, base axes (ground truth)
     J : zero Jacobian (6x7); bMe, bMe_d : measured and desired TCP pose
+    ee_pose, ee_pose_d : the same as (x, y, z, qx, qy, qz, qw), qw >= 0
     robot_mode : franka robot mode; load : LoadState used this cycle
     """
 
@@ -667,6 +676,8 @@ class RobotSample:
     J: np.ndarray = field(default_factory=lambda: np.zeros((6, 7)))
     bMe: np.ndarray = field(default_factory=lambda: np.eye(4))
     bMe_d: np.ndarray = field(default_factory=lambda: np.eye(4))
+    ee_pose: np.ndarray = field(default_factory=lambda: np.array([0, 0, 0, 0, 0, 0, 1.0]))
+    ee_pose_d: np.ndarray = field(default_factory=lambda: np.array([0, 0, 0, 0, 0, 0, 1.0]))
     robot_mode: int = ROBOT_MODE_IDLE
     load: LoadState = field(default_factory=LoadState)
 
@@ -976,12 +987,18 @@ class DriverSim:
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
         s.J[:] = pin.getFrameJacobian(model, data, self.panda.tcp_fid, pin.LOCAL_WORLD_ALIGNED)
-        s.bMe[:] = data.oMf[self.panda.tcp_fid].homogeneous
+        tcp = data.oMf[self.panda.tcp_fid]
+        s.bMe[:] = tcp.homogeneous
+        _pose7(tcp, s.ee_pose)
         s.gravity[:] = pin.computeGeneralizedGravity(model, data, q)
         if tau_c > 0.0:
-            s.bMe_d[:] = self.panda.tcp_pose(s.q_d, self._desired_data)
+            pin.framesForwardKinematics(model, self._desired_data, s.q_d)
+            tcp_d = self._desired_data.oMf[self.panda.tcp_fid]
+            s.bMe_d[:] = tcp_d.homogeneous
+            _pose7(tcp_d, s.ee_pose_d)
         else:
             s.bMe_d[:] = s.bMe
+            s.ee_pose_d[:] = s.ee_pose
         self._q_shared = q.copy()   # one reference swap: the load worker never sees a torn q
         self._stamp_shared = now_ns
         # The load: the worker's wrench (world, at G) re-expressed at the current TCP.

@@ -43,7 +43,6 @@ from trajectory_msgs.msg import JointTrajectory
 from bioplan_msgs.msg import FrankaRobotState, LimbTrajectory, RobotPlan, SafetyStatus, ZeroJacobian
 from bioplan_safety import ros_common as rc
 from bioplan_safety.biomech import JOINT_NAMES as LIMB_JOINT_NAMES
-from bioplan_safety.transforms import quaternion_from_matrix
 
 from bioplan_executor import driver_sim as ds
 
@@ -157,27 +156,23 @@ class CdrTemplate:
             if at < 0 or buf.find(marker, at + 1) >= 0:
                 raise RuntimeError(f'CDR template: field {name} not found exactly once')
             self.offsets[name] = at
-        self.buffer = bytearray(buf)
+        self.buffer = np.frombuffer(bytearray(buf), dtype=np.uint8)
 
     def set_floats(self, name: str, values: np.ndarray) -> None:
+        """Write float64 values (a contiguous little-endian array on every Linux target)."""
         o = self.offsets[name]
-        data = np.ascontiguousarray(values, dtype='<f8').tobytes()
-        self.buffer[o:o + len(data)] = data
+        raw = np.ascontiguousarray(values, dtype='<f8').view(np.uint8)
+        self.buffer[o:o + raw.size] = raw
 
     def set_stamp(self, name: str, ns: int) -> None:
-        struct.pack_into('<iI', self.buffer, self.offsets[name], int(ns // 1_000_000_000),
-                         int(ns % 1_000_000_000))
+        struct.pack_into('<iI', self.buffer, self.offsets[name], ns // 1_000_000_000,
+                         ns % 1_000_000_000)
 
     def set_byte(self, offset: int, value: int) -> None:
         self.buffer[offset] = value
 
     def bytes(self) -> bytes:
-        return bytes(self.buffer)
-
-
-def _pose_values(M: np.ndarray) -> np.ndarray:
-    """(x, y, z, qx, qy, qz, qw) of a pose, the CDR order of geometry_msgs/Pose."""
-    return np.concatenate([M[:3, 3], quaternion_from_matrix(M[:3, :3])])
+        return self.buffer.tobytes()
 
 
 def state_template() -> tuple:
@@ -281,9 +276,8 @@ def fill_state_template(t: CdrTemplate, mode_offset: int, s: 'ds.RobotSample', s
     t.set_floats('tau_J_d', s.tau_J_d)
     t.set_floats('tau_ext', s.tau_ext)
     t.set_floats('o_f_ext', s.o_f_ext)
-    ee = _pose_values(s.bMe)
-    t.set_floats('o_t_ee', ee)
-    t.set_floats('o_t_ee_d', ee if np.array_equal(s.bMe_d, s.bMe) else _pose_values(s.bMe_d))
+    t.set_floats('o_t_ee', s.ee_pose)
+    t.set_floats('o_t_ee_d', s.ee_pose_d)
     t.set_floats('time', np.array([s.time_s, success_rate]))
     t.set_byte(mode_offset, s.robot_mode)
     return t.bytes()
@@ -531,6 +525,7 @@ class MockFrankaDriver(Node):
                 kv.append((f'{key}_{stat}', v))
         kv.append(('robot_mode', ds.ROBOT_MODE_NAMES.get(self.sim.sample.robot_mode, '?')))
         kv.append(('arm_attached', self.sim.load_state.attached))
+        kv.append(('realtime', self.runtime.control.realtime))
         status.values = [KeyValue(key=k, value=str(v)) for k, v in kv]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -16,7 +16,8 @@ mock_franka_driver:
     start_at_plan: true             # place the idle robot at a new robot plan's first configuration
     ground_truth_decimation: 10     # ~/true_wrench every N-th cycle (0: never)
     initial_positions: [0.0, -0.7853981633974483, 0.0, -2.356194490192345, 0.0, 1.5707963267948966, 0.7853981633974483]
-    realtime_priority: 0            # SCHED_FIFO priority of the control thread (needs CAP_SYS_NICE)
+    realtime_priority: 40           # SCHED_FIFO priority of the control thread; 0: normal scheduling
+                                    # (falls back to normal, with a warning, without CAP_SYS_NICE)
     load:
       enabled: true
       model: min_reaction           # the "true" arm: shoulder_relief | elbow_relief | balanced | min_reaction
