@@ -32,6 +32,7 @@ from bioplan_safety.biomech import (
 )
 from bioplan_safety.biomech.forces import DEFAULT_GROUND_TOLERANCE
 
+from .fast_clearance import body_clearance_batch
 from .errors import (GoalInvalid, InvalidArgument, NoSolution, StartInvalid, UnknownModel,
                      UnknownPlanner)
 from .mp import PLANNER_CLASSES, MPConfig, available_planners, plan_motion
@@ -243,9 +244,16 @@ class SafetyProblem:
         return np.where(sb.reactions.well_posed[:, None], r, np.inf)
 
     def clearance(self, thetas: np.ndarray) -> np.ndarray:
-        """Collision clearance [m] (>= 0 exactly when collision-free), (N,)."""
+        """Collision clearance [m] (>= 0 exactly when collision-free), (N,).
+
+        Vectorised closed forms (:mod:`.fast_clearance`, equal to the core's) when the model
+        holds only the body; the core's scalar method when it also holds obstacles.
+        """
+        thetas = np.atleast_2d(thetas)
+        if not self.collision.obstacles:
+            return body_clearance_batch(self.collision, thetas)
         c = self.collision.clearance
-        return np.array([c(t) for t in np.atleast_2d(thetas)])
+        return np.array([c(t) for t in thetas])
 
     # --- diagnostics -------------------------------------------------------------------------
     def explain(self, theta: np.ndarray) -> Optional[str]:

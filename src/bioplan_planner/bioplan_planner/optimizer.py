@@ -99,6 +99,8 @@ class TOConfig:
     clearance_cap : float
         The clearance constraint is ``min(clearance, cap) >= buffer`` [m]: equivalent, and
         waypoints farther than ``cap`` from everything need no finite differences.
+    margin_cap : float
+        The same for the force constraints: ``min(1 - ratio - required, cap) >= 0``.
     refine_rounds : int
         Re-optimisations after inserting midpoints of segments that failed the re-check.
     eps : float
@@ -119,6 +121,7 @@ class TOConfig:
     margin_buffer: float = 0.02
     clearance_scale: float = 20.0
     clearance_cap: float = 0.03
+    margin_cap: float = 0.3
     refine_rounds: int = 2
     eps: float = 1e-4
     fd_step: float = 1e-6
@@ -238,6 +241,8 @@ class _SlsqpFunctions:
         self.cfg = cfg
         self._key = None
         self._poses = None
+        self._ckey = None
+        self._cval = None
         self.evals = 0
 
     def _full(self, x: np.ndarray) -> np.ndarray:
@@ -288,7 +293,8 @@ class _SlsqpFunctions:
         self.c_req = np.minimum(self.cfg.clearance_buffer, np.maximum(c0, 0.0))
 
     def _force_g(self, th: np.ndarray, req: np.ndarray) -> np.ndarray:
-        g = 1.0 - self.p.force_ratios(th) - req
+        # Capped like the clearance: the same constraint, zero gradient far from the limits.
+        g = np.minimum(1.0 - self.p.force_ratios(th) - req, self.cfg.margin_cap)
         return np.where(np.isfinite(g), np.maximum(g, -10.0), -10.0)
 
     def _clear_raw(self, th: np.ndarray) -> np.ndarray:
@@ -300,21 +306,32 @@ class _SlsqpFunctions:
         return self.cfg.clearance_scale * (np.minimum(c, self.cfg.clearance_cap) - req)
 
     def cons(self, x: np.ndarray) -> np.ndarray:
-        th = x.reshape(self.M, self.n)
-        return np.concatenate([self._force_g(th, self.m_req).reshape(-1),
-                               self._clear_g(self._clear_raw(th), self.c_req)])
+        key = x.tobytes()
+        if key != self._ckey:
+            th = x.reshape(self.M, self.n)
+            self._ckey = key
+            self._cval = np.concatenate([self._force_g(th, self.m_req).reshape(-1),
+                                         self._clear_g(self._clear_raw(th), self.c_req)])
+        return self._cval
 
     def cons_jac(self, x: np.ndarray) -> np.ndarray:
         M, n, h = self.M, self.n, self.cfg.fd_step
         th = x.reshape(M, n)
         idx = np.arange(n)
-        pert = np.repeat(th[:, None, None, :], n, axis=1).repeat(2, axis=2)
-        pert[:, idx, 0, idx] += h
-        pert[:, idx, 1, idx] -= h
-        req = np.repeat(self.m_req[:, None, None, :], n, axis=1).repeat(2, axis=2)
         L = self.m_req.shape[1]
-        gp = self._force_g(pert.reshape(-1, n), req.reshape(-1, L)).reshape(M, n, 2, L)
-        dF = (gp[:, :, 0] - gp[:, :, 1]) / (2.0 * h)           # (M, n, L)
+        c_all = self.cons(x)
+        g_force = c_all[:M * L].reshape(M, L)
+        dF = np.zeros((M, n, L))
+        # Central differences of the force constraints, only at waypoints below the cap.
+        near_f = np.nonzero(np.any(g_force < self.cfg.margin_cap - 1e-9, axis=1))[0]
+        if near_f.size:
+            k = near_f.size
+            pert = np.repeat(th[near_f][:, None, None, :], n, axis=1).repeat(2, axis=2)
+            pert[:, idx, 0, idx] += h
+            pert[:, idx, 1, idx] -= h
+            req = np.repeat(self.m_req[near_f][:, None, None, :], n, axis=1).repeat(2, axis=2)
+            gp = self._force_g(pert.reshape(-1, n), req.reshape(-1, L)).reshape(k, n, 2, L)
+            dF[near_f] = (gp[:, :, 0] - gp[:, :, 1]) / (2.0 * h)
         # Forward differences on the clearance, only where it is below the cap (a step of h
         # rad moves no point of the arm more than ~h * 0.5 m).
         c0 = self._clear_raw(th)

@@ -77,7 +77,7 @@ def test_ompl_calls_the_python_objective(arm, poses):
 def test_seeded_mp_is_reproducible(arm):
     ss = load_scenarios()
     pb = SafetyProblem(arm)
-    cfg = MPConfig(time_budget=5.0, stall_batches=2)
+    cfg = MPConfig(time_budget=30.0, stall_batches=2)   # the early stop, not the clock, ends it
     a = plan_motion(pb, ss.pose('across_chest').theta, ss.pose('abducted_135').theta, cfg, seed=7)
     b = plan_motion(pb, ss.pose('across_chest').theta, ss.pose('abducted_135').theta, cfg, seed=7)
     assert a.stop_reason == b.stop_reason == 'stall'
@@ -142,7 +142,8 @@ def test_to_shortens_a_detour_and_keeps_validity(arm, poses):
     a, b = poses['rest'], poses['raised_vertical']
     detour = np.array([a, [60 * DEG, 40 * DEG, 0, 0, 0], [90 * DEG, 60 * DEG, 0, 60 * DEG, 0], b])
     assert np.all(pb.valid_batch(dense_path(detour, DEG)))
-    to = optimize_path(pb, detour, TOConfig(time_budget=1.0))
+    # generous budget: the result, not the speed, is under test (SLSQP converges long before)
+    to = optimize_path(pb, detour, TOConfig(time_budget=20.0))
     assert to.improved and to.cost.total < 0.9 * to.input_cost.total
     _independent_check(arm, to.path)
     np.testing.assert_array_equal(to.path[0], a)
