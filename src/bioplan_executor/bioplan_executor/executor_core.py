@@ -32,6 +32,11 @@ Supervision rules (checked in this order every tick, the first that applies wins
    ``goal_time_tolerance`` after the end                          -> TRACKING_ERROR
 
 Every stop except success asks the node to send a hold (the current measured position).
+
+Staleness (rules 1, 3 and 4) must be seen at two consecutive ticks: when the whole executor
+process has been descheduled, the supervisor thread can wake before the middleware thread has
+taken in the samples that queued meanwhile, and one look would mistake its own stall for a dead
+peer. The reaction bound is therefore ``timeout + 2 / supervise_rate``.
 """
 from __future__ import annotations
 
@@ -44,7 +49,7 @@ import numpy as np
 from .timing import TimedTrajectory
 
 __all__ = [
-    'SAFETY_OK', 'SAFETY_WARN', 'SAFETY_STOP', 'SAFETY_FAULT', 'ExecutionError', 'ExecutorParams',
+    'SAFETY_OK', 'SAFETY_WARN', 'SAFETY_STOP', 'SAFETY_FAULT', 'STALENESS_CODES', 'ExecutionError', 'ExecutorParams',
     'effective_speed_scale', 'ExecutionTrajectory', 'build_execution_trajectory', 'approach_duration',
     'Observation', 'Decision', 'preflight', 'ExecutionSupervisor', 'reorder_joints',
 ]
@@ -90,14 +95,19 @@ class ExecutorParams:
         robot to come to rest before answering.
     startup_wait : when no status / state was ever received, wait this long [s] for a first one
         (discovery) before refusing.
+    start_wait : when the robot is not at the plan start (``goal_tolerance``), wait this long [s]
+        for it to get there before approaching (a simulated driver places its robot at a new
+        plan's start asynchronously; a real robot simply approaches after the wait).
     record_tail : keep recording this long [s] after the end (the bag shows the robot at rest).
     service_timeout : timeout [s] of calls to the recorder and of a GetPlan during goal checks.
     plan_fetch_timeout : timeout [s] of the GetPlan call of the robot-motion service.
     max_stored_plans : robot plans kept (least recently used dropped first).
     """
 
-    monitor_timeout: float = 0.2
-    driver_timeout: float = 0.1
+    # 250 ms: the 1 kHz Python driver shows scheduling gaps of ~110 ms on a loaded 2-core machine
+    # (measured), and timeout + one tick + the hold must stay inside the 500 ms reaction budget.
+    monitor_timeout: float = 0.25
+    driver_timeout: float = 0.25
     supervise_rate: float = 50.0
     feedback_rate: float = 10.0
     approach_speed_fraction: float = 0.1
@@ -110,6 +120,7 @@ class ExecutorParams:
     goal_time_tolerance: float = 2.0
     stop_settle_timeout: float = 1.0
     startup_wait: float = 2.0
+    start_wait: float = 0.3
     record_tail: float = 0.5
     service_timeout: float = 5.0
     plan_fetch_timeout: float = 10.0
@@ -121,7 +132,8 @@ class ExecutorParams:
                     'approach_speed_fraction', 'min_approach_duration', 'max_approach_distance',
                     'hold_duration', 'goal_tolerance', 'rest_velocity', 'service_timeout',
                     'plan_fetch_timeout')
-        non_negative = ('goal_time_tolerance', 'stop_settle_timeout', 'startup_wait', 'record_tail')
+        non_negative = ('goal_time_tolerance', 'stop_settle_timeout', 'startup_wait', 'start_wait',
+                        'record_tail')
         for name in positive + non_negative + ('path_tolerance',):
             value = getattr(self, name)
             if not math.isfinite(value):
@@ -346,6 +358,10 @@ class Decision:
         return self.done and self.code == 'SUCCESS'
 
 
+#: Codes of a peer that went silent (confirmed over two ticks, see the module docstring).
+STALENESS_CODES = frozenset({'NO_MONITOR', 'DRIVER_STALE'})
+
+
 def _monitor_problem(obs: Observation, params: ExecutorParams) -> Optional[ExecutionError]:
     if obs.safety_state is None or not obs.monitor_age <= params.monitor_timeout:
         age = 'no status ever received' if obs.safety_state is None or math.isinf(obs.monitor_age) \
@@ -408,6 +424,7 @@ class ExecutionSupervisor:
         self.final: Optional[Decision] = None
         self.min_margin = math.inf
         self.last_elapsed = 0.0
+        self._stale_seen: set = set()    # staleness codes seen at the previous tick
 
     def start(self, now: float) -> None:
         """The commanded trajectory was sent at ``now``."""
@@ -445,6 +462,13 @@ class ExecutionSupervisor:
 
         monitor = _monitor_problem(obs, p)
         driver = _driver_problem(obs, p)
+        stale = {e.code for e in (monitor, driver) if e is not None and e.code in STALENESS_CODES}
+        unconfirmed = stale - self._stale_seen
+        self._stale_seen = stale
+        if monitor is not None and monitor.code in unconfirmed:
+            monitor = None
+        if driver is not None and driver.code in unconfirmed:
+            driver = None
         if monitor is not None and monitor.code != 'SAFETY_FAULT':
             return self._stop(monitor.code, monitor.message)
         if monitor is not None:  # FAULT: hold now, name the cause once it is clear

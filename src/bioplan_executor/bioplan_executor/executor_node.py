@@ -66,9 +66,9 @@ from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecor
 from bioplan_safety import ros_common as rc
 
 from .base_sampler import PAPER_SIGMA_DIAG, BaseSamplerParams
-from .executor_core import (SAFETY_FAULT, ExecutionError, ExecutionSupervisor, ExecutorParams,
-                            Observation, build_execution_trajectory, effective_speed_scale,
-                            preflight, reorder_joints)
+from .executor_core import (SAFETY_FAULT, STALENESS_CODES, ExecutionError, ExecutionSupervisor,
+                            ExecutorParams, Observation, build_execution_trajectory,
+                            effective_speed_scale, preflight, reorder_joints)
 from .panda import PandaModel, RobotCoreError
 from .robot_ik import CollisionParams, IKParams
 from .robot_planner import RobotPlanner, RobotPlannerParams
@@ -154,6 +154,7 @@ _EXECUTOR_DESCRIPTIONS = {
     'goal_time_tolerance': 'time allowed after the nominal end to reach the goal [s]',
     'stop_settle_timeout': 'after a stop, wait at most this long for the robot to rest [s]',
     'startup_wait': 'wait this long for a first status / robot state after start-up [s]',
+    'start_wait': 'wait this long for the robot to be at the plan start before approaching it [s]',
     'record_tail': 'keep recording this long after the end of a run [s]',
     'service_timeout': 'timeout of recorder calls and plan look-ups [s]',
     'plan_fetch_timeout': 'timeout of the GetPlan call of the robot-motion service [s]',
@@ -349,6 +350,30 @@ class ExecutorNode(Node):
                 return obs
             time.sleep(0.02)
 
+    def _preflight(self, joint_names, obs: Observation) -> Observation:
+        """executor_core.preflight; a stale peer is looked at again one tick later (as in a run)."""
+        try:
+            preflight(obs, self.params)
+            return obs
+        except ExecutionError as exc:
+            if exc.code not in STALENESS_CODES:
+                raise
+        time.sleep(self.params.supervise_period)
+        obs, _ = self._observe(joint_names)
+        preflight(obs, self.params)
+        return obs
+
+    def _observe_at_start(self, joint_names, q_start) -> Observation:
+        """Observation once the robot is at the plan start, or after start_wait (then it approaches)."""
+        deadline = time.monotonic() + self.params.start_wait
+        while True:
+            obs, _ = self._observe(joint_names)
+            at_start = obs.q is not None and np.all(np.isfinite(obs.q)) and \
+                float(np.max(np.abs(obs.q - q_start))) <= self.params.goal_tolerance
+            if at_start or time.monotonic() >= deadline or self._shutdown.is_set():
+                return obs
+            time.sleep(self.params.supervise_period)
+
     # --- robot-motion service -------------------------------------------------------------------------
     def _on_plan_robot_motion(self, request, response):
         try:
@@ -492,8 +517,12 @@ class ExecutorNode(Node):
         return self._finish(goal_handle, result, code)
 
     def _finish(self, goal_handle, result, code: str):
-        log = self.get_logger().info if result.success else self.get_logger().warn
-        log(f'execute({goal_handle.request.plan_id!r}): {code}: {result.message}')
+        text = f'execute({goal_handle.request.plan_id!r}): {code}: {result.message}'
+        # rclpy pins a severity to each logging call site: one call per severity.
+        if result.success:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warn(text)
         try:
             if result.success:
                 goal_handle.succeed()
@@ -557,8 +586,8 @@ class ExecutorNode(Node):
         stored = self._lookup(goal.plan_id)
         names = tuple(stored.trajectory.joint_names)
         run['names'] = names
-        obs = self._observe_after_startup(names)
-        preflight(obs, p)
+        self._preflight(names, self._observe_after_startup(names))
+        obs = self._preflight(names, self._observe_at_start(names, stored.trajectory.positions[0]))
         trajectory = build_execution_trajectory(obs.q, stored.trajectory, scale, self.panda.dq_max, p)
         if goal.dry_run:
             if goal.record:
@@ -578,8 +607,7 @@ class ExecutorNode(Node):
         self._limb_pub.publish(stored.limb)
         self._robot_plan_pub.publish(stored.robot)
         # Time has passed (recorder start): check again and approach from where the robot is now.
-        obs, _ = self._observe(names)
-        preflight(obs, p)
+        obs = self._preflight(names, self._observe(names)[0])
         trajectory = build_execution_trajectory(obs.q, stored.trajectory, scale, self.panda.dq_max, p)
         supervisor = ExecutionSupervisor(trajectory, p)
         run['supervisor'] = supervisor
@@ -628,15 +656,27 @@ class ExecutorNode(Node):
         return decision_code, decision_message
 
     def _wait_for_rest(self, names) -> bool:
-        deadline = time.monotonic() + self.params.stop_settle_timeout
+        """Wait (up to stop_settle_timeout) until the hold has played out and the robot rests.
+
+        Rest must last a few ticks: while the hold brings a moving robot back to the measured
+        position, the speed passes through zero once on the way.
+        """
+        p = self.params
+        start = time.monotonic()
+        earliest = start + p.hold_duration
+        deadline = earliest + p.stop_settle_timeout
+        still_since = None
         while True:
             obs, _ = self._observe(names)
-            if obs.dq is not None and obs.driver_age <= self.params.driver_timeout and \
-                    float(np.max(np.abs(obs.dq))) <= self.params.rest_velocity:
+            still = (obs.dq is not None and obs.driver_age <= p.driver_timeout
+                     and float(np.max(np.abs(obs.dq))) <= p.rest_velocity)
+            still_since = (still_since or obs.now) if still else None
+            if still_since is not None and obs.now >= earliest and \
+                    obs.now - still_since >= 5 * p.supervise_period:
                 return True
-            if time.monotonic() >= deadline:
+            if obs.now >= deadline:
                 return False
-            time.sleep(self.params.supervise_period)
+            time.sleep(p.supervise_period)
 
     def _send_hold(self, names, run, q=None) -> None:
         """Hold: one point at the measured position (the latest good one) reached in hold_duration."""
@@ -725,30 +765,30 @@ def main(args=None):
     # Own signal handling: on Ctrl-C / SIGTERM the node must still be able to publish the hold and
     # stop the recorder, which needs a live context (rclpy's handler would shut it down first).
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-
-    def _interrupt(signum, frame):
-        raise KeyboardInterrupt
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     node = executor = None
     try:
         node = ExecutorNode()
         executor = MultiThreadedExecutor(num_threads=6)
         executor.add_node(node)
-        executor.spin()
+        # Bounded waits, so that the main thread sees the signal flag within 0.1 s.
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        if node is not None and executor is not None:
             node.request_shutdown()
             deadline = time.monotonic() + 5.0
-            try:
-                while node.execution_active() and time.monotonic() < deadline and executor is not None:
+            try:  # keep serving while a run holds the robot and closes the recording
+                while node.execution_active() and time.monotonic() < deadline:
                     executor.spin_once(timeout_sec=0.05)
             except Exception:  # noqa: BLE001 - shutting down whatever happens
                 pass
-            if executor is not None:
-                executor.shutdown(timeout_sec=2.0)
+            executor.shutdown(timeout_sec=2.0)
+        if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
 

@@ -4,8 +4,8 @@
 executor:
   ros__parameters:
     # --- supervision of an execution (executor_core.ExecutorParams) ---
-    monitor_timeout: 0.2          # [s] safety status older than this: no live monitor -> NO_MONITOR
-    driver_timeout: 0.1           # [s] robot state older than this: stale driver -> DRIVER_STALE
+    monitor_timeout: 0.25         # [s] safety status older than this: no live monitor -> NO_MONITOR
+    driver_timeout: 0.25          # [s] robot state older than this: stale driver -> DRIVER_STALE
     supervise_rate: 50.0          # [Hz] supervision ticks (a cause is acted on within timeout + 1 tick)
     feedback_rate: 10.0           # [Hz] action feedback
     approach_speed_fraction: 0.1  # approach to the plan start: peak joint speed / Panda limit
@@ -18,6 +18,7 @@ executor:
     goal_time_tolerance: 2.0      # [s] after the nominal end to reach the goal
     stop_settle_timeout: 1.0      # [s] wait for the robot to rest after a stop
     startup_wait: 2.0             # [s] wait for a first status / robot state after start-up
+    start_wait: 0.3               # [s] wait for the robot to be at the plan start before approaching
     record_tail: 0.5              # [s] keep recording after the end of a run
     service_timeout: 5.0          # [s] recorder calls, plan look-ups
     plan_fetch_timeout: 10.0      # [s] GetPlan call of the robot-motion service

@@ -185,7 +185,8 @@ def test_monitor_death_aborts_with_no_monitor_within_timeout_plus_a_tick():
     sim.monitor_dead_at = sim.t0 + 0.4 * sim.traj.duration
     delay, d = run_until_cause(sim, 0.4 * sim.traj.duration)
     assert d.code == 'NO_MONITOR' and d.send_hold
-    assert sim.params.monitor_timeout <= delay <= sim.params.monitor_timeout + sim.params.supervise_period + 1e-9
+    # seen stale at one tick, confirmed at the next
+    assert sim.params.monitor_timeout <= delay <= sim.params.monitor_timeout + 2 * sim.params.supervise_period + 1e-9
     assert len(sim.holds) == 1
 
 
@@ -194,7 +195,7 @@ def test_driver_death_aborts_with_driver_stale():
     sim.driver_dead_at = sim.t0 + 0.5 * sim.traj.duration
     delay, d = run_until_cause(sim, 0.5 * sim.traj.duration)
     assert d.code == 'DRIVER_STALE'
-    assert delay <= sim.params.driver_timeout + sim.params.supervise_period + 1e-9
+    assert delay <= sim.params.driver_timeout + 2 * sim.params.supervise_period + 1e-9
 
 
 def test_driver_death_seen_first_as_monitor_fault_is_reported_as_driver_stale():
@@ -208,7 +209,7 @@ def test_driver_death_seen_first_as_monitor_fault_is_reported_as_driver_stale():
     assert d.code == 'DRIVER_STALE' and 'FAULT' in d.message
     assert sim.holds[0] - (sim.t0 + t_dead) <= 0.03 + sim.params.supervise_period + 1e-9
     assert len(sim.holds) == 1 and not d.send_hold
-    assert delay <= sim.params.driver_timeout + sim.params.supervise_period + 1e-9
+    assert delay <= sim.params.driver_timeout + 2 * sim.params.supervise_period + 1e-9
 
 
 def test_monitor_fault_with_live_driver_is_safety_fault_after_hold():
@@ -298,3 +299,19 @@ def test_preflight_refusals():
         with pytest.raises(ExecutionError) as err:
             preflight(obs, params)
         assert err.value.code == code, (change, err.value)
+
+
+def test_a_single_stale_look_is_not_enough():
+    """One tick that sees old data (the executor itself was descheduled) does not abort."""
+    sim = Sim()
+    t_blip = sim.t0 + 1.0
+    observe = sim.observe
+
+    def blip(t):
+        obs = observe(t)
+        if abs(t - t_blip) < 0.5 * sim.params.supervise_period:
+            obs.driver_age = obs.monitor_age = 1.0
+        return obs
+    sim.observe = blip
+    _, d = sim.run()
+    assert d.success, d.message
