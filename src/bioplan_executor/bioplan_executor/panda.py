@@ -160,7 +160,7 @@ def default_hand_to_grasp(side: str = 'right', lateral_tilt: float = DEFAULT_LAT
 # Column-major packing of the zero Jacobian (libfranka layout)
 # --------------------------------------------------------------------------------------------
 def pack_column_major(J: np.ndarray) -> np.ndarray:
-    """Pack a 6x7 Jacobian into libfranka's 42-element column-major array, data[6c + r] = J[r, c]."""
+    """Pack a 6x7 Jacobian into libfranka's 42 column-major values: data[6c + r] = J[r, c]."""
     J = _check_finite('J', J, (6, 7))
     return np.asarray(J, dtype=float).reshape(-1, order='F').copy()
 
@@ -329,7 +329,7 @@ class PandaModel:
         self.eMg = _check_finite('eMg', self.eMg, (4, 4)).copy()
         self.gMe = np.linalg.inv(self.eMg)
         self.tcp_fid = self.frame_ids['tcp']
-        # Link-7 joint -> TCP offset, for the reachability prefilter of the IK.
+        # Joint-7 frame -> TCP offset and the shoulder, for the reachability prefilter of the IK.
         d = self.create_data()
         pin.framesForwardKinematics(m, d, self.q_neutral)
         self._j2_in_base = d.oMi[2].translation.copy()
@@ -520,14 +520,20 @@ class PandaModel:
 
     # ----------------------------------------------------------------------------------------
     def reach_bounds(self) -> Tuple[float, float]:
-        """(min, max) distance [m] from the joint-2 centre to the joint-7 origin over the workspace.
+        """(min, max) distance [m] from the joint-2 centre to the joint-7 origin.
 
-        Used as a cheap reachability prefilter: the link-7 origin of a TCP target (bMe @ inv of the
-        fixed link7->TCP offset) must lie in this spherical shell around the shoulder. The bounds are
-        conservative (sum and a lower bound of the link offsets).
+        A cheap necessary condition for IK: the joint-7 origin of a TCP target (bMe times the
+        inverse of the fixed joint7->TCP offset) must lie within ``max`` of the shoulder. The
+        bound is conservative: the sum of the link offsets (0.316/0.0825, 0.384/0.0825, 0.088)
+        plus 1 cm; the minimum is reported as 0 (no lower bound is used).
         """
         upper = np.hypot(0.316, 0.0825) + np.hypot(0.384, 0.0825) + 0.088 + 0.01
         return 0.0, float(upper)
+
+    @property
+    def j7_to_tcp(self) -> np.ndarray:
+        """Fixed pose of the TCP in the joint-7 frame (4x4)."""
+        return self._tcp_in_j7.copy()
 
     def j7_origin_for_tcp(self, bMe: np.ndarray) -> np.ndarray:
         """Position of the joint-7 frame origin when the TCP is at bMe (fixed link7->TCP offset)."""

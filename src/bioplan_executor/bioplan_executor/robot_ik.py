@@ -244,7 +244,7 @@ class IKSolver:
     def reachable(self, bMe: np.ndarray) -> np.ndarray:
         """Cheap necessary condition per target (N,): the joint-7 origin within the arm's reach."""
         bMe = np.asarray(bMe, dtype=float)
-        inv_off = np.linalg.inv(self.panda._tcp_in_j7)
+        inv_off = np.linalg.inv(self.panda.j7_to_tcp)
         j7 = (bMe @ inv_off)[:, :3, 3]
         d = np.linalg.norm(j7 - self.panda.shoulder_in_base, axis=1)
         _, hi = self.panda.reach_bounds()

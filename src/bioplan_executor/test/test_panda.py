@@ -188,3 +188,19 @@ def test_input_validation(panda, monkeypatch):
     with pytest.raises(ModelUnavailableError) as e:
         find_panda_urdf()
     assert e.value.code == 'NOT_READY'
+
+
+def test_reach_bound_holds_over_the_workspace(panda):
+    # the IK prefilter must never reject a reachable target: sample the joint space
+    rng = np.random.default_rng(13)
+    data = panda.create_data()
+    _, upper = panda.reach_bounds()
+    worst = 0.0
+    for _ in range(3000):
+        q = rng.uniform(panda.q_min, panda.q_max)
+        bMe = panda.tcp_pose(q, data)
+        d = np.linalg.norm(panda.j7_origin_for_tcp(bMe) - panda.shoulder_in_base)
+        np.testing.assert_allclose(panda.j7_origin_for_tcp(bMe), data.oMi[7].translation, atol=1e-9)
+        worst = max(worst, d)
+    assert worst <= upper
+    assert worst > upper - 0.05  # and it is not uselessly loose
