@@ -24,3 +24,25 @@ if [ -f "$_bioplan_ws/install/setup.bash" ]; then
   fi
 fi
 unset _bioplan_ws
+
+# Without ros2cli (the wheels have none) offer `ros2 run PKG EXE [ARGS]` with the same lookup:
+# <prefix>/lib/<pkg>/<exe> for the first prefix in AMENT_PREFIX_PATH that has it.
+if ! command -v ros2 >/dev/null 2>&1; then
+  ros2() {
+    if [ "${1:-}" != run ] || [ $# -lt 3 ]; then
+      echo "ros2: only 'ros2 run <package> <executable> [args]' is available without ros2cli" >&2
+      return 2
+    fi
+    local pkg="$2" exe="$3" prefix
+    shift 3
+    local IFS=:
+    for prefix in $AMENT_PREFIX_PATH; do
+      if [ -x "$prefix/lib/$pkg/$exe" ]; then
+        "$prefix/lib/$pkg/$exe" "$@"
+        return
+      fi
+    done
+    echo "ros2 run: no executable '$exe' in package '$pkg' (is the workspace built?)" >&2
+    return 1
+  }
+fi

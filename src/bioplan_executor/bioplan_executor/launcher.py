@@ -113,6 +113,7 @@ class Graph:
     def wait_ready(self, timeout: float = 60.0, progress=print) -> list[str]:
         """Wait until services answer and robot state/status flow; return what is still missing."""
         import rclpy
+        from rclpy.signals import SignalHandlerOptions
         from std_srvs.srv import Trigger
 
         from bioplan_msgs.msg import FrankaRobotState, SafetyStatus
@@ -123,9 +124,12 @@ class Graph:
                       'executor': (PlanRobotMotion, rc.PLAN_ROBOT_SERVICE),
                       'recorder': (StartRecording, rc.RECORDER_START_SERVICE),
                       'safety_monitor': (Trigger, rc.MONITOR_RESET_SERVICE)}
+        from rclpy.executors import SingleThreadedExecutor
         context = rclpy.context.Context()
-        rclpy.init(context=context)
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node(f'bioplan_launcher_{os.getpid()}', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
         seen = {'robot_state': False, 'safety_status': False}
         node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
                                  lambda _: seen.__setitem__('robot_state', True), rc.ROBOT_STATE_QOS)
@@ -137,7 +141,7 @@ class Graph:
         missing: list[str] = []
         try:
             while time.monotonic() < deadline:
-                rclpy.spin_once(node, timeout_sec=0.1)
+                executor.spin_once(timeout_sec=0.1)
                 missing = [f'service of {name}' for name, c in clients.items() if not c.service_is_ready()]
                 if 'mock_franka_driver' in self.processes and not seen['robot_state']:
                     missing.append('robot state')
@@ -149,6 +153,7 @@ class Graph:
                 if not missing:
                     break
         finally:
+            executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=context)
         return missing
@@ -158,17 +163,22 @@ class Graph:
         if 'safety_monitor' not in self.processes or not self.processes['safety_monitor'].alive():
             return
         import rclpy
+        from rclpy.signals import SignalHandlerOptions
         from std_srvs.srv import Trigger
 
         from bioplan_safety import ros_common as rc
         context = rclpy.context.Context()
-        rclpy.init(context=context)
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node(f'bioplan_launcher_stop_{os.getpid()}', context=context)
         try:
             client = node.create_client(Trigger, rc.MONITOR_STOP_SERVICE)
             if client.wait_for_service(timeout_sec=timeout):
+                from rclpy.executors import SingleThreadedExecutor
+                executor = SingleThreadedExecutor(context=context)
+                executor.add_node(node)
                 future = client.call_async(Trigger.Request())
-                rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+                executor.spin_until_future_complete(future, timeout_sec=timeout)
+                executor.shutdown()
         finally:
             node.destroy_node()
             rclpy.try_shutdown(context=context)
@@ -213,25 +223,28 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     print(f'[launcher] starting {", ".join(graph.processes)}; logs in {graph.log_dir}', flush=True)
-    graph.start()
-    missing = graph.wait_ready(timeout=args.ready_timeout)
-    exit_code = 0
-    if missing:
-        print(f'[launcher] graph not ready: missing {", ".join(missing)}', flush=True)
-        exit_code = 1
-    else:
-        print('[launcher] graph ready', flush=True)
-        while not stop_requested.wait(0.1):
-            deaths = graph.dead_nodes()
-            if deaths:
-                for death in deaths:
-                    print(f'[launcher] node {death.name} died ({death.description}); last log lines:\n'
-                          f'{death.log_tail}', flush=True)
-                print('[launcher] bringing the run to a safe stop', flush=True)
-                exit_code = 1
-                break
-    outcome = graph.stop()
-    print('[launcher] stopped: ' + ', '.join(f'{k} {v}' for k, v in outcome.items()), flush=True)
+    exit_code = 1
+    try:
+        graph.start()
+        missing = graph.wait_ready(timeout=args.ready_timeout)
+        if missing:
+            print(f'[launcher] graph not ready: missing {", ".join(missing)}', flush=True)
+        else:
+            print('[launcher] graph ready', flush=True)
+            exit_code = 0
+            while not stop_requested.wait(0.1):
+                deaths = graph.dead_nodes()
+                if deaths:
+                    for death in deaths:
+                        print(f'[launcher] node {death.name} died ({death.description}); last log '
+                              f'lines:\n{death.log_tail}', flush=True)
+                    print('[launcher] bringing the run to a safe stop', flush=True)
+                    exit_code = 1
+                    break
+    finally:
+        # Whatever happened above (even a bug in the launcher), no node outlives it.
+        outcome = graph.stop()
+        print('[launcher] stopped: ' + ', '.join(f'{k} {v}' for k, v in outcome.items()), flush=True)
     return exit_code
 
 
