@@ -1,0 +1,505 @@
+"""Safety monitor core (ROS-free): from the Panda's measurements to a latched OK/WARN/STOP/FAULT.
+
+Frames and conventions (aMb = pose of frame b in frame a, 4x4; see bioplan_safety.transforms)
+------------------------------------------------------------------------------------------------
+- ``w`` world (casualty frame, z up, gravity (0, 0, -9.81)), ``b`` robot base (panda_link0),
+  ``e`` hand TCP (the frame of ``o_t_ee`` and of the zero Jacobian), ``g`` grasp frame.
+- ``wMb`` is RobotPlan.base_pose, ``eMg`` RobotPlan.hand_to_grasp; the grasp held by the robot is
+  ``wMg = wMb @ bMe @ eMg`` with ``bMe`` the measured TCP pose.
+- Zero Jacobian ``J`` (6x7): base axes, rows (v, w), linear rows at the TCP; it arrives
+  column-major as libfranka hands it out (``J[r, c] = data[6 c + r]``).
+
+From torques to the wrench on the human (:class:`WrenchEstimator`)
+------------------------------------------------------------------
+Quasi-statically ``tau_J = g(q) + J^T w_on_robot`` (the team's convention, shared with the mock
+driver: ``w_on_robot`` is the wrench the human exerts on the robot at the TCP, base axes). So
+``tau_ext = tau_J - g(q)`` and ``w_on_robot = pinv(J^T) tau_ext`` (7 equations, 6 unknowns, least
+squares through the SVD of J; its condition number is checked because near a Panda singularity
+the recovery amplifies torque noise without bound). The wrench ON the human is
+``-torque_sign * w_on_robot``; ``torque_sign`` (+1) is there because libfranka's link-side
+``tau_J`` is the torque the joints apply, for which statics give ``tau_J - g = J^T w_robot_on_load``:
+on a real robot check the sign once with a known load. The reference point then moves from the
+TCP E to the grasp point G (``t_G = t_E + (E - G) x f``) and the wrench is rotated into world
+axes, which is what :func:`bioplan_safety.biomech.solve_measured` takes.
+
+Data health and the state machine (:class:`MonitorCore`)
+--------------------------------------------------------
+Robot states and Jacobians are paired by identical stamps (either may arrive first; the caller
+runs :meth:`MonitorCore.check_pairs` once it has fed in everything queued). FAULT, with
+the reason, on: a non-finite value; a sample older than ``stale_timeout`` when it arrives, or
+stamped more than ``future_tolerance`` ahead of the monitor's clock; a stamp that does not
+advance (out of order or repeated) on either stream; a state or Jacobian left without its partner
+for longer than ``pair_timeout`` of stamp time, or a Jacobian computed at another q (mismatched);
+no sample for ``silence_timeout`` once data were flowing; an ill-conditioned Jacobian. STOP when
+the measured reactions reach a limit on ``stop_samples`` consecutive samples (strict limits: a
+value equal to its limit is over). WARN above ``warn_fraction`` of a limit, or when the measured
+grasp is farther from the limb model than the IK tolerances (the reactions are then not judged).
+STOP and FAULT latch until :meth:`MonitorCore.reset`; an operator stop latches STOP. Before any
+plan is known the monitor checks data health only and reports OK (idle).
+
+The plan's prediction (LimbTrajectory.force_model at the measured limb configuration) is
+reported alongside, computed only when a status is built (:meth:`MonitorCore.predicted`); the
+decision uses the measurement alone.
+
+Times are integer nanoseconds of the ROS clock (``now_ns`` is passed in, so the core is testable
+without a clock).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from bioplan_safety import biomech
+from bioplan_safety.biomech import (ArmModel, Reactions, SafetyLimits, evaluate_reactions,
+                                    limb_ik, solve_measured, solve_reactions)
+# The one import of the Panda model in the safety package's monitor/analysis code.
+from bioplan_executor.panda import PandaModel
+
+__all__ = [
+    'OK', 'WARN', 'STOP', 'FAULT', 'STATE_NAMES', 'MonitorError', 'MonitorParams',
+    'WrenchEstimator', 'Measurement', 'MonitorCore', 'load_panda', 'unpack_jacobian',
+]
+
+# Values of bioplan_msgs/SafetyStatus.state (kept as numbers so the core stays ROS-free).
+OK, WARN, STOP, FAULT = 0, 1, 2, 3
+STATE_NAMES = {OK: 'OK', WARN: 'WARN', STOP: 'STOP', FAULT: 'FAULT'}
+_NS = 1_000_000_000
+_GRAVITY_WORLD = np.array([0.0, 0.0, -biomech.GRAVITY])
+
+
+class MonitorError(Exception):
+    """Invalid monitor input or parameter; ``code`` names a bioplan_msgs/ErrorCodes constant."""
+
+    code = 'INVALID_ARGUMENT'
+
+    def __init__(self, message: str, code: Optional[str] = None) -> None:
+        super().__init__(message)
+        if code is not None:
+            self.code = code
+
+
+def load_panda() -> PandaModel:
+    """The Panda model the monitor uses for g(q) (example-robot-data URDF via Pinocchio)."""
+    return PandaModel.load()
+
+
+def unpack_jacobian(data: Sequence[float]) -> np.ndarray:
+    """42 column-major values (libfranka layout) -> 6x7 matrix (no validation; see the checks)."""
+    return np.asarray(data, dtype=float).reshape((6, 7), order='F')
+
+
+@dataclass(frozen=True)
+class MonitorParams:
+    """Monitor parameters (ROS parameters of the node under the same names).
+
+    limits : SafetyLimits (paper Eq. 16 defaults, warn_fraction 0.8)
+    stop_samples : consecutive over-limit samples that trigger STOP (N, default 1)
+    stale_timeout : a sample older than this on arrival is stale [s]
+    future_tolerance : a sample stamped this much ahead of the monitor's clock is invalid [s]
+    silence_timeout : no robot data for this long (once flowing) is a FAULT [s]
+    pair_timeout : a state/Jacobian without its partner for this much stamp time is a FAULT [s]
+    q_match_tolerance : max |ZeroJacobian.q - state q| of a pair [rad]
+    jacobian_condition_max : above this condition number of J the wrench is not recoverable
+    ik_position_tolerance, ik_orientation_tolerance : grasp-to-limb-model residuals [m], [rad]
+        above which the grasp is "off the limb" (WARN, reactions not judged)
+    default_model : prediction model when the limb plan names none (or an unknown one)
+    default_side : arm side before a limb plan is known
+    torque_sign : sign convention of tau_J (module docstring), +1 or -1
+    """
+
+    limits: SafetyLimits = field(default_factory=SafetyLimits)
+    stop_samples: int = 1
+    stale_timeout: float = 0.1
+    future_tolerance: float = 0.05
+    silence_timeout: float = 0.1
+    pair_timeout: float = 0.05
+    q_match_tolerance: float = 1e-6
+    jacobian_condition_max: float = 1e3
+    ik_position_tolerance: float = 0.02
+    ik_orientation_tolerance: float = 0.2
+    default_model: str = 'balanced'
+    default_side: str = 'right'
+    torque_sign: float = 1.0
+
+    def __post_init__(self) -> None:
+        if int(self.stop_samples) != self.stop_samples or self.stop_samples < 1:
+            raise MonitorError(f'stop_samples must be an integer >= 1, got {self.stop_samples}')
+        for name in ('stale_timeout', 'future_tolerance', 'silence_timeout', 'pair_timeout',
+                     'q_match_tolerance', 'ik_position_tolerance', 'ik_orientation_tolerance'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise MonitorError(f'{name} must be finite and > 0, got {value}')
+        if not (self.jacobian_condition_max > 1.0):
+            raise MonitorError('jacobian_condition_max must be > 1')
+        if self.torque_sign not in (1.0, -1.0, 1, -1):
+            raise MonitorError(f'torque_sign must be +1 or -1, got {self.torque_sign}')
+        try:
+            biomech.check_model(self.default_model)
+        except biomech.UnknownModelError as exc:
+            raise MonitorError(str(exc), 'UNKNOWN_MODEL') from exc
+        if self.default_side not in biomech.SIDES:
+            raise MonitorError(f'default_side must be right or left, got {self.default_side!r}',
+                               'UNKNOWN_SIDE')
+
+
+# --------------------------------------------------------------------------------------------
+# Wrench recovery and limb reconstruction
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Measurement:
+    """What one paired sample says about the human arm (world frame)."""
+
+    wrench: np.ndarray            # (6,) robot ON the forearm, torque about G, world axes
+    wMg: np.ndarray               # (4,4) measured grasp pose
+    condition: float              # condition number of J
+    theta: Optional[np.ndarray] = None   # limb configuration (None without an arm model)
+    ik_position_error: float = 0.0
+    ik_orientation_error: float = 0.0
+    reactions: Optional[Reactions] = None  # measured mode
+
+    def attached(self, params: MonitorParams) -> bool:
+        """The grasp lies on the limb model within the IK tolerances."""
+        return (self.ik_position_error <= params.ik_position_tolerance
+                and self.ik_orientation_error <= params.ik_orientation_tolerance)
+
+
+class WrenchEstimator:
+    """tau_J, q, J, bMe -> the wrench on the human at the grasp and the limb configuration.
+
+    Parameters
+    ----------
+    panda : PandaModel (its pin.Model is shared, this object keeps its own data and a copy
+        whose gravity is the world's gravity in base axes)
+    wMb : (4,4) robot base in world
+    eMg : (4,4) TCP -> grasp transform
+    arm : ArmModel of the casualty's arm (None: wrench only)
+    torque_sign : module docstring
+    """
+
+    def __init__(self, panda: PandaModel, wMb: np.ndarray, eMg: np.ndarray,
+                 arm: Optional[ArmModel] = None, torque_sign: float = 1.0) -> None:
+        self.wMb = np.array(wMb, dtype=float)
+        self.eMg = np.array(eMg, dtype=float)
+        for name, pose in (('wMb', self.wMb), ('eMg', self.eMg)):
+            if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+                raise MonitorError(f'{name} must be a finite 4x4 transform')
+        self.arm = arm
+        self.torque_sign = float(torque_sign)
+        self.wRb = self.wMb[:3, :3]
+        self._model = panda.model.copy()
+        self._model.gravity.linear = self.wRb.T @ _GRAVITY_WORLD
+        self._data = self._model.createData()
+        self.theta: Optional[np.ndarray] = None   # warm start of the limb IK
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """g(q) [N m] under the world's gravity expressed in the (possibly tilted) base."""
+        return pin.computeGeneralizedGravity(self._model, self._data, q)
+
+    def wrench_on_human(self, q: np.ndarray, tau_J: np.ndarray, J: np.ndarray,
+                        bMe: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """(wrench on the forearm at G in world axes (6), wMg (4,4), condition number of J)."""
+        tau_ext = tau_J - self.gravity(q)
+        U, s, Vt = np.linalg.svd(J, full_matrices=False)
+        condition = float(s[0] / s[-1]) if s[-1] > 0.0 else math.inf
+        # pinv(J^T) = U S^-1 V^T
+        w_on_robot = U @ ((Vt @ tau_ext) / s) if s[-1] > 0.0 else np.full(6, np.nan)
+        w_tcp = -self.torque_sign * w_on_robot            # on the human, at E, base axes
+        r = bMe[:3, :3] @ self.eMg[:3, 3]                  # E -> G, base axes
+        f = w_tcp[:3]
+        t_g = w_tcp[3:] - np.cross(r, f)                   # t_G = t_E + (E - G) x f
+        wrench = np.concatenate([self.wRb @ f, self.wRb @ t_g])
+        wMg = self.wMb @ bMe @ self.eMg
+        return wrench, wMg, condition
+
+    def measure(self, q: np.ndarray, tau_J: np.ndarray, J: np.ndarray, bMe: np.ndarray,
+                limits: Optional[SafetyLimits] = None, solve: bool = True) -> Measurement:
+        """Wrench, limb configuration (warm-started IK) and measured reactions of one sample."""
+        wrench, wMg, condition = self.wrench_on_human(q, tau_J, J, bMe)
+        m = Measurement(wrench, wMg, condition)
+        if self.arm is None:
+            return m
+        theta, perr, rerr = limb_ik(self.arm, wMg, self.theta)
+        self.theta = theta
+        m.theta, m.ik_position_error, m.ik_orientation_error = theta, perr, rerr
+        if solve and np.all(np.isfinite(wrench)):
+            m.reactions = solve_measured(self.arm, theta, wrench, limits=limits)
+        return m
+
+
+# --------------------------------------------------------------------------------------------
+# The monitor
+# --------------------------------------------------------------------------------------------
+@dataclass
+class LimbPlanInfo:
+    plan_id: str
+    side: str
+    force_model: str
+    waypoints: np.ndarray  # (N, 5) limb joints of the plan
+
+
+class MonitorCore:
+    """The monitor's state machine over paired samples (module docstring).
+
+    Feed it :meth:`on_robot_state`, :meth:`on_jacobian`, then :meth:`check_pairs` after each
+    batch, and periodically :meth:`check_silence`; each returns True when the published state (state, latched, reason) changed, so the node
+    publishes at once. The latest numbers are the attributes ``measurement``, ``margin``,
+    ``sample_stamp_ns``, ``waypoint``.
+    """
+
+    def __init__(self, params: MonitorParams = MonitorParams(),
+                 panda: Optional[PandaModel] = None) -> None:
+        self.params = params
+        self.panda = panda or load_panda()
+        self.robot_plan_id = ''
+        self.limb_plan: Optional[LimbPlanInfo] = None
+        self._wMb: Optional[np.ndarray] = None
+        self._eMg: Optional[np.ndarray] = None
+        self.estimator: Optional[WrenchEstimator] = None
+        self.state = OK
+        self.latched = False
+        self.reason = ''
+        self.measurement: Optional[Measurement] = None
+        self.margin = math.nan
+        self.sample_stamp_ns = 0
+        self.waypoint = -1
+        self._over = 0
+        # counters (diagnostics)
+        self.states_received = 0
+        self.jacobians_received = 0
+        self.samples_processed = 0
+        self._reset_streams()
+
+    # ---------------------------------------------------------------------------- plans
+    @property
+    def plan_id(self) -> str:
+        if self.limb_plan is not None:
+            return self.limb_plan.plan_id
+        return self.robot_plan_id
+
+    @property
+    def model(self) -> str:
+        """The prediction model of the current limb plan (or the default)."""
+        if self.limb_plan is not None:
+            return self.limb_plan.force_model
+        return self.params.default_model
+
+    def arm(self) -> ArmModel:
+        side = self.limb_plan.side if self.limb_plan is not None else self.params.default_side
+        return ArmModel.default(side=side)
+
+    def set_robot_plan(self, plan_id: str, wMb: np.ndarray, eMg: np.ndarray) -> None:
+        """The executed RobotPlan: base pose and hand-to-grasp transform.
+
+        Raises
+        ------
+        MonitorError
+            If a pose is not a finite transform.
+        """
+        self._wMb, self._eMg = np.asarray(wMb, float), np.asarray(eMg, float)
+        self.robot_plan_id = plan_id
+        self._rebuild()
+
+    def set_limb_plan(self, plan_id: str, side: str, force_model: str,
+                      waypoints: np.ndarray) -> str:
+        """The executed LimbTrajectory; returns a warning ('' if none) about its contents."""
+        note = ''
+        if side not in biomech.SIDES:
+            note = f'limb plan side {side!r} unknown, using {self.params.default_side}'
+            side = self.params.default_side
+        try:
+            biomech.check_model(force_model)
+        except biomech.UnknownModelError:
+            note = (f'limb plan force model {force_model!r} unknown, predicting with '
+                    f'{self.params.default_model}')
+            force_model = self.params.default_model
+        wp = np.asarray(waypoints, dtype=float).reshape(-1, 5) if len(waypoints) else np.zeros((0, 5))
+        self.limb_plan = LimbPlanInfo(plan_id, side, force_model, wp)
+        self._rebuild()
+        return note
+
+    def _rebuild(self) -> None:
+        if self._wMb is None:
+            self.estimator = None
+            return
+        self.estimator = WrenchEstimator(self.panda, self._wMb, self._eMg, self.arm(),
+                                         self.params.torque_sign)
+        if self.limb_plan is not None and len(self.limb_plan.waypoints):
+            self.estimator.theta = self.limb_plan.waypoints[0].copy()
+
+    # ---------------------------------------------------------------------------- state machine
+    def _set(self, state: int, reason: str, latch: bool = False) -> bool:
+        if self.latched:
+            return False
+        changed = state != self.state or reason != self.reason or latch
+        self.state, self.reason = state, reason
+        self.latched = latch
+        return changed
+
+    def fault(self, reason: str) -> bool:
+        """Latch FAULT with ``reason`` (no-op when already latched)."""
+        return self._set(FAULT, reason, latch=True)
+
+    def operator_stop(self, reason: str = 'operator stop') -> bool:
+        """Latch STOP on the operator's request (no-op when already latched)."""
+        return self._set(STOP, reason, latch=True)
+
+    def reset(self) -> str:
+        """Clear a latched STOP/FAULT; returns what was cleared ('' if nothing was latched)."""
+        cleared = f'{STATE_NAMES[self.state]}: {self.reason}' if self.latched else ''
+        self.latched = False
+        self.state, self.reason = OK, ''
+        self._over = 0
+        self._reset_streams()
+        return cleared
+
+    def _reset_streams(self) -> None:
+        self._last_state_ns: Optional[int] = None
+        self._last_jacobian_ns: Optional[int] = None
+        self._states: dict = {}
+        self._jacobians: dict = {}
+        self._last_arrival_ns: Optional[int] = None
+
+    # ---------------------------------------------------------------------------- input
+    def _check_time(self, what: str, stamp_ns: int, last_ns: Optional[int], now_ns: int) -> str:
+        if last_ns is not None and stamp_ns <= last_ns:
+            kind = 'repeated' if stamp_ns == last_ns else 'out of order'
+            return (f'{what} stamp {kind}: {stamp_ns / _NS:.6f} s after '
+                    f'{last_ns / _NS:.6f} s')
+        age = (now_ns - stamp_ns) / _NS
+        if age > self.params.stale_timeout:
+            return f'stale {what}: {1e3 * age:.1f} ms old (limit {1e3 * self.params.stale_timeout:.0f} ms)'
+        if -age > self.params.future_tolerance:
+            return f'{what} stamped {-1e3 * age:.1f} ms in the future (clock mismatch)'
+        return ''
+
+    def on_robot_state(self, stamp_ns: int, q: np.ndarray, tau_J: np.ndarray, bMe: np.ndarray,
+                       now_ns: int) -> bool:
+        """A FrankaRobotState sample (q, tau_J, measured TCP pose bMe); True if the state changed."""
+        self.states_received += 1
+        self._last_arrival_ns = now_ns
+        if q.shape != (7,) or tau_J.shape != (7,):
+            return self.fault(f'robot state has {q.size} positions and {tau_J.size} efforts, expected 7')
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(tau_J)) and np.all(np.isfinite(bMe))):
+            return self.fault(f'non-finite value in the robot state at {stamp_ns / _NS:.6f} s '
+                              f'(q, tau_J or o_t_ee)')
+        problem = self._check_time('robot state', stamp_ns, self._last_state_ns, now_ns)
+        if problem:
+            return self.fault(problem)
+        self._last_state_ns = stamp_ns
+        partner = self._jacobians.pop(stamp_ns, None)
+        if partner is None:
+            self._states[stamp_ns] = (q, tau_J, bMe)
+            return False
+        return self._process(stamp_ns, q, tau_J, bMe, partner[0], partner[1])
+
+    def on_jacobian(self, stamp_ns: int, q: np.ndarray, jacobian: np.ndarray, now_ns: int) -> bool:
+        """A ZeroJacobian sample (q it was computed at, 6x7 J); True if the state changed."""
+        self.jacobians_received += 1
+        self._last_arrival_ns = now_ns
+        if jacobian.shape != (6, 7) or q.shape != (7,):
+            return self.fault('zero Jacobian must be 6x7 (42 values) with 7 joint positions')
+        if not (np.all(np.isfinite(jacobian)) and np.all(np.isfinite(q))):
+            return self.fault(f'non-finite value in the zero Jacobian at {stamp_ns / _NS:.6f} s')
+        problem = self._check_time('zero Jacobian', stamp_ns, self._last_jacobian_ns, now_ns)
+        if problem:
+            return self.fault(problem)
+        self._last_jacobian_ns = stamp_ns
+        partner = self._states.pop(stamp_ns, None)
+        if partner is None:
+            self._jacobians[stamp_ns] = (q, jacobian)
+            return False
+        return self._process(stamp_ns, partner[0], partner[1], partner[2], q, jacobian)
+
+    def check_pairs(self) -> bool:
+        """FAULT when a state or Jacobian is more than pair_timeout (stamp time) older than the
+        newest sample of either stream and still has no partner.
+
+        Call it after everything queued has been fed in (not after every message): a reader that
+        drains one stream's backlog before the other's would otherwise see partners as missing.
+        """
+        stamps = [s for s in (self._last_state_ns, self._last_jacobian_ns) if s is not None]
+        if not stamps or not (self._states or self._jacobians):
+            return False
+        newest_ns = max(stamps)
+        limit = newest_ns - int(self.params.pair_timeout * _NS)
+        changed = False
+        for name, buffer in (('robot state', self._states), ('zero Jacobian', self._jacobians)):
+            if buffer and min(buffer) < limit:
+                old = min(buffer)
+                other = 'zero Jacobian' if name == 'robot state' else 'robot state'
+                changed |= self.fault(
+                    f'mismatched data: {name} at {old / _NS:.6f} s has no {other} with the same '
+                    f'stamp after {1e3 * (newest_ns - old) / _NS:.0f} ms ({len(self._states)} states,'
+                    f' {len(self._jacobians)} Jacobians unpaired)')
+                for stamp in [s for s in buffer if s < limit]:
+                    del buffer[stamp]
+        return changed
+
+    def check_silence(self, now_ns: int) -> bool:
+        """FAULT when data were flowing and nothing arrived for silence_timeout."""
+        if self._last_arrival_ns is None:
+            return False
+        silent = (now_ns - self._last_arrival_ns) / _NS
+        if silent > self.params.silence_timeout:
+            self._last_arrival_ns = None  # report once; re-armed by the next sample
+            return self.fault(f'stale: no robot data for {1e3 * silent:.0f} ms')
+        return False
+
+    # ---------------------------------------------------------------------------- processing
+    def _process(self, stamp_ns, q, tau_J, bMe, q_jacobian, J) -> bool:
+        self.samples_processed += 1
+        self.sample_stamp_ns = stamp_ns
+        dq = float(np.max(np.abs(q - q_jacobian)))
+        if dq > self.params.q_match_tolerance:
+            return self.fault(f'mismatched data: the zero Jacobian at {stamp_ns / _NS:.6f} s was '
+                              f'computed at another q (|dq| = {dq:.2e} rad)')
+        if self.estimator is None:
+            self.measurement = None
+            self.margin = math.nan
+            self.waypoint = -1
+            return self._set(OK, '')
+        limits = self.params.limits
+        m = self.estimator.measure(q, tau_J, J, bMe, limits)
+        self.measurement = m
+        if m.condition > self.params.jacobian_condition_max:
+            return self.fault(f'zero Jacobian ill-conditioned (condition {m.condition:.3g} > '
+                              f'{self.params.jacobian_condition_max:g}): wrench not recoverable')
+        self.waypoint = self._nearest_waypoint(m.theta)
+        if not m.attached(self.params):
+            self.margin = math.nan
+            self._over = 0
+            return self._set(WARN, f'grasp off the limb model by {1e3 * m.ik_position_error:.0f} mm'
+                                   f' / {math.degrees(m.ik_orientation_error):.1f} deg: '
+                                   'reactions not judged')
+        verdict = evaluate_reactions(m.reactions, limits)
+        self.margin = verdict.margin
+        if not verdict.safe:
+            self._over += 1
+            if self._over >= self.params.stop_samples:
+                count = f' ({self._over} consecutive samples)' if self.params.stop_samples > 1 else ''
+                return self._set(STOP, f'measured {verdict.reason}{count}', latch=True)
+            return self._set(WARN, f'measured {verdict.reason} ({self._over} of '
+                                   f'{self.params.stop_samples} samples)')
+        self._over = 0
+        if verdict.warn:
+            return self._set(WARN, f'measured {verdict.reason}')
+        return self._set(OK, '')
+
+    def _nearest_waypoint(self, theta: Optional[np.ndarray]) -> int:
+        if theta is None or self.limb_plan is None or not len(self.limb_plan.waypoints):
+            return -1
+        d = self.limb_plan.waypoints - theta
+        return int(np.argmin(np.einsum('ij,ij->i', d, d)))
+
+    def predicted(self) -> Optional[tuple[Reactions, float]]:
+        """The plan's prediction at the latest measured limb configuration and its margin."""
+        m = self.measurement
+        if m is None or m.theta is None or self.estimator is None:
+            return None
+        rx = solve_reactions(self.estimator.arm, m.theta, self.model, limits=self.params.limits)
+        return rx, evaluate_reactions(rx, self.params.limits).margin

@@ -1,0 +1,437 @@
+"""Safety monitor node: the live check of the casualty's joint loads (thin ROS shell of monitor_core).
+
+Interfaces
+----------
+- subscribes /panda/robot_state (FrankaRobotState) and /panda/zero_jacobian (ZeroJacobian), both
+  ROBOT_STATE_QOS; /bioplan/robot_plan (RobotPlan) and /bioplan/limb_plan (LimbTrajectory), latched;
+- publishes /bioplan/safety_status (SafetyStatus, latched) on every state change and at
+  ``status_rate_hz`` (the heartbeat the executor and the driver watch), and /diagnostics
+  (counters and per-sample processing time) every ``diagnostics_period`` seconds;
+- services /safety_monitor/reset and /safety_monitor/stop (std_srvs/Trigger).
+
+Parameters: every field of :class:`~bioplan_safety.monitor_core.MonitorParams` under its name,
+the limits as ``shoulder_force_max``, ``elbow_force_max``, ``elbow_torque_max``,
+``warn_fraction``, plus ``status_rate_hz`` (50) and ``diagnostics_period`` (1 s). Defaults in
+config/safety_monitor.yaml (the paper's limits).
+
+Why the samples bypass the executor: at 2 x 1 kHz on a 2-core machine, rclpy's cost per message
+decides whether the monitor keeps up. Measured on this machine: converting a deserialized
+FrankaRobotState into Python objects alone costs ~200 us, and each executor dispatch ~100 us
+more. So the two 1 kHz topics are raw subscriptions of a second, executor-less node, drained by
+one thread that waits on exactly those two subscriptions, takes every queued message per wake-up
+(alternating between the two so a backlog stays paired) and reads the few fields it needs
+straight from the CDR bytes (:func:`parse_robot_state`, :func:`parse_zero_jacobian`; any other
+encapsulation falls back to rclpy's deserializer). Plans,
+services and timers run in an ordinary single-threaded executor; a lock serialises both threads'
+access to the core. A state change is published from the sample thread at once, so a STOP leaves
+within the processing time of the offending sample.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import struct
+import threading
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+from std_srvs.srv import Trigger
+
+from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
+                              SafetyLimits as SafetyLimitsMsg, SafetyStatus, ZeroJacobian)
+from bioplan_safety import ros_common as rc
+from bioplan_safety.bag_reader import robot_state_fields, zero_jacobian_fields
+from bioplan_safety.biomech import SafetyLimits
+from bioplan_safety.monitor_core import (STATE_NAMES, MonitorCore, MonitorError, MonitorParams,
+                                         load_panda, unpack_jacobian)
+from bioplan_safety.transforms import matrix_from_quaternion
+
+_NS = 1_000_000_000
+
+
+def parse_robot_state(data: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """FrankaRobotState CDR -> (stamp [ns], q, tau_J, o_t_ee pose (x y z qx qy qz qw)).
+
+    The fast path reads plain CDR directly (bag_reader.robot_state_fields); anything else goes
+    through rclpy's deserializer.
+    """
+    try:
+        return robot_state_fields(data)
+    except (ValueError, struct.error):
+        msg = deserialize_message(data, FrankaRobotState)
+        p = msg.o_t_ee.pose
+        return (_stamp_ns(msg.header.stamp), _array(msg.measured_joint_state.position),
+                _array(msg.measured_joint_state.effort),
+                np.array([p.position.x, p.position.y, p.position.z, p.orientation.x,
+                          p.orientation.y, p.orientation.z, p.orientation.w]))
+
+
+def parse_zero_jacobian(data: bytes) -> tuple[int, np.ndarray, np.ndarray]:
+    """ZeroJacobian CDR -> (stamp [ns], q (7), the 42 column-major values)."""
+    try:
+        return zero_jacobian_fields(data)
+    except (ValueError, struct.error):
+        msg = deserialize_message(data, ZeroJacobian)
+        return _stamp_ns(msg.header.stamp), _array(msg.q), _array(msg.zero_jacobian)
+
+
+def _array(values) -> np.ndarray:
+    """A float64 array from an rclpy sequence field (array.array, numpy array or list)."""
+    try:
+        return np.frombuffer(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        return np.asarray(values, dtype=np.float64)
+
+
+def _stamp_ns(stamp) -> int:
+    return stamp.sec * _NS + stamp.nanosec
+
+
+def pose7_matrix(p: np.ndarray) -> np.ndarray:
+    """(x y z qx qy qz qw) -> 4x4; NaN where the quaternion is degenerate (so the core faults)."""
+    if p.shape != (7,):
+        return np.full((4, 4), np.nan)
+    n = float(p[3] * p[3] + p[4] * p[4] + p[5] * p[5] + p[6] * p[6])
+    if not math.isfinite(n) or n < 1e-12:
+        return np.full((4, 4), np.nan)
+    out = np.eye(4)
+    out[:3, :3] = matrix_from_quaternion(p[3:7])
+    out[:3, 3] = p[:3]
+    return out
+
+
+class SampleReader:
+    """A thread that drains the raw 1 kHz subscriptions of an executor-less node (module docstring).
+
+    ``on_state(data, info)`` / ``on_jacobian(data, info)`` are called for every message in
+    arrival order per topic (all queued states, then all queued Jacobians, per wake-up).
+    """
+
+    def __init__(self, node: Node, on_state, on_jacobian) -> None:
+        self.node = node
+        self.state_sub = node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
+                                                  lambda *_: None, rc.ROBOT_STATE_QOS, raw=True)
+        self.jacobian_sub = node.create_subscription(ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC,
+                                                     lambda *_: None, rc.ROBOT_STATE_QOS, raw=True)
+        self._handlers = ((self.state_sub, on_state), (self.jacobian_sub, on_jacobian))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='monitor_samples', daemon=True)
+
+    def start(self) -> 'SampleReader':
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        context = self.node.context
+        wait_set = _rclpy.WaitSet(2, 0, 0, 0, 0, 0, context.handle)
+        state_sub, jacobian_sub = self.state_sub, self.jacobian_sub
+        state_handle, jacobian_handle = state_sub.handle, jacobian_sub.handle
+        (_, on_state), (_, on_jacobian) = self._handlers
+        while not self._stop.is_set() and context.ok():
+            with state_handle, jacobian_handle:
+                wait_set.clear_entities()
+                wait_set.add_subscription(state_handle)
+                wait_set.add_subscription(jacobian_handle)
+                wait_set.wait(50_000_000)  # 50 ms, to notice stop()
+                # Alternate between the streams so that a backlog stays paired, until both are empty.
+                busy = True
+                while busy:
+                    busy = False
+                    taken = state_handle.take_message(state_sub.msg_type, True)
+                    if taken is not None:
+                        on_state(*taken)
+                        busy = True
+                    taken = jacobian_handle.take_message(jacobian_sub.msg_type, True)
+                    if taken is not None:
+                        on_jacobian(*taken)
+                        busy = True
+            self.on_drained()
+
+    def on_drained(self) -> None:
+        """Called after every wake-up, once both queues are empty (replaced by the node)."""
+
+
+class SafetyMonitorNode(Node):
+    """See the module docstring."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('safety_monitor', **kwargs)
+        defaults = MonitorParams()
+        limits = defaults.limits
+        declared = {
+            'shoulder_force_max': limits.shoulder_force_max,
+            'elbow_force_max': limits.elbow_force_max,
+            'elbow_torque_max': limits.elbow_torque_max,
+            'warn_fraction': limits.warn_fraction,
+            'stop_samples': defaults.stop_samples,
+            'stale_timeout': defaults.stale_timeout,
+            'future_tolerance': defaults.future_tolerance,
+            'silence_timeout': defaults.silence_timeout,
+            'pair_timeout': defaults.pair_timeout,
+            'q_match_tolerance': defaults.q_match_tolerance,
+            'jacobian_condition_max': defaults.jacobian_condition_max,
+            'ik_position_tolerance': defaults.ik_position_tolerance,
+            'ik_orientation_tolerance': defaults.ik_orientation_tolerance,
+            'default_model': defaults.default_model,
+            'default_side': defaults.default_side,
+            'torque_sign': defaults.torque_sign,
+            'status_rate_hz': 50.0,
+            'diagnostics_period': 1.0,
+        }
+        for name, value in declared.items():
+            self.declare_parameter(name, value)
+        p = {name: self.get_parameter(name).value for name in declared}
+        try:
+            self.params = MonitorParams(
+                limits=SafetyLimits(float(p['shoulder_force_max']), float(p['elbow_force_max']),
+                                    float(p['elbow_torque_max']), float(p['warn_fraction'])),
+                stop_samples=int(p['stop_samples']), stale_timeout=float(p['stale_timeout']),
+                future_tolerance=float(p['future_tolerance']),
+                silence_timeout=float(p['silence_timeout']), pair_timeout=float(p['pair_timeout']),
+                q_match_tolerance=float(p['q_match_tolerance']),
+                jacobian_condition_max=float(p['jacobian_condition_max']),
+                ik_position_tolerance=float(p['ik_position_tolerance']),
+                ik_orientation_tolerance=float(p['ik_orientation_tolerance']),
+                default_model=str(p['default_model']), default_side=str(p['default_side']),
+                torque_sign=float(p['torque_sign']))
+        except (MonitorError, ValueError) as exc:  # biomech's InvalidArgumentError is a ValueError
+            raise SystemExit(f'safety_monitor: invalid parameter: {exc}') from exc
+        rate = float(p['status_rate_hz'])
+        if not (math.isfinite(rate) and 1.0 <= rate <= 1000.0):
+            raise SystemExit(f'safety_monitor: status_rate_hz must be in [1, 1000], got {rate}')
+
+        self.core = MonitorCore(self.params, load_panda())
+        lim = self.params.limits
+        self._limits_msg = SafetyLimitsMsg(shoulder_force_max=lim.shoulder_force_max,
+                                           elbow_force_max=lim.elbow_force_max,
+                                           elbow_torque_max=lim.elbow_torque_max,
+                                           warn_fraction=lim.warn_fraction)
+        self._clock = self.get_clock()
+        self._proc_total = 0.0
+        self._proc_max = 0.0
+        self._proc_count = 0
+        self.status_pub = self.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._lock = threading.Lock()
+        # The 1 kHz subscriptions live on their own node, outside any executor (module docstring).
+        self.sample_node = rclpy.create_node('safety_monitor_samples', context=self.context)
+        self.reader = SampleReader(self.sample_node, self._on_state, self._on_jacobian)
+        self.reader.on_drained = self._on_drained
+        self.create_subscription(RobotPlan, rc.ROBOT_PLAN_TOPIC, self._on_robot_plan, rc.LATCHED_QOS)
+        self.create_subscription(LimbTrajectory, rc.LIMB_PLAN_TOPIC, self._on_limb_plan,
+                                 rc.LATCHED_QOS)
+        self.create_service(Trigger, rc.MONITOR_RESET_SERVICE, self._on_reset)
+        self.create_service(Trigger, rc.MONITOR_STOP_SERVICE, self._on_stop)
+        self.create_timer(1.0 / rate, self._heartbeat)
+        self.create_timer(float(p['diagnostics_period']), self._diagnostics)
+        with self._lock:
+            self.publish_status()
+        self.reader.start()
+        self.get_logger().info(
+            f'safety monitor ready: limits {lim.shoulder_force_max:g} N / {lim.elbow_force_max:g} N '
+            f'/ {lim.elbow_torque_max:g} N*m, warn at {lim.warn_fraction:.0%}, STOP after '
+            f'{self.params.stop_samples} sample(s), heartbeat {rate:g} Hz')
+
+    def _now_ns(self) -> int:
+        return self._clock.now().nanoseconds
+
+    # ---------------------------------------------------------------------------- samples
+    def _timed(self, fn, *args) -> None:
+        t0 = time.perf_counter()
+        with self._lock:
+            try:
+                changed = fn(*args)
+            except Exception as exc:  # a bug must not silence the monitor: fail safe, keep serving
+                self.get_logger().error(f'monitor processing failed: {exc!r}')
+                changed = self.core.fault(f'internal error in the monitor: {exc}')
+            if changed:
+                self.publish_status()
+                self._log_change()
+        dt = time.perf_counter() - t0
+        self._proc_total += dt
+        self._proc_count += 1
+        if dt > self._proc_max:
+            self._proc_max = dt
+
+    def _on_drained(self) -> None:
+        with self._lock:
+            if self.core.check_pairs():
+                self.publish_status()
+                self._log_change()
+
+    def _on_state(self, data: bytes, info) -> None:
+        try:
+            stamp, q, tau, pose = parse_robot_state(data)
+        except Exception as exc:  # undecodable sample: that is bad data
+            with self._lock:
+                if self.core.fault(f'undecodable robot state: {exc}'):
+                    self.publish_status()
+            return
+        self._timed(self.core.on_robot_state, stamp, q, tau, pose7_matrix(pose), self._now_ns())
+
+    def _on_jacobian(self, data: bytes, info) -> None:
+        try:
+            stamp, q, values = parse_zero_jacobian(data)
+        except Exception as exc:
+            with self._lock:
+                if self.core.fault(f'undecodable zero Jacobian: {exc}'):
+                    self.publish_status()
+            return
+        jacobian = unpack_jacobian(values) if values.size == 42 else np.zeros((0, 0))
+        self._timed(self.core.on_jacobian, stamp, q, jacobian, self._now_ns())
+
+    def _on_robot_plan(self, msg: RobotPlan) -> None:
+        with self._lock:
+            try:
+                self.core.set_robot_plan(msg.plan_id, rc.from_pose(msg.base_pose.pose),
+                                         rc.from_pose(msg.hand_to_grasp))
+            except (MonitorError, ValueError) as exc:
+                self.get_logger().error(f'robot plan {msg.plan_id!r} rejected: {exc}')
+                if self.core.fault(f'invalid robot plan {msg.plan_id!r}: {exc}'):
+                    self.publish_status()
+                return
+            self.publish_status()
+        self.get_logger().info(f'robot plan {msg.plan_id!r}: base at '
+                               f'{np.round(rc.from_pose(msg.base_pose.pose)[:3, 3], 3).tolist()}')
+
+    def _on_limb_plan(self, msg: LimbTrajectory) -> None:
+        points = msg.trajectory.points
+        waypoints = np.array([list(pt.positions) for pt in points
+                              if len(pt.positions) == 5], dtype=float).reshape(-1, 5)
+        with self._lock:
+            note = self.core.set_limb_plan(msg.plan_id, msg.side or self.params.default_side,
+                                           msg.force_model or self.params.default_model, waypoints)
+            self.publish_status()
+        if note:
+            self.get_logger().warn(note)
+        self.get_logger().info(f'limb plan {msg.plan_id!r}: {len(waypoints)} waypoints, '
+                               f'prediction model {self.core.model}')
+
+    # ---------------------------------------------------------------------------- status
+    def publish_status(self) -> None:
+        """Publish the current status (call with the lock held)."""
+        core = self.core
+        msg = SafetyStatus()
+        msg.header.stamp = self._clock.now().to_msg()
+        msg.header.frame_id = rc.WORLD_FRAME
+        msg.sample_stamp = rc.ns_to_stamp(core.sample_stamp_ns)
+        msg.state = core.state
+        msg.latched = core.latched
+        msg.reason = core.reason
+        msg.plan_id = core.plan_id
+        msg.waypoint = core.waypoint
+        msg.limits = self._limits_msg
+        m = core.measurement
+        msg.margin = float(core.margin) if m is not None else math.nan
+        msg.predicted_margin = math.nan
+        if m is not None and m.reactions is not None:
+            msg.measured = rc.reaction_forces_msg(m.reactions, 'measured', stamp=msg.sample_stamp,
+                                                  axis=m.reactions.elbow_torque_axis)
+        else:
+            msg.measured = ReactionForces(model='measured')
+        if m is not None and m.theta is not None:
+            msg.limb_joints = [float(v) for v in m.theta]
+        predicted = None
+        try:
+            predicted = core.predicted()
+        except Exception as exc:  # a prediction problem must not stop the heartbeat
+            self.get_logger().warn(f'prediction failed: {exc}', throttle_duration_sec=5.0)
+        if predicted is not None:
+            rx, margin = predicted
+            msg.predicted = rc.reaction_forces_msg(rx, core.model, stamp=msg.sample_stamp,
+                                                   axis=rx.elbow_torque_axis)
+            msg.predicted_margin = float(margin)
+        else:
+            msg.predicted = ReactionForces(model=core.model)
+        self.status_pub.publish(msg)
+
+    def _log_change(self) -> None:
+        core = self.core
+        text = f'{STATE_NAMES[core.state]}{" (latched)" if core.latched else ""}: {core.reason}'
+        if core.state >= 2:
+            self.get_logger().error(text)
+        elif core.state == 1:
+            self.get_logger().warn(text, throttle_duration_sec=1.0)
+        else:
+            self.get_logger().info(text)
+
+    def _heartbeat(self) -> None:
+        with self._lock:
+            if self.core.check_silence(self._now_ns()):
+                self._log_change()
+            self.publish_status()
+
+    def _diagnostics(self) -> None:
+        core = self.core
+        status = DiagnosticStatus(name='safety_monitor', hardware_id='bioplan')
+        status.level = DiagnosticStatus.ERROR if core.state >= 2 else (
+            DiagnosticStatus.WARN if core.state == 1 else DiagnosticStatus.OK)
+        status.message = f'{STATE_NAMES[core.state]} {core.reason}'.strip()
+        mean_us = 1e6 * self._proc_total / self._proc_count if self._proc_count else 0.0
+        values = {
+            'state': STATE_NAMES[core.state], 'latched': core.latched,
+            'robot_states_received': core.states_received,
+            'jacobians_received': core.jacobians_received,
+            'samples_processed': core.samples_processed,
+            'callback_mean_us': round(mean_us, 1), 'callback_max_us': round(1e6 * self._proc_max, 1),
+            'plan_id': core.plan_id,
+        }
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self._clock.now().to_msg()
+        self.diag_pub.publish(array)
+
+    # ---------------------------------------------------------------------------- services
+    def _on_reset(self, request, response):
+        with self._lock:
+            cleared = self.core.reset()
+            self.publish_status()
+        response.success = True
+        response.message = f'reset; cleared {cleared}' if cleared else 'reset; nothing was latched'
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_stop(self, request, response):
+        with self._lock:
+            changed = self.core.operator_stop()
+            response.message = ('STOP latched (operator stop)' if changed else
+                                f'already latched: {STATE_NAMES[self.core.state]} {self.core.reason}')
+            if changed:
+                self._log_change()
+            self.publish_status()
+        response.success = True
+        return response
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    node = SafetyMonitorNode()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        node.reader.stop()
+        executor.shutdown(timeout_sec=1.0)
+        node.sample_node.destroy_node()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
