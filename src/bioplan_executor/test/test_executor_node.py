@@ -14,6 +14,7 @@ itself is proven on a simulated clock in test_executor_core.py.
 from __future__ import annotations
 
 import math
+import signal
 import threading
 import time
 
@@ -440,6 +441,9 @@ def test_second_goal_is_busy_and_cancel_holds(graph):
     first.wait_progress(0.3)
     status, second = graph.execute('long').result()
     assert status == GoalStatus.STATUS_ABORTED and code_of(second) == 'BUSY', second.message
+    # Stage 3 would compete with the supervisor for the CPU: refused while a run is on.
+    busy = graph.plan_robot('long')
+    assert not busy.success and code_name(busy.error_code) == 'BUSY', busy.message
     t_cancel = time.monotonic()
     first.cancel()
     status, result = first.result()
@@ -504,3 +508,19 @@ def test_dead_driver_aborts_with_driver_stale(graph):
     status, refused = graph.execute('dead-driver').result()
     assert code_of(refused) == 'DRIVER_STALE', refused.message
     graph.start_driver()   # later tests (if any) get a robot again
+
+
+def test_sigint_mid_run_holds_and_exits_cleanly(graph):
+    graph.monitor.start()
+    graph.new_plan('sigint')
+    run = graph.execute('sigint', speed_scale=0.4)
+    run.wait_progress(0.3)
+    executor = graph.processes['executor']
+    t_signal = time.monotonic()
+    executor.signal(signal.SIGINT)
+    executor.popen.wait(timeout=15.0)
+    assert executor.returncode() == 0, executor.log_text()[-2000:]
+    holds = holds_after(graph, t_signal)
+    assert holds, 'no hold when the executor was stopped mid-run'
+    print(f'SIGINT -> hold {1e3 * (holds[0][0] - t_signal):.0f} ms')
+    assert_at_rest(graph)

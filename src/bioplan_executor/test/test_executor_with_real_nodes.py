@@ -1,0 +1,171 @@
+"""The executor with its real neighbours, each in its own process: the planner (limb plan), the
+mock Franka driver, the recorder and the safety monitor (the test process stands in for the
+monitor only where the package has no monitor node yet).
+
+Plan the default scenario, plan the robot motion, execute it with recording: success, the bag
+exists, the result carries run id, margin and final state. Then a second run in which the
+monitor is killed -9 mid-way: NO_MONITOR and the robot stops.
+"""
+from __future__ import annotations
+
+import importlib.util
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from action_msgs.msg import GoalStatus  # noqa: E402
+from rclpy.action import ActionClient  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+
+from bioplan_msgs.action import ExecutePlan  # noqa: E402
+from bioplan_msgs.msg import FrankaRobotState, SafetyStatus  # noqa: E402
+from bioplan_msgs.srv import PlanLimbTrajectory, PlanRobotMotion  # noqa: E402
+from bioplan_safety import ros_common as rc  # noqa: E402
+from bioplan_safety.processes import NodeProcess, wait_until  # noqa: E402
+from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E402
+
+FAST = ['-p', 'robot.max_grasp_speed:=0.15', '-p', 'robot.max_grasp_angular_speed:=0.75',
+        '-p', 'robot.joint_speed_fraction:=0.5', '-p', 'startup_wait:=1.0']
+REAL_MONITOR = importlib.util.find_spec('bioplan_safety.monitor_node') is not None
+
+
+def _have(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
+
+
+class FakeMonitor:
+    """Latched OK heartbeat at 20 Hz (only when the package has no monitor node)."""
+
+    def __init__(self, node):
+        self.pub = node.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
+        self.timer = node.create_timer(0.05, lambda: self.pub.publish(SafetyStatus(state=0, margin=0.5)))
+        self.node = node
+
+    def kill(self):
+        self.node.destroy_timer(self.timer)
+        self.node.destroy_publisher(self.pub)
+
+
+@pytest.fixture(scope='module')
+def real_graph(tmp_path_factory):
+    if not _have('bioplan_planner.planner_node') or not _have('bioplan_safety.recorder_node'):
+        pytest.skip('planner or recorder node not in the workspace yet')
+    tmp = tmp_path_factory.mktemp('real_graph')
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('test_executor_real_graph', context=context)
+    poll = rclpy.create_node('_test_executor_real_poll', context=context)
+    spinner = MultiThreadedExecutor(num_threads=4, context=context)
+    spinner.add_node(node)
+    threading.Thread(target=spinner.spin, daemon=True).start()
+    processes = {}
+
+    def start(name, package, executable, *args):
+        processes[name] = NodeProcess(package, executable, list(args), log_path=tmp / f'{name}.log').start()
+        return processes[name]
+
+    graph = {'node': node, 'tmp': tmp, 'processes': processes, 'start': start,
+             'state': LatestMessage(poll, FrankaRobotState, rc.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)}
+    try:
+        start('driver', 'bioplan_executor', 'mock_franka_driver', '--ros-args', '-p', 'seed:=2')
+        if REAL_MONITOR:
+            start('monitor', 'bioplan_safety', 'safety_monitor')
+        else:
+            graph['fake_monitor'] = FakeMonitor(node)
+        start('recorder', 'bioplan_safety', 'recorder', '--ros-args', '-p', f'bags_dir:={tmp / "bags"}')
+        start('planner', 'bioplan_planner', 'planner')
+        start('executor', 'bioplan_executor', 'executor', '--ros-args', *FAST)
+        graph['action'] = ActionClient(node, ExecutePlan, rc.EXECUTE_ACTION)
+        assert graph['action'].wait_for_server(timeout_sec=60.0), 'executor action not up'
+        for srv_type, name in ((PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE), (PlanRobotMotion, rc.PLAN_ROBOT_SERVICE)):
+            assert node.create_client(srv_type, name).wait_for_service(timeout_sec=60.0), name
+        yield graph
+    finally:
+        for process in reversed(list(processes.values())):
+            process.stop(timeout=10.0)
+        for name, process in processes.items():
+            print(f'----- {name} (exit {process.returncode()}) -----\n{process.log_text()[-2500:]}')
+        spinner.shutdown(timeout_sec=2.0)
+        poll.destroy_node()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def _reset_monitor(graph):
+    """Clear a latched STOP/FAULT left by an earlier test (the real monitor latches)."""
+    if REAL_MONITOR:
+        from std_srvs.srv import Trigger
+        assert rc.call_service(graph['node'], Trigger, rc.MONITOR_RESET_SERVICE, Trigger.Request(),
+                               timeout=30.0).success
+
+
+def _plan(graph, seed):
+    node = graph['node']
+    _reset_monitor(graph)
+    limb = rc.call_service(node, PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE,
+                           PlanLimbTrajectory.Request(start_pose='rest', goal_pose='raised_vertical', seed=seed),
+                           timeout=120.0)
+    assert limb.success, limb.message
+    robot = rc.call_service(node, PlanRobotMotion, rc.PLAN_ROBOT_SERVICE,
+                            PlanRobotMotion.Request(plan_id=limb.plan_id, seed=seed), timeout=120.0)
+    assert robot.success, robot.message
+    return limb, robot.robot_plan
+
+
+def _execute(graph, plan_id, **goal):
+    feedback = []
+    future = graph['action'].send_goal_async(ExecutePlan.Goal(plan_id=plan_id, **goal),
+                                             feedback_callback=lambda m: feedback.append(m.feedback))
+    assert wait_until(future.done, 10.0)
+    handle = future.result()
+    assert handle.accepted
+    return handle.get_result_async(), feedback
+
+
+def test_plan_robot_plan_execute_and_record(real_graph):
+    limb, robot_plan = _plan(real_graph, seed=1)
+    result_future, feedback = _execute(real_graph, limb.plan_id, record=True)
+    assert wait_until(result_future.done, 120.0), 'no result'
+    response = result_future.result()
+    result = response.result
+    assert response.status == GoalStatus.STATUS_SUCCEEDED and result.success, \
+        f'{code_name(result.error_code)}: {result.message}'
+    assert result.run_id and Path(result.bag_path).is_file() and Path(result.bag_path).stat().st_size > 0
+    assert math.isfinite(result.min_margin) and 0.0 < result.min_margin <= 1.0
+    assert result.final_safety_state in (SafetyStatus.OK, SafetyStatus.WARN)
+    assert feedback and feedback[-1].progress == pytest.approx(1.0)
+    assert feedback[-1].waypoint_count == len(robot_plan.joint_trajectory.points)
+    state = real_graph['state']
+    state.poll()
+    q = np.array(state.latest()[0].measured_joint_state.position)
+    np.testing.assert_allclose(q, robot_plan.joint_trajectory.points[-1].positions, atol=0.01)
+
+
+def test_monitor_killed_mid_run_aborts_with_no_monitor(real_graph):
+    limb, _ = _plan(real_graph, seed=2)
+    result_future, feedback = _execute(real_graph, limb.plan_id, speed_scale=0.5, record=True)
+    assert wait_until(lambda: feedback and feedback[-1].progress > 0.2, 60.0), 'did not start moving'
+    if REAL_MONITOR:
+        real_graph['processes']['monitor'].kill()
+    else:
+        real_graph['fake_monitor'].kill()
+    t_kill = time.monotonic()
+    assert wait_until(result_future.done, 30.0), 'no result'
+    result = result_future.result().result
+    print(f'monitor killed -> result after {1e3 * (time.monotonic() - t_kill):.0f} ms')
+    assert code_name(result.error_code) == 'NO_MONITOR', result.message
+    assert result.final_safety_state == SafetyStatus.FAULT
+    assert Path(result.bag_path).is_file(), 'the recorder was not stopped on the abort'
+    state = real_graph['state']
+    state.poll()
+    q0 = np.array(state.latest()[0].measured_joint_state.position)
+    time.sleep(0.3)
+    state.poll()
+    q1 = np.array(state.latest()[0].measured_joint_state.position)
+    assert np.max(np.abs(q1 - q0)) < 1e-4, 'the robot did not stop'
