@@ -70,6 +70,7 @@ OK, WARN, STOP, FAULT = 0, 1, 2, 3
 STATE_NAMES = {OK: 'OK', WARN: 'WARN', STOP: 'STOP', FAULT: 'FAULT'}
 _NS = 1_000_000_000
 _GRAVITY_WORLD = np.array([0.0, 0.0, -biomech.GRAVITY])
+_WAYPOINT_SLACK = 1e-3  # [rad] how much farther the "progress" waypoint may be than the nearest
 
 
 class MonitorError(Exception):
@@ -319,6 +320,7 @@ class MonitorCore:
             force_model = self.params.default_model
         wp = np.asarray(waypoints, dtype=float).reshape(-1, 5) if len(waypoints) else np.zeros((0, 5))
         self.limb_plan = LimbPlanInfo(plan_id, side, force_model, wp)
+        self.waypoint = -1
         self._rebuild()
         return note
 
@@ -491,10 +493,18 @@ class MonitorCore:
         return self._set(OK, '')
 
     def _nearest_waypoint(self, theta: Optional[np.ndarray]) -> int:
+        """Index of the plan waypoint nearest to ``theta`` in joint space. A path may pass the
+        same configuration twice: among the waypoints within ``_WAYPOINT_SLACK`` of the nearest
+        distance, the one closest in index to the previous waypoint wins (progress, no jumps)."""
         if theta is None or self.limb_plan is None or not len(self.limb_plan.waypoints):
             return -1
         d = self.limb_plan.waypoints - theta
-        return int(np.argmin(np.einsum('ij,ij->i', d, d)))
+        dist = np.sqrt(np.einsum('ij,ij->i', d, d))
+        near = np.flatnonzero(dist <= dist.min() + _WAYPOINT_SLACK)
+        previous = max(self.waypoint, 0)
+        # index distance to the previous waypoint, going back counts a little more than forward
+        cost = np.abs(near - previous) + 0.5 * (near < previous)
+        return int(near[np.argmin(cost)])
 
     def predicted(self) -> Optional[tuple[Reactions, float]]:
         """The plan's prediction at the latest measured limb configuration and its margin."""

@@ -1,0 +1,284 @@
+"""Safety monitor core (ROS-free): wrench recovery, forces vs the biomech core, state machine."""
+
+import math
+
+import numpy as np
+import pytest
+
+from bioplan_safety.biomech import FORCE_MODELS, SafetyLimits, solve_measured, solve_reactions
+from bioplan_safety.monitor_bench import SyntheticScene
+from bioplan_safety.monitor_core import (FAULT, OK, STOP, WARN, MonitorCore, MonitorError,
+                                         MonitorParams, WrenchEstimator)
+
+MS = 1_000_000
+T0 = 1_700_000_000 * 1_000_000_000
+
+
+@pytest.fixture(scope='module')
+def scene():
+    # 0.2 s of a +-5 deg motion on a 1 kHz grid: 200 exact samples.
+    return SyntheticScene(model='balanced', period=0.2, amplitude_deg=5.0)
+
+
+def make_core(scene, plans=True, **params):
+    core = MonitorCore(MonitorParams(**params), scene.panda)
+    if plans:
+        core.set_robot_plan('p1', scene.wMb, scene.eMg)
+        # waypoints: every 10th sample of the first quarter period (a monotone path)
+        core.set_limb_plan('p1', 'right', 'balanced',
+                           np.array([s.theta for s in scene.samples[:51:10]]))
+    return core
+
+
+def feed(core, sample, k, tau=None, now_offset_ms=0.0, state_first=True):
+    """Feed sample k (stamp T0 + k ms, received at once) as a state + Jacobian pair."""
+    stamp = T0 + k * MS
+    now = stamp + int(now_offset_ms * MS)
+    tau = sample.tau_J if tau is None else tau
+    calls = [lambda: core.on_robot_state(stamp, sample.q, tau, sample.bMe, now),
+             lambda: core.on_jacobian(stamp, sample.q, sample.J, now)]
+    changed = False
+    for call in (calls if state_first else calls[::-1]):
+        changed |= call()
+    return changed | core.check_pairs()
+
+
+def test_forces_equal_the_core_on_the_same_inputs(scene):
+    core = make_core(scene)
+    waypoints = core.limb_plan.waypoints
+    previous = 0
+    for k, sample in enumerate(scene.samples[:51]):
+        feed(core, sample, k, state_first=bool(k % 2))
+        dist = np.linalg.norm(waypoints - sample.theta, axis=1)
+        assert dist[core.waypoint] <= dist.min() + 1e-3 and core.waypoint >= previous
+        previous = core.waypoint
+        m = core.measurement
+        # The reconstructed limb and the recovered wrench are the scene's exact ones.
+        assert np.allclose(m.theta, sample.theta, atol=1e-7)
+        assert np.allclose(m.wrench, sample.wrench, atol=1e-8)
+        expected = solve_measured(core.estimator.arm, sample.theta, sample.wrench)
+        assert np.allclose(m.reactions.shoulder_force, expected.shoulder_force, atol=1e-6)
+        assert np.allclose(m.reactions.elbow_force, expected.elbow_force, atol=1e-6)
+        # A wrench that comes from the balanced model is the balanced model's reactions.
+        truth = solve_reactions(core.estimator.arm, sample.theta, 'balanced')
+        assert np.allclose(m.reactions.elbow_force, truth.elbow_force, atol=1e-6)
+        assert m.reactions.residual < 1e-6
+        rx, margin = core.predicted()
+        assert np.allclose(rx.shoulder_force, truth.shoulder_force, atol=1e-6)
+        assert margin == pytest.approx(core.margin, abs=1e-6)
+    assert core.state == OK and core.samples_processed == 51 and core.waypoint == 5
+
+
+def test_other_true_models_are_recovered(scene):
+    arm = make_core(scene).estimator.arm
+    for model in FORCE_MODELS:
+        truth = solve_reactions(arm, scene.samples[7].theta, model)
+        est = WrenchEstimator(scene.panda, scene.wMb, scene.eMg, arm)
+        sample = scene.samples[7]
+        tau = sample.tau_J + sample.J.T @ (scene.wrench_on_robot(truth.wrench, sample.bMe)
+                                           - scene.wrench_on_robot(sample.wrench, sample.bMe))
+        m = est.measure(sample.q, tau, sample.J, sample.bMe)
+        assert np.allclose(m.reactions.shoulder_force, truth.shoulder_force, atol=1e-6), model
+        assert np.allclose(m.reactions.elbow_force, truth.elbow_force, atol=1e-6), model
+
+
+def test_torque_sign_flips_the_recovered_wrench(scene):
+    sample = scene.samples[3]
+    plus = WrenchEstimator(scene.panda, scene.wMb, scene.eMg, torque_sign=1.0)
+    minus = WrenchEstimator(scene.panda, scene.wMb, scene.eMg, torque_sign=-1.0)
+    g = plus.gravity(sample.q)
+    w_plus, _, _ = plus.wrench_on_human(sample.q, sample.tau_J, sample.J, sample.bMe)
+    w_minus, _, _ = minus.wrench_on_human(sample.q, 2 * g - sample.tau_J, sample.J, sample.bMe)
+    assert np.allclose(w_plus, w_minus, atol=1e-9)
+    assert np.allclose(w_plus, sample.wrench, atol=1e-9)
+
+
+@pytest.mark.parametrize('stop_samples', [1, 3])
+def test_overload_stops_on_the_offending_sample(scene, stop_samples):
+    core = make_core(scene, stop_samples=stop_samples)
+    for k in range(10):
+        feed(core, scene.samples[k], k)
+    assert core.state == OK
+    bad = 10
+    for k in range(bad, bad + stop_samples):
+        tau, _ = scene.overloaded_tau(scene.samples[k], 600.0)
+        changed = feed(core, scene.samples[k], k, tau=tau)
+        assert changed
+        if k < bad + stop_samples - 1:
+            assert core.state == WARN and not core.latched
+    assert core.state == STOP and core.latched
+    assert core.sample_stamp_ns == T0 + (bad + stop_samples - 1) * MS
+    assert 'reaches the limit' in core.reason and core.margin <= 0.0
+    # Latched: good samples do not clear it, the forces keep being reported.
+    feed(core, scene.samples[20], 20)
+    assert core.state == STOP and core.margin > 0.0
+    assert 'reaches the limit' in core.reset()
+    feed(core, scene.samples[21], 21)
+    assert core.state == OK and not core.latched
+
+
+def test_a_single_spike_below_n_does_not_stop(scene):
+    core = make_core(scene, stop_samples=3)
+    tau, _ = scene.overloaded_tau(scene.samples[0], 600.0)
+    feed(core, scene.samples[0], 0, tau=tau)
+    assert core.state == WARN
+    feed(core, scene.samples[1], 1)
+    assert core.state == OK and not core.latched
+
+
+def test_warn_between_warn_fraction_and_limit(scene):
+    core = make_core(scene)
+    limits = SafetyLimits()
+    sample = scene.samples[0]
+    r1 = solve_reactions(core.estimator.arm, sample.theta, 'balanced').shoulder_force
+    # An axial push that puts |r1| at 90 % of its limit (null space: equilibrium kept).
+    push = _push_for(scene, core, sample, 0.9 * limits.shoulder_force_max)
+    tau, _ = scene.overloaded_tau(sample, push)
+    feed(core, sample, 0, tau=tau)
+    assert core.state == WARN and not core.latched and 'shoulder force' in core.reason
+    assert core.measurement.reactions.shoulder_force_norm == pytest.approx(135.0, abs=1e-6)
+    assert np.linalg.norm(r1) < 0.8 * limits.shoulder_force_max
+    feed(core, scene.samples[1], 1)
+    assert core.state == OK
+
+
+def _push_for(scene, core, sample, target):
+    """Axial push d with |r1 + d h| = target (the larger root)."""
+    from bioplan_safety.biomech import arm_points
+    r1 = solve_reactions(core.estimator.arm, sample.theta, 'balanced').shoulder_force
+    h = arm_points(core.estimator.arm, sample.theta)['humerus_axis']
+    b = r1 @ h
+    return -b + math.sqrt(b * b - (r1 @ r1 - target * target))
+
+
+@pytest.mark.parametrize('fault', ['nan_tau', 'nan_jacobian', 'inf_pose', 'stale', 'future',
+                                   'out_of_order', 'repeated', 'mismatched_stamp', 'mismatched_q',
+                                   'wrong_length'])
+def test_bad_data_faults_and_latches(scene, fault):
+    core = make_core(scene)
+    for k in range(5):
+        feed(core, scene.samples[k], k)
+    assert core.state == OK
+    s = scene.samples[5]
+    stamp = T0 + 5 * MS
+    if fault == 'nan_tau':
+        tau = s.tau_J.copy()
+        tau[2] = math.nan
+        feed(core, s, 5, tau=tau)
+    elif fault == 'nan_jacobian':
+        J = s.J.copy()
+        J[1, 1] = math.inf
+        core.on_jacobian(stamp, s.q, J, stamp)
+    elif fault == 'inf_pose':
+        pose = s.bMe.copy()
+        pose[0, 3] = math.inf
+        core.on_robot_state(stamp, s.q, s.tau_J, pose, stamp)
+    elif fault == 'stale':
+        feed(core, s, 5, now_offset_ms=150.0)
+    elif fault == 'future':
+        feed(core, s, 5, now_offset_ms=-80.0)
+    elif fault == 'out_of_order':
+        feed(core, s, 3)
+    elif fault == 'repeated':
+        feed(core, s, 4)
+    elif fault == 'mismatched_stamp':
+        # Jacobians stamped 3 ms off their states: nothing pairs.
+        for k in range(5, 5 + 60):
+            sk = scene.samples[k]
+            core.on_robot_state(T0 + k * MS, sk.q, sk.tau_J, sk.bMe, T0 + k * MS)
+            core.on_jacobian(T0 + k * MS + 3 * MS // 10, sk.q, sk.J, T0 + k * MS)
+            core.check_pairs()
+    elif fault == 'mismatched_q':
+        core.on_robot_state(stamp, s.q, s.tau_J, s.bMe, stamp)
+        core.on_jacobian(stamp, s.q + 1e-3, s.J, stamp)
+    elif fault == 'wrong_length':
+        core.on_robot_state(stamp, s.q[:6], s.tau_J, s.bMe, stamp)
+    assert core.state == FAULT and core.latched, core.reason
+    expected = {'nan_tau': 'non-finite', 'nan_jacobian': 'non-finite', 'inf_pose': 'non-finite',
+                'stale': 'stale', 'future': 'future', 'out_of_order': 'out of order',
+                'repeated': 'repeated', 'mismatched_stamp': 'mismatched',
+                'mismatched_q': 'another q', 'wrong_length': 'expected 7'}[fault]
+    assert expected in core.reason
+    reason = core.reason
+    for k in range(100, 105):  # good data later does not clear a latched FAULT
+        feed(core, scene.samples[k], k)
+    assert core.state == FAULT and core.reason == reason
+    core.reset()
+    feed(core, scene.samples[110], 110)
+    assert core.state == OK
+
+
+def test_pairing_in_either_order_and_batches(scene):
+    core = make_core(scene)
+    samples = scene.samples[:40]
+    # A backlog: 40 states, then 40 Jacobians, then one pairing check.
+    for k, s in enumerate(samples):
+        core.on_robot_state(T0 + k * MS, s.q, s.tau_J, s.bMe, T0 + k * MS)
+    for k, s in enumerate(samples):
+        core.on_jacobian(T0 + k * MS, s.q, s.J, T0 + k * MS)
+    assert not core.check_pairs()
+    assert core.state == OK and core.samples_processed == 40
+
+
+def test_silence_faults_only_once_data_flowed(scene):
+    core = make_core(scene)
+    assert not core.check_silence(T0)
+    feed(core, scene.samples[0], 0)
+    assert not core.check_silence(T0 + 50 * MS)
+    assert core.check_silence(T0 + 200 * MS)
+    assert core.state == FAULT and 'no robot data' in core.reason
+
+
+def test_ill_conditioned_jacobian_faults(scene):
+    core = make_core(scene)
+    s = scene.samples[0]
+    J = s.J.copy()
+    J[:, 6] = J[:, 5]  # rank 5: no unique wrench
+    J[5] = 1e-9 * J[5]
+    core.on_robot_state(T0, s.q, s.tau_J, s.bMe, T0)
+    core.on_jacobian(T0, s.q, J, T0)
+    assert core.state == FAULT and 'ill-conditioned' in core.reason
+
+
+def test_idle_before_a_plan_checks_data_only(scene):
+    core = make_core(scene, plans=False)
+    feed(core, scene.samples[0], 0)
+    assert core.state == OK and core.measurement is None and core.plan_id == ''
+    assert core.waypoint == -1 and core.predicted() is None
+    tau = scene.samples[1].tau_J.copy()
+    tau[0] = math.nan
+    feed(core, scene.samples[1], 1, tau=tau)
+    assert core.state == FAULT
+
+
+def test_grasp_off_the_limb_warns_without_judging(scene):
+    core = make_core(scene)
+    s = scene.samples[0]
+    moved = s.bMe.copy()
+    moved[:3, 3] += [0.0, 0.0, 1.0]  # the hand 1 m away: out of the arm's reach
+    core.on_robot_state(T0, s.q, s.tau_J, moved, T0)
+    core.on_jacobian(T0, s.q, s.J, T0)
+    assert core.state == WARN and 'off the limb model' in core.reason and not core.latched
+
+
+def test_operator_stop_latches_and_reset_reports(scene):
+    core = make_core(scene)
+    assert core.operator_stop()
+    assert core.state == STOP and core.latched and core.reason == 'operator stop'
+    assert not core.operator_stop()  # already latched
+    assert core.reset() == 'STOP: operator stop'
+    assert core.reset() == ''
+
+
+def test_unknown_plan_model_falls_back_with_a_note(scene):
+    core = make_core(scene)
+    note = core.set_limb_plan('p2', 'right', 'no_such_model', np.zeros((1, 5)))
+    assert 'unknown' in note and core.model == 'balanced'
+
+
+@pytest.mark.parametrize('bad', [dict(stop_samples=0), dict(stale_timeout=-1.0),
+                                 dict(default_model='nope'), dict(torque_sign=2.0),
+                                 dict(pair_timeout=math.nan)])
+def test_invalid_parameters_are_rejected(bad):
+    with pytest.raises(MonitorError):
+        MonitorParams(**bad)
