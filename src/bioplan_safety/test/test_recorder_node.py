@@ -1,0 +1,154 @@
+"""Recorder node in a real process: schemas, exact counts, latched topics, kill -9 salvage."""
+
+import time
+
+import pytest
+import yaml
+
+rclpy = pytest.importorskip('rclpy')
+
+from bioplan_msgs.msg import ErrorCodes, FrankaRobotState, LimbTrajectory, SafetyStatus  # noqa: E402
+from bioplan_msgs.srv import StartRecording, StopRecording  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+from bioplan_safety import ros_common as rc  # noqa: E402
+from bioplan_safety.bag_reader import open_bag  # noqa: E402
+from bioplan_safety.processes import wait_until  # noqa: E402
+
+
+def start_recorder(node_process, bags, *extra):
+    return node_process('bioplan_safety', 'recorder', '--ros-args', '-p', f'bags_dir:={bags}',
+                        '-p', 'discovery_period:=0.2', *extra)
+
+
+def call(node, srv, name, request, timeout=20.0):
+    return rc.call_service(node, srv, name, request, timeout=timeout)
+
+
+def wait_subscribed(*publishers, timeout=30.0):
+    assert wait_until(lambda: all(p.get_subscription_count() >= 1 for p in publishers), timeout), \
+        'the recorder did not subscribe'
+
+
+def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process, ros_node,
+                                                                    tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    recorder = start_recorder(node_process, tmp_path)
+    plan_pub = ros_node.create_publisher(LimbTrajectory, rc.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
+    state_pub = ros_node.create_publisher(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
+                                          rc.ROBOT_STATE_QOS)
+    status_pub = ros_node.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
+    other_pub = ros_node.create_publisher(String, '/not_recorded', 10)
+    plan_pub.publish(LimbTrajectory(plan_id='before_start'))  # latched, before the bag opens
+    wait_subscribed(plan_pub, state_pub, status_pub)
+    time.sleep(0.3)
+
+    started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+                   StartRecording.Request(run_id='counts'))
+    assert started.success, started.message
+    assert started.bag_path == str(tmp_path / 'counts' / 'counts_0.mcap')
+    busy = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+                StartRecording.Request(run_id='other'))
+    assert not busy.success and busy.error_code == ErrorCodes.BUSY
+    n_states, n_status = 400, 20
+    for i in range(n_states):
+        msg = FrankaRobotState()
+        msg.time = float(i)
+        msg.header.stamp = rc.ns_to_stamp(time.time_ns())
+        state_pub.publish(msg)
+        other_pub.publish(String(data='x'))
+        if i % 20 == 0:
+            status_pub.publish(SafetyStatus(reason=f'status {i // 20}'))
+        time.sleep(0.001)
+    time.sleep(1.0)  # reliable delivery of the tail
+    stopped = call(ros_node, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request())
+    assert stopped.success, stopped.message
+    assert stopped.message_count == n_states + n_status + 1
+    again = call(ros_node, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request())
+    assert not again.success and again.error_code == ErrorCodes.NOT_READY
+    exists = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+                  StartRecording.Request(run_id='counts'))
+    assert not exists.success and exists.error_code == ErrorCodes.INVALID_ARGUMENT
+    bad = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+               StartRecording.Request(run_id='../escape'))
+    assert not bad.success and bad.error_code == ErrorCodes.INVALID_ARGUMENT
+
+    counts, schemas, times, reasons = {}, {}, [], []
+    with open(stopped.bag_path, 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        summary = reader.get_summary()
+        assert header.profile == 'ros2'
+        assert summary.statistics.message_count == stopped.message_count
+        assert summary.chunk_indexes and all(ci.message_index_length > 0
+                                             for ci in summary.chunk_indexes)
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            schemas[channel.topic] = (schema.name, schema.encoding, channel.message_encoding,
+                                      dict(channel.metadata))
+            if channel.topic == rc.ROBOT_STATE_TOPIC:
+                times.append(decoded.time)
+            elif channel.topic == rc.SAFETY_STATUS_TOPIC:
+                reasons.append(decoded.reason)
+            else:
+                assert decoded.plan_id == 'before_start'
+    assert counts == {rc.ROBOT_STATE_TOPIC: n_states, rc.SAFETY_STATUS_TOPIC: n_status,
+                      rc.LIMB_PLAN_TOPIC: 1}
+    assert times == [float(i) for i in range(n_states)]
+    assert reasons == [f'status {i}' for i in range(n_status)]
+    for topic, type_name in ((rc.ROBOT_STATE_TOPIC, 'bioplan_msgs/msg/FrankaRobotState'),
+                             (rc.SAFETY_STATUS_TOPIC, 'bioplan_msgs/msg/SafetyStatus'),
+                             (rc.LIMB_PLAN_TOPIC, 'bioplan_msgs/msg/LimbTrajectory')):
+        name, encoding, message_encoding, metadata = schemas[topic]
+        assert (name, encoding, message_encoding) == (type_name, 'ros2msg', 'cdr')
+        assert metadata['topic_type_hash'].startswith('RIHS01_')
+        offered = yaml.safe_load(metadata['offered_qos_profiles'])
+        assert offered[0]['reliability'] == 'reliable'
+        latched = topic != rc.ROBOT_STATE_TOPIC
+        assert offered[0]['durability'] == ('transient_local' if latched else 'volatile')
+    info = yaml.safe_load((tmp_path / 'counts' / 'metadata.yaml').read_text())
+    info = info['rosbag2_bagfile_information']
+    assert info['message_count'] == stopped.message_count
+    assert {t['topic_metadata']['name']: t['message_count']
+            for t in info['topics_with_message_count']} == counts
+    assert recorder.alive()
+
+
+def test_kill_9_loses_at_most_the_last_second(node_process, ros_node, tmp_path):
+    recorder = start_recorder(node_process, tmp_path, '-p', 'flush_period:=0.25')
+    state_pub = ros_node.create_publisher(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
+                                          rc.ROBOT_STATE_QOS)
+    wait_subscribed(state_pub)
+    started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+                   StartRecording.Request(run_id='crash'))
+    assert started.success, started.message
+    sent = []
+    t_kill = None
+    t_end = time.time() + 4.0
+    while time.time() < t_end:
+        now = time.time()
+        if t_kill is None and now > t_end - 1.5:
+            t_kill = time.time()
+            recorder.kill()  # SIGKILL: no cleanup, no summary, no footer
+        msg = FrankaRobotState()
+        msg.time = now
+        msg.header.stamp = rc.ns_to_stamp(time.time_ns())
+        state_pub.publish(msg)
+        sent.append(now)
+        time.sleep(0.002)
+    bag = open_bag(tmp_path / 'crash')
+    assert not bag.report.complete
+    recovered = {decoded.time for _, decoded in bag.decoded(rc.ROBOT_STATE_TOPIC)}
+    old = [t for t in sent if t < t_kill - 1.0]
+    assert len(old) > 300
+    missing = [t for t in old if t not in recovered]
+    assert not missing, f'{len(missing)} messages older than 1 s before the kill are lost'
+    assert all(t <= t_kill for t in recovered)
+
+    # The analysis tool salvages the same bag and says so.
+    from bioplan_safety.analyze_bag import analyze
+    result = analyze(tmp_path / 'crash', tmp_path / 'analysis', plots=False)
+    assert not result.summary['bag']['complete']
+    assert result.summary['bag']['messages'] == len(bag.messages)
+    assert result.summary['topics'][rc.ROBOT_STATE_TOPIC] >= len(old)
