@@ -318,7 +318,10 @@ def format_table(r: dict) -> str:
             ('driver wake latency p99 [ms]', f"{d.get('latency_p99_ms', float('nan')):.3f}"),
             ('driver work per cycle p50/p99 [ms]',
              f"{d.get('work_p50_ms', float('nan')):.3f} / {d.get('work_p99_ms', float('nan')):.3f}"),
-            ('driver missed deadlines', f"{d.get('missed_deadlines', float('nan')):.0f}")]
+            ('driver missed deadlines', f"{d.get('missed_deadlines', float('nan')):.0f}"),
+            ('load worker (limb IK + reactions) rate [Hz], work p50/p99 [ms]',
+             f"{d.get('load_rate_hz', float('nan')):.1f}, {d.get('load_work_p50_ms', float('nan')):.3f}"
+             f" / {d.get('load_work_p99_ms', float('nan')):.3f}")]
     for key, label in (('state', 'robot_state'), ('jacobian', 'zero_jacobian'),
                        ('state_stamps', 'robot_state stamps')):
         x = s[key]

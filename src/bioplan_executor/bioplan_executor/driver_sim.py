@@ -159,6 +159,8 @@ class LoadParams:
     axial_push : robot push along the humerus towards the shoulder [N] (negative: pull)
     initial_joints : where the limb lies before any limb plan arrives (5) [rad]
     ground_tolerance : resting-contact tolerance of the ground-support rule [m]
+    ik_max_iterations : limb IK iterations per update (warm-started, so a held arm converges over
+        successive updates; the cap bounds the worker's time holding the GIL)
     """
 
     enabled: bool = True
@@ -174,6 +176,7 @@ class LoadParams:
     axial_push: float = 0.0
     initial_joints: Tuple[float, ...] = (0.0,) * 5
     ground_tolerance: float = biomech.DEFAULT_GROUND_TOLERANCE
+    ik_max_iterations: int = 10
 
     def validate(self) -> 'LoadParams':
         """Return self if every value is admissible, else raise InvalidArgumentError."""
@@ -196,6 +199,8 @@ class LoadParams:
         _in_range('axial_push', self.axial_push, -2000.0, 2000.0)
         _finite('initial_joints', self.initial_joints, (5,))
         _in_range('ground_tolerance', self.ground_tolerance, 0.0, 0.2)
+        if not 1 <= int(self.ik_max_iterations) <= 100:
+            raise InvalidArgumentError('ik_max_iterations must be in 1..100')
         return self
 
 
@@ -555,7 +560,8 @@ class LimbLoadModel:
             if perr > p.attach_position_tolerance or aerr > p.attach_orientation_tolerance:
                 return LoadState(stamp_ns=stamp_ns, theta=self.theta.copy(), position_error=perr,
                                  orientation_error=aerr)
-        theta, perr, aerr = _ik_result(limb_ik(self.arm, wMg, self.theta))
+        theta, perr, aerr = _ik_result(limb_ik(self.arm, wMg, self.theta,
+                                               max_iter=int(p.ik_max_iterations)))
         attached = (perr <= p.attach_position_tolerance and aerr <= p.attach_orientation_tolerance
                     and bool(np.all(np.isfinite(theta))))
         self.attached = attached

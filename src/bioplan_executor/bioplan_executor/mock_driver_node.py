@@ -83,6 +83,7 @@ PARAM_DOCS = {
     'load.initial_joints': ('where the arm lies before a limb plan arrives, 5 values [rad]', None),
     'load.ground_tolerance': ('resting-contact tolerance of the ground support rule [m]',
                               (0.0, 0.2)),
+    'load.ik_max_iterations': ('limb IK iterations per load update (warm-started)', (1, 100)),
     'faults.nan_tau': ('inject NaN into tau_J', None),
     'faults.nan_joint': ('joint that gets the NaN, 0..6; -1: all', (-1, 6)),
     'faults.freeze_stamp': ('stamps stop advancing', None),
@@ -523,6 +524,9 @@ class MockFrankaDriver(Node):
         for key in ('jitter', 'latency', 'work'):
             for stat, v in s[key].items():
                 kv.append((f'{key}_{stat}', v))
+        load = self.runtime.load_stats.summary()
+        kv += [('load_rate_hz', load['rate_hz']), ('load_work_p50_ms', load['work']['p50_ms']),
+               ('load_work_p99_ms', load['work']['p99_ms'])]
         kv.append(('robot_mode', ds.ROBOT_MODE_NAMES.get(self.sim.sample.robot_mode, '?')))
         kv.append(('arm_attached', self.sim.load_state.attached))
         kv.append(('realtime', self.runtime.control.realtime))

@@ -145,14 +145,24 @@ def summarise(runs: List[Dict]) -> List[Dict]:
 # 'samples': ...}. main() stores whatever dict it returns under "driver" in the JSON.
 # ============================================================================================
 def driver_rate_benchmark(duration: float = 5.0) -> Optional[Dict]:
-    """Achieved publish rate and period jitter of the mock Franka driver (not implemented here).
+    """Achieved publish rate and period jitter of the mock Franka driver (:mod:`.driver_bench`).
+
+    The driver runs in its own process at 1 kHz with SCHED_FIFO 40 where permitted; prints its
+    table and returns :func:`.driver_bench.run_driver_benchmark`'s dict.
 
     Returns
     -------
     dict or None
-        None: not available (the driver part of the benchmark is added by the driver's owner).
+        None: not available (no ROS 2 / workspace not built); the reason is printed.
     """
-    return None
+    try:
+        from .driver_bench import format_table, run_driver_benchmark
+        result = run_driver_benchmark(duration_s=duration, rate_hz=1000.0, realtime_priority=40)
+    except (ImportError, FileNotFoundError, RuntimeError) as exc:
+        print(f'driver benchmark not available: {exc}')
+        return None
+    print(format_table(result))
+    return result
 
 
 # ============================================================================================

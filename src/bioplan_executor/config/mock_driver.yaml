@@ -32,6 +32,7 @@ mock_franka_driver:
       axial_push: 0.0               # robot push along the humerus towards the shoulder [N]
       initial_joints: [0.0, 0.0, 0.0, 0.0, 0.0]     # arm pose before a limb plan arrives [rad]
       ground_tolerance: 0.025       # resting-contact tolerance of the ground support rule [m]
+      ik_max_iterations: 10         # limb IK iterations per update (warm-started)
     faults:
       nan_tau: false                # NaN in tau_J (joint nan_joint; -1: all)
       nan_joint: -1

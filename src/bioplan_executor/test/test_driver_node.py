@@ -47,30 +47,76 @@ def start_driver(node_process, **params):
     return node_process(*DRIVER, *args)
 
 
+class Decoded:
+    """Messages received raw (the callback only appends bytes, so this Python subscriber keeps up
+    with 1 kHz) and deserialised on first access from the test thread."""
+
+    def __init__(self, msg_type, maxlen=5000):
+        self.msg_type = msg_type
+        self._raw = collections.deque()
+        self._msgs = collections.deque(maxlen=maxlen)
+
+    def append(self, raw: bytes) -> None:   # executor thread
+        self._raw.append(raw)
+
+    def _decode(self) -> None:
+        from rclpy.serialization import deserialize_message
+        while self._raw:
+            self._msgs.append(deserialize_message(self._raw.popleft(), self.msg_type))
+
+    def __len__(self):
+        self._decode()
+        return len(self._msgs)
+
+    def __iter__(self):
+        self._decode()
+        return iter(list(self._msgs))
+
+    def __getitem__(self, i):
+        self._decode()
+        return self._msgs[i]
+
+    def clear(self) -> None:
+        self._decode()
+        self._msgs.clear()
+
+
 class Probe:
-    """Test-side subscriptions to everything the driver publishes (kept in bounded deques)."""
+    """Test-side subscriptions to everything the driver publishes, and its inputs."""
 
     def __init__(self, node):
         self.node = node
-        self.states = collections.deque(maxlen=5000)
-        self.jacobians = collections.deque(maxlen=5000)
-        self.true_wrenches = collections.deque(maxlen=2000)
-        self.reactions = collections.deque(maxlen=500)
-        self.lock = threading.Lock()
-        node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC, lambda m, d=self.states: d.append(m),
-                                 rc.ROBOT_STATE_QOS)
-        node.create_subscription(ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC, lambda m, d=self.jacobians: d.append(m),
-                                 rc.ROBOT_STATE_QOS)
-        node.create_subscription(WrenchStamped, '/mock_franka_driver/true_wrench',
-                                 lambda m, d=self.true_wrenches: d.append(m), rc.ROBOT_STATE_QOS)
-        node.create_subscription(ReactionForces, '/mock_franka_driver/true_reactions',
-                                 lambda m, d=self.reactions: d.append(m), rc.ROBOT_STATE_QOS)
+        self.states = Decoded(FrankaRobotState)
+        self.jacobians = Decoded(ZeroJacobian)
+        self.true_wrenches = Decoded(WrenchStamped, 2000)
+        self.reactions = Decoded(ReactionForces, 500)
+        for msg_type, topic, store in (
+                (FrankaRobotState, rc.ROBOT_STATE_TOPIC, self.states),
+                (ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC, self.jacobians),
+                (WrenchStamped, '/mock_franka_driver/true_wrench', self.true_wrenches),
+                (ReactionForces, '/mock_franka_driver/true_reactions', self.reactions)):
+            node.create_subscription(msg_type, topic, lambda raw, d=store: d.append(raw),
+                                     rc.ROBOT_STATE_QOS, raw=True)
         self.traj_pub = node.create_publisher(JointTrajectory, rc.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
         self.status_pub = node.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
         self.robot_plan_pub = node.create_publisher(RobotPlan, rc.ROBOT_PLAN_TOPIC, rc.LATCHED_QOS)
         self.limb_plan_pub = node.create_publisher(LimbTrajectory, rc.LIMB_PLAN_TOPIC,
                                                    rc.LATCHED_QOS)
         self.param_client = node.create_client(SetParameters, '/mock_franka_driver/set_parameters')
+        self.start_ns = None
+
+    def robot_time_now(self) -> float:
+        """The driver's robot time (`time` field) corresponding to this moment (same clock)."""
+        if self.start_ns is None:
+            m = self.states[-1]
+            self.start_ns = stamp_ns(m) - m.time * 1e9
+        return (self.node.get_clock().now().nanoseconds - self.start_ns) * 1e-9
+
+    def states_after(self, t, n, timeout=10.0):
+        """At least n states sampled after robot time t, in sample order."""
+        assert wait_until(lambda: sum(m.time > t for m in self.states) >= n, timeout), \
+            f'fewer than {n} robot states after t = {t:.3f} s'
+        return sorted((m for m in self.states if m.time > t), key=lambda m: m.time)
 
     def wait_ready(self, timeout=20.0):
         assert wait_until(lambda: len(self.states) > 5 and self.traj_pub.get_subscription_count() > 0
@@ -79,7 +125,7 @@ class Probe:
     def latest(self) -> FrankaRobotState:
         return self.states[-1]
 
-    def wait_state(self, predicate, timeout=10.0):
+    def wait_state(self, predicate, timeout=20.0):
         """Wait for a state received from now on that satisfies predicate; return the first."""
         self.states.clear()
         found = []
@@ -134,7 +180,10 @@ def test_publishes_state_and_jacobian_at_rate(node_process, ros_node, panda):
     assert np.median(np.diff(stamps)) == pytest.approx(1e6, rel=0.05)
     by_stamp = {stamp_ns(j): j for j in jacs}
     paired = [(s, by_stamp[stamp_ns(s)]) for s in states if stamp_ns(s) in by_stamp]
-    assert len(paired) > 0.9 * min(len(states), len(jacs))
+    # Every Jacobian shares its state's stamp; only messages this subscriber lost stay unpaired
+    # (a stamp mismatch would leave all of them unpaired).
+    assert len(paired) > 0.5 * min(len(states), len(jacs))
+    assert all(np.array_equal(np.array(j.q), q_of(s)) for s, j in paired)
     s, j = paired[len(paired) // 2]
     q = q_of(s)
     assert np.array_equal(np.array(j.q), q) and j.end_effector_frame == 'panda_hand_tcp'
@@ -158,11 +207,11 @@ def test_follows_trajectory_in_commanded_time(node_process, ros_node, panda):
     q1 = q0 + np.array([0.3, -0.2, 0.2, 0.3, -0.3, 0.2, 0.4])
     mid = 0.5 * (q0 + q1)
     v_mid = (q1 - q0) / 1.5 * 1.2
-    probe.states.clear()
+    assert all(m.robot_mode == IDLE for m in list(probe.states))
     probe.send_trajectory([0.75, 1.5], [mid, q1], [v_mid, np.zeros(7)])
     assert wait_until(lambda: any(m.robot_mode == MOVE for m in list(probe.states))
                       and probe.latest().robot_mode == IDLE, 15.0)
-    seq = list(probe.states)
+    seq = list(probe.states)   # not cleared: IDLE samples from before the command come first
     i_move = next(i for i, m in enumerate(seq) if m.robot_mode == MOVE)
     i_done = next(i for i in range(i_move, len(seq)) if seq[i].robot_mode == IDLE)
     assert i_move >= 1
@@ -295,75 +344,79 @@ def test_stop_status_holds_and_watchdog(node_process, ros_node, panda):
 
 
 def test_fault_injection_via_parameters(node_process, ros_node):
+    """Each fault shows in the data published after it was set.
+
+    "After" is decided on the robot's own clock (the `time` field, which no stamp fault touches):
+    the driver applies a parameter before it answers, so every sample whose robot time is past
+    the answer is faulty. That keeps the checks exact even when this subscriber lags behind.
+    """
     start_driver(node_process, rate_hz=250.0, **{'load.enabled': False})
     probe = Probe(ros_node)
     probe.wait_ready()
+    probe.robot_time_now()
+    start_ns = probe.start_ns   # robot time 0 on the ROS clock (clean stamps)
+    states_after = probe.states_after
 
     def fault(**kv):
         assert all(r.successful for r in probe.set_params(**kv))
+        return probe.robot_time_now()
 
-    fault(faults__nan_tau=True, faults__nan_joint=3)
-    s = probe.wait_state(lambda m: np.isnan(m.measured_joint_state.effort[3]))
-    assert np.isfinite(np.delete(np.array(s.measured_joint_state.effort), 3)).all()
-    fault(faults__nan_tau=False)
-    probe.wait_state(lambda m: np.all(np.isfinite(m.measured_joint_state.effort)))
+    fault(faults__nan_joint=3)   # before nan_tau: SetParameters applies them one by one
+    t = fault(faults__nan_tau=True)
+    for m in states_after(t, 5):
+        effort = np.array(m.measured_joint_state.effort)
+        assert np.isnan(effort[3]) and np.isfinite(np.delete(effort, 3)).all()
+    t = fault(faults__nan_tau=False)
+    assert all(np.isfinite(m.measured_joint_state.effort).all() for m in states_after(t, 5))
 
-    fault(faults__freeze_stamp=True)
-    probe.wait_state(lambda m: True)
-    time.sleep(0.1)
-    probe.states.clear()
-    assert wait_until(lambda: len(probe.states) > 20, 5.0)
-    assert len({stamp_ns(m) for m in list(probe.states)}) == 1
-    fault(faults__freeze_stamp=False)
+    t = fault(faults__freeze_stamp=True)
+    frozen = states_after(t, 20)
+    assert len({stamp_ns(m) for m in frozen}) == 1
+    t = fault(faults__freeze_stamp=False)
+    st = [stamp_ns(m) for m in states_after(t, 10)]
+    assert np.all(np.diff(st) > 0)
 
-    fault(faults__out_of_order=True)
-    time.sleep(0.1)
-    probe.states.clear()
-    assert wait_until(lambda: len(probe.states) > 20, 5.0)
-    st = [stamp_ns(m) for m in list(probe.states)]
+    t = fault(faults__out_of_order=True)
+    st = [stamp_ns(m) for m in states_after(t, 20)]
     assert any(b < a for a, b in zip(st, st[1:]))
-    fault(faults__out_of_order=False)
+    t = fault(faults__out_of_order=False)
+    assert np.all(np.diff([stamp_ns(m) for m in states_after(t, 10)]) > 0)
 
-    fault(faults__stamp_delay_ms=500.0)
-    s = probe.wait_state(lambda m: True)
-    time.sleep(0.05)
-    s = probe.latest()
-    now = ros_node.get_clock().now().nanoseconds
-    assert now - stamp_ns(s) > 0.45e9
-    fault(faults__stamp_delay_ms=0.0)
+    # stale stamps: they fall behind the robot's clock by exactly the delay
+    t = fault(faults__stamp_delay_ms=500.0)
+    for m in states_after(t, 10):
+        assert stamp_ns(m) - m.time * 1e9 == pytest.approx(start_ns - 0.5e9, abs=1e5)
+    t = fault(faults__stamp_delay_ms=0.0)
+    assert all(abs(stamp_ns(m) - m.time * 1e9 - start_ns) < 1e5 for m in states_after(t, 5))
 
-    fault(faults__jacobian_stamp_offset_ms=5.0)
-    time.sleep(0.1)
-    probe.states.clear()
-    probe.jacobians.clear()
-    assert wait_until(lambda: len(probe.states) > 30 and len(probe.jacobians) > 30, 5.0)
-    states = {stamp_ns(m) for m in list(probe.states)}
-    jst = [stamp_ns(j) for j in list(probe.jacobians)]
+    # Jacobian / state mismatch: every Jacobian stamp 5 ms after its state's
+    t = fault(faults__jacobian_stamp_offset_ms=5.0)
+    t_ns = start_ns + t * 1e9
+    states = {stamp_ns(m) for m in states_after(t, 30)}
+    assert wait_until(lambda: sum(stamp_ns(j) > t_ns + 5e6 for j in list(probe.jacobians)) > 20, 5.0)
+    jst = [stamp_ns(j) for j in list(probe.jacobians) if stamp_ns(j) > t_ns + 5e6]
     assert not states.intersection(jst)
-    assert any(t - 5_000_000 in states for t in jst)
-    fault(faults__jacobian_stamp_offset_ms=0.0)
+    assert sum((s - 5_000_000) in states for s in jst) > 5
+    t = fault(faults__jacobian_stamp_offset_ms=0.0)
 
-    fault(faults__drop_jacobian=True)
-    time.sleep(0.1)
-    probe.states.clear()
-    probe.jacobians.clear()
-    assert wait_until(lambda: len(probe.states) > 50, 5.0)
-    assert len(probe.jacobians) == 0
-    fault(faults__drop_jacobian=False)
-    assert wait_until(lambda: len(probe.jacobians) > 0, 5.0)
+    t = fault(faults__drop_jacobian=True)
+    t_ns = start_ns + t * 1e9
+    states_after(t, 50)   # 200 ms of states ...
+    assert not any(stamp_ns(j) > t_ns for j in list(probe.jacobians))   # ... and no Jacobian
+    t = fault(faults__drop_jacobian=False)
+    t_ns = start_ns + t * 1e9
+    assert wait_until(lambda: any(stamp_ns(j) > t_ns for j in list(probe.jacobians)), 5.0)
 
-    fault(faults__silence=True)
-    time.sleep(0.1)
-    probe.states.clear()
-    time.sleep(0.3)
-    assert len(probe.states) == 0
-    fault(faults__silence=False)
-    assert wait_until(lambda: len(probe.states) > 0, 5.0)
+    t = fault(faults__silence=True)
+    time.sleep(0.5)
+    assert not any(m.time > t for m in list(probe.states))
+    t = fault(faults__silence=False)
+    states_after(t, 5)
 
-    fault(faults__user_stop=True)
-    probe.wait_state(lambda m: m.robot_mode == USER_STOPPED)
-    fault(faults__user_stop=False)
-    probe.wait_state(lambda m: m.robot_mode == IDLE)
+    t = fault(faults__user_stop=True)
+    assert all(m.robot_mode == USER_STOPPED for m in states_after(t, 5))
+    t = fault(faults__user_stop=False)
+    assert all(m.robot_mode == IDLE for m in states_after(t, 5))
 
 
 def test_parameters_are_validated_and_the_node_survives(node_process, ros_node):
@@ -381,18 +434,13 @@ def test_parameters_are_validated_and_the_node_survives(node_process, ros_node):
     assert wait_until(lambda: len(probe.states) > 10, 5.0)   # still publishing
     bias = [0.5, -0.25, 0.0, 0.125, 0.0, 0.0, -1.0]
     assert probe.set_params(tau_bias=bias)[0].successful
-    s = probe.wait_state(lambda m: True)
-    time.sleep(0.05)
-    s = probe.latest()
-    measured = np.array(s.measured_joint_state.effort)
-    noiseless = np.array(s.desired_joint_state.effort)
-    assert np.allclose(measured - noiseless, bias, atol=1e-12)
+    for s in probe.states_after(probe.robot_time_now(), 5):
+        measured = np.array(s.measured_joint_state.effort)
+        noiseless = np.array(s.desired_joint_state.effort)
+        assert np.allclose(measured - noiseless, bias, atol=1e-12)
     assert probe.set_params(rate_hz=125.0)[0].successful
-    time.sleep(0.3)
-    probe.states.clear()
-    assert wait_until(lambda: len(probe.states) > 40, 5.0)
-    st = np.array([stamp_ns(m) for m in list(probe.states)])
-    assert np.median(np.diff(st)) == pytest.approx(8e6, rel=0.05)
+    st = np.array([m.time for m in probe.states_after(probe.robot_time_now(), 40)])
+    assert np.median(np.diff(st)) == pytest.approx(8e-3, rel=0.05)
 
 
 def test_cdr_templates_equal_ordinary_serialisation(panda):
