@@ -38,6 +38,7 @@ import numpy as np
 
 from bioplan_safety.biomech import ArmModel, CollisionModel, evaluate_safety_batch
 
+from .blas_threads import limit_blas_threads
 from .errors import PlannerError
 from .limb_planner import PlannerConfig, plan_limb_path
 from .mp import available_planners
@@ -238,6 +239,7 @@ def main(argv=None) -> int:
     parser.add_argument('--side', default='right', choices=('right', 'left'))
     parser.add_argument('--quiet', action='store_true', help='no per-run lines')
     args = parser.parse_args(argv)
+    limit_blas_threads(1)   # tiny matrices: OpenBLAS threads only spin (see blas_threads)
     planners = []
     for p in args.planner or ['bitstar']:
         planners += [x.strip().lower() for x in p.split(',') if x.strip()]

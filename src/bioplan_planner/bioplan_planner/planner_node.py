@@ -61,6 +61,7 @@ from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
 from bioplan_safety import ros_common as rc
 from bioplan_safety.biomech import FORCE_MODELS, SIDES, ArmModel, SafetyLimits
 
+from .blas_threads import limit_blas_threads
 from .errors import InvalidArgument, PlannerError, UnknownPlan, UnknownSide
 from .limb_planner import PlannerConfig, PlanResult, plan_limb_path, validate_joints
 from .mp import available_planners
@@ -362,6 +363,7 @@ class PlannerNode(Node):
 
 
 def main(args=None) -> int:
+    limit_blas_threads(1)   # tiny matrices: OpenBLAS threads only spin (see blas_threads)
     rclpy.init(args=args)
     node = None
     code = 0

@@ -12,7 +12,11 @@ import pytest
 
 from bioplan_safety.biomech import ArmModel, reference_poses
 
+from bioplan_planner.blas_threads import limit_blas_threads
 from bioplan_planner.limb_planner import PlannerConfig
+
+# The planner's processes run OpenBLAS single-threaded (see blas_threads); so do its tests.
+limit_blas_threads(1)
 
 DEG = math.pi / 180.0
 
