@@ -41,6 +41,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -302,7 +303,7 @@ class ExecutorNode(Node):
             sampler.validate()
             timing.validate()
         except RobotCoreError as exc:
-            raise ValueError(f'invalid robot parameter: {exc}') from exc
+            raise ValueError(f'invalid stage-3 parameter (robot.*): {exc}') from exc
         tolerance = float(v['robot.grasp_consistency_tolerance'])
         if not (math.isfinite(tolerance) and tolerance > 0):
             raise ValueError('robot.grasp_consistency_tolerance must be > 0')
@@ -391,6 +392,11 @@ class ExecutorNode(Node):
             response.success = False
             response.error_code = code_value(exc.code)
             response.message = str(exc)
+            sampled = getattr(exc, 'result', None)   # UNREACHABLE: what the sampler tried and why
+            if sampled is not None:
+                self._fill_sampling_stats(response.robot_plan, sampled.samples_tried, sampled.rejections)
+                response.robot_plan.plan_id = request.plan_id
+                response.robot_plan.planning_time = float(sampled.elapsed)
         except Exception as exc:  # noqa: BLE001 - the node keeps serving; the message says what
             code = getattr(exc, 'code', 'INTERNAL_ERROR')
             response.success = False
@@ -477,16 +483,19 @@ class ExecutorNode(Node):
         msg.joint_trajectory = rc.joint_trajectory_msg(traj.joint_names, traj.times, traj.positions,
                                                        traj.velocities)
         msg.hand_to_grasp = rc.pose_msg(result.eMg)
-        msg.samples_tried = int(result.samples_tried)
-        r = result.rejections
-        msg.rejected_ik = int(r.get('ik', 0))
-        msg.rejected_joint_limits = int(r.get('joint_limits', 0))
-        msg.rejected_collision = int(r.get('collision', 0))
-        msg.rejected_discontinuity = int(r.get('discontinuity', 0))
+        self._fill_sampling_stats(msg, result.samples_tried, result.rejections)
         msg.planning_time = float(result.planning_time)
         msg.max_ik_position_error = float(result.max_ik_position_error)
         msg.max_ik_orientation_error = float(result.max_ik_orientation_error)
         return msg
+
+    @staticmethod
+    def _fill_sampling_stats(msg: RobotPlan, samples_tried: int, rejections: dict) -> None:
+        msg.samples_tried = int(samples_tried)
+        msg.rejected_ik = int(rejections.get('ik', 0))
+        msg.rejected_joint_limits = int(rejections.get('joint_limits', 0))
+        msg.rejected_collision = int(rejections.get('collision', 0))
+        msg.rejected_discontinuity = int(rejections.get('discontinuity', 0))
 
     # --- execute action -------------------------------------------------------------------------------
     def _on_goal(self, goal_request) -> GoalResponse:
@@ -769,8 +778,14 @@ def main(args=None):
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     node = executor = None
+    code = 0
     try:
-        node = ExecutorNode()
+        try:
+            node = ExecutorNode()
+        except Exception as exc:  # noqa: BLE001 - bad parameters or no Panda model: say why, exit 1
+            print(f'executor: cannot start: {type(exc).__name__}: {exc}', file=sys.stderr)
+            code = 1
+            return code
         executor = MultiThreadedExecutor(num_threads=6)
         executor.add_node(node)
         # Bounded waits, so that the main thread sees the signal flag within 0.1 s.
@@ -791,7 +806,8 @@ def main(args=None):
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    return code
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -50,10 +50,10 @@ GOAL_THETA = (0.8, 0.0, 0.0, 0.0, 0.0)   # shoulder flexion from rest: a short, 
 MARGIN = 0.42
 
 
-def limb_plan(plan_id: str, side: str = 'right', n: int = 6) -> LimbTrajectory:
-    """A limb plan as the planner would store it, from the biomech core (rest -> GOAL_THETA)."""
+def limb_plan(plan_id: str, side: str = 'right', n: int = 6, goal=GOAL_THETA) -> LimbTrajectory:
+    """A limb plan as the planner would store it, from the biomech core (rest -> goal)."""
     arm = ArmModel.default(side)
-    thetas = np.linspace(0.0, 1.0, n)[:, None] * np.asarray(GOAL_THETA)[None, :]
+    thetas = np.linspace(0.0, 1.0, n)[:, None] * np.asarray(goal)[None, :]
     msg = LimbTrajectory()
     msg.header.frame_id = rc.WORLD_FRAME
     msg.plan_id = plan_id
@@ -334,6 +334,19 @@ def test_robot_motion_service(graph):
     assert latched[-1].plan_id == 'svc'
 
 
+def test_unreachable_limb_path_says_why(graph):
+    # Arm swung over the head: the grasp path is longer than the Panda can follow from one base.
+    graph.plans['far'] = limb_plan('far', goal=(math.pi, 0.0, 0.0, 0.0, 0.0), n=8)
+    response = graph.plan_robot('far', max_samples=5)
+    assert not response.success and code_name(response.error_code) == 'UNREACHABLE', response.message
+    plan = response.robot_plan
+    assert plan.samples_tried == 5
+    assert (plan.rejected_ik + plan.rejected_joint_limits + plan.rejected_collision
+            + plan.rejected_discontinuity) == 5
+    status, result = graph.execute('far').result()
+    assert code_of(result) == 'NO_ROBOT_PLAN', result.message
+
+
 def test_robot_motion_service_without_planner_is_not_ready(graph):
     graph.plans['gone'] = limb_plan('gone')
     graph.serve_plans(False)
@@ -524,3 +537,16 @@ def test_sigint_mid_run_holds_and_exits_cleanly(graph):
     assert holds, 'no hold when the executor was stopped mid-run'
     print(f'SIGINT -> hold {1e3 * (holds[0][0] - t_signal):.0f} ms')
     assert_at_rest(graph)
+
+
+@pytest.mark.parametrize('value', ['monitor_timeout:=-1.0', 'supervise_rate:=0.0', 'robot.sigma:=[1.0,2.0]'])
+def test_bad_parameter_stops_the_node_with_a_message(tmp_path, value):
+    process = NodeProcess('bioplan_executor', 'executor', ['--ros-args', '-p', value],
+                          log_path=tmp_path / 'bad.log').start()
+    try:
+        process.popen.wait(timeout=60.0)
+    finally:
+        process.stop()
+    assert process.returncode() == 1
+    name = value.split(':=')[0].split('.')[-1]
+    assert name in process.log_text(), process.log_text()

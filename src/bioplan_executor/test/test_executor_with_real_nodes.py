@@ -31,7 +31,9 @@ from bioplan_safety.processes import NodeProcess, wait_until  # noqa: E402
 from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E402
 
 FAST = ['-p', 'robot.max_grasp_speed:=0.15', '-p', 'robot.max_grasp_angular_speed:=0.75',
-        '-p', 'robot.joint_speed_fraction:=0.5', '-p', 'startup_wait:=1.0']
+        '-p', 'robot.joint_speed_fraction:=0.5', '-p', 'startup_wait:=1.0',
+        # after a cleared stop the mock driver no longer places its robot at a new plan's start
+        '-p', 'max_approach_distance:=3.2']
 REAL_MONITOR = importlib.util.find_spec('bioplan_safety.monitor_node') is not None
 
 
@@ -75,7 +77,10 @@ def real_graph(tmp_path_factory):
     try:
         start('driver', 'bioplan_executor', 'mock_franka_driver', '--ros-args', '-p', 'seed:=2')
         if REAL_MONITOR:
-            start('monitor', 'bioplan_safety', 'safety_monitor')
+            # Lenient data-age limits: this test is about the executor among real nodes, on a
+            # shared 2-core machine where a Python process can be descheduled for 100+ ms.
+            start('monitor', 'bioplan_safety', 'safety_monitor', '--ros-args', '-p', 'stale_timeout:=0.3',
+                  '-p', 'silence_timeout:=0.3', '-p', 'pair_timeout:=0.15')
         else:
             graph['fake_monitor'] = FakeMonitor(node)
         start('recorder', 'bioplan_safety', 'recorder', '--ros-args', '-p', f'bags_dir:={tmp / "bags"}')
@@ -103,6 +108,11 @@ def _reset_monitor(graph):
         from std_srvs.srv import Trigger
         assert rc.call_service(graph['node'], Trigger, rc.MONITOR_RESET_SERVICE, Trigger.Request(),
                                timeout=30.0).success
+    latest = []
+    sub = graph['node'].create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, latest.append, rc.LATCHED_QOS)
+    ok = wait_until(lambda: latest and latest[-1].state in (SafetyStatus.OK, SafetyStatus.WARN), 10.0)
+    graph['node'].destroy_subscription(sub)
+    assert ok, f'monitor not OK after reset: {latest[-1].reason if latest else "no status"}'
 
 
 def _plan(graph, seed):
