@@ -414,8 +414,8 @@ def plan_limb_path(arm: ArmModel, start: Sequence[float], goal: Sequence[float],
     name = config.planner.lower()
     if name not in available_planners():
         raise UnknownPlanner(
-            f'planner {config.planner!r} is not available in this OMPL build; available: '
-            f'{", ".join(available_planners())}')
+            f'planner {config.planner!r} is not available: the installed OMPL python bindings '
+            f'do not expose {PLANNER_CLASSES[name]}; available: {", ".join(available_planners())}')
     why = problem.explain(start)
     if why is not None:
         raise StartInvalid(f'start is invalid: {why}')
