@@ -103,13 +103,13 @@ def test_bad_requests_answered_with_codes_and_node_keeps_serving(planner, ros_no
 def test_second_concurrent_plan_is_busy_and_queries_stay_responsive(planner, ros_node):
     # A request that always uses its whole MP budget (no solution exists under shoulder relief).
     slow = PlanLimbTrajectory.Request(start_pose='rest', goal_pose='raised_vertical',
-                                      force_model='shoulder_relief', mp_time_budget=3.0, seed=1)
+                                      force_model='shoulder_relief', mp_time_budget=4.0, seed=1)
     client = ros_node.create_client(PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE)
     assert client.wait_for_service(timeout_sec=10.0)
     done = threading.Event()
     first = client.call_async(slow)
     first.add_done_callback(lambda _: done.set())
-    time.sleep(0.5)      # let the node start planning the first request
+    time.sleep(1.0)      # let the node start planning the first request
     t0 = time.monotonic()
     second = _plan(ros_node, start_pose='rest', goal_pose='abducted_90', seed=1)
     ls = rc.call_service(ros_node, ListScenarios, rc.LIST_SCENARIOS_SERVICE,
