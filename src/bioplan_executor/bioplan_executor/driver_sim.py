@@ -754,7 +754,8 @@ class DriverSim:
                  q0: Optional[Sequence[float]] = None):
         self.panda = panda
         self.params = (params or DriverParams()).validate()
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()      # the limb model (rebuilt by callbacks, used by the worker)
+        self._handoff = threading.Lock()   # commands and stops from callbacks to the control loop
         self._data = panda.create_data()          # control loop's Pinocchio workspace
         self._load_data = panda.create_data()     # load worker's
         self._desired_data = panda.create_data()  # desired TCP pose (tracking lag only)
@@ -773,6 +774,7 @@ class DriverSim:
         # Stop logic.
         self._stop_reason: Optional[str] = None   # REFLEX while set
         self._stop_cleared = True                 # an OK status arrived since the stop
+        self._stop_request: Optional[str] = None  # a stop from a callback, for the next cycle
         self._last_status_ns: Optional[int] = None
         self._user_stop_seen = False
         # Frames of the load.
@@ -863,23 +865,29 @@ class DriverSim:
         p = self.params
         if p.faults.user_stop:
             raise MotionLocked('user stop pressed: the robot holds')
-        if self._stop_reason is not None and not self._stop_cleared:
-            raise MotionLocked(f'robot held by a stop ({self._stop_reason}); waiting for an OK '
+        if self._stop_request is not None or (self._stop_reason is not None
+                                              and not self._stop_cleared):
+            raise MotionLocked(f'robot held by a stop ({self.stop_reason}); waiting for an OK '
                                'safety status before accepting a trajectory')
         if p.monitor_timeout_ms > 0.0 and self._last_status_ns is None:
             raise MotionLocked('no safety status received yet (watchdog enabled)')
         if len(cmd.times) and sorted(cmd.joint_names) != sorted(ARM_JOINT_NAMES):
             raise TrajectoryRejected(f'joint_names must be the 7 Panda joints, got '
                                      f'{list(cmd.joint_names)}')
-        self._pending = (cmd, now_ns)
+        with self._handoff:
+            self._pending = (cmd, now_ns)
 
     def on_safety_status(self, state: int, reason: str, now_ns: int) -> None:
         """A SafetyStatus arrived: STOP/FAULT hold the robot; OK/WARN re-arm it."""
         self._last_status_ns = now_ns
         if state in (STATUS_STOP, STATUS_FAULT):
             name = 'STOP' if state == STATUS_STOP else 'FAULT'
-            self._trigger_stop(f'safety {name}: {reason}' if reason else f'safety {name}')
-        elif self._stop_reason is not None and not self._stop_cleared:
+            # Applied by the control loop at its next cycle (it owns the trajectory state); a
+            # trajectory handed over meanwhile is dropped there, before it could start.
+            with self._handoff:
+                self._pending = None
+                self._stop_request = f'safety {name}: {reason}' if reason else f'safety {name}'
+        elif self._stop_request is None and self._stop_reason is not None and not self._stop_cleared:
             self._stop_cleared = True
             self.events.append(('info', 'safety status OK again: a new trajectory resumes motion'))
 
@@ -888,7 +896,8 @@ class DriverSim:
             self.events.append(('warn', f'holding position (REFLEX): {reason}'))
         self._stop_reason = reason
         self._stop_cleared = False
-        self._pending = None
+        with self._handoff:
+            self._pending = None
         self._hold_here()
 
     def _hold_here(self) -> None:
@@ -897,13 +906,10 @@ class DriverSim:
 
     @property
     def stop_reason(self) -> Optional[str]:
-        return self._stop_reason
+        return self._stop_reason or self._stop_request
 
     # ---------------------------------------------------------------- the control cycle
-    def _take_pending(self, now_ns: int) -> None:
-        pending, self._pending = self._pending, None
-        if pending is None:
-            return
+    def _take_pending(self, pending: Tuple[TrajectoryCommand, int]) -> None:
         cmd, received_ns = pending
         s = self.sample
         try:
@@ -934,10 +940,17 @@ class DriverSim:
         s.stamp_ns = now_ns
         s.time_s = (now_ns - self.start_ns) * 1e-9
         # Stops first: nothing below may move the robot while one holds it.
+        with self._handoff:   # callbacks hand over commands and stops; take them atomically
+            request, self._stop_request = self._stop_request, None
+            pending, self._pending = self._pending, None
+            if request is not None:
+                pending = None
+        if request is not None:
+            self._trigger_stop(request)
         if p.faults.user_stop:
+            pending = None
             if not self._user_stop_seen:
                 self._user_stop_seen = True
-                self._pending = None
                 self._hold_here()
                 self.events.append(('warn', 'user stop pressed: holding position'))
         elif self._user_stop_seen:
@@ -947,6 +960,7 @@ class DriverSim:
                 and now_ns - self._last_status_ns > p.monitor_timeout_ms * 1e6
                 and (self._stop_reason is None or self._stop_cleared)):
             self._trigger_stop(f'no safety status for more than {p.monitor_timeout_ms:.0f} ms')
+            pending = None
         if self._pending_place is not None and self._spline is None:
             q = self._pending_place
             self._pending_place = None
@@ -954,8 +968,8 @@ class DriverSim:
             s.q_d[:] = q
             self._hold_q = q.copy()
             self.events.append(('info', "placed at the robot plan's first configuration"))
-        if self._pending is not None:
-            self._take_pending(now_ns)
+        if pending is not None:
+            self._take_pending(pending)
         # Desired state.
         finished = True
         if self._spline is not None:

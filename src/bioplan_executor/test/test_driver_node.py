@@ -398,11 +398,13 @@ def test_fault_injection_via_parameters(node_process, ros_node):
     assert not states.intersection(jst)
     assert sum((s - 5_000_000) in states for s in jst) > 5
     t = fault(faults__jacobian_stamp_offset_ms=0.0)
+    states_after(t, 5)
 
     t = fault(faults__drop_jacobian=True)
     t_ns = start_ns + t * 1e9
     states_after(t, 50)   # 200 ms of states ...
-    assert not any(stamp_ns(j) > t_ns for j in list(probe.jacobians))   # ... and no Jacobian
+    # ... and no Jacobian (the margin covers the last ones stamped 5 ms ahead by the offset fault)
+    assert not any(stamp_ns(j) > t_ns + 6e6 for j in list(probe.jacobians))
     t = fault(faults__drop_jacobian=False)
     t_ns = start_ns + t * 1e9
     assert wait_until(lambda: any(stamp_ns(j) > t_ns for j in list(probe.jacobians)), 5.0)
