@@ -143,6 +143,70 @@ class SyntheticScene:
         return self.samples[int(t * self.grid_hz) % len(self.samples)]
 
 
+def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', samples: int = 100,
+                    overload: range = range(0), push: float = 600.0, plan_model: str = 'balanced',
+                    t0_ns: int = 1_700_000_000 * _NS, period_ns: int = 1_000_000,
+                    status_at: Optional[int] = None):
+    """Write a rosbag2 MCAP bag of the scene without a running graph (tests, demos).
+
+    The bag holds the latched plans, ``samples`` state/Jacobian pairs stamped every ``period_ns``
+    from ``t0_ns`` (the Jacobian first on every other sample), an axial push on the samples in
+    ``overload``, and, at sample ``status_at``, one latched STOP SafetyStatus. Returns
+    (bag directory, [(theta, wrench on the forearm)] per sample).
+    """
+    from rclpy.serialization import serialize_message
+    from trajectory_msgs.msg import JointTrajectoryPoint
+    from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, RobotPlan, SafetyStatus,
+                                  ZeroJacobian)
+    from bioplan_safety import ros_common as rc
+    from bioplan_safety.recorder_core import BagWriter, qos_profile_dict, qos_profiles_yaml
+    latched = qos_profiles_yaml([qos_profile_dict(depth=1, durability='transient_local')])
+    robot_qos = qos_profiles_yaml([qos_profile_dict(depth=100)])
+    writer = BagWriter(bags_dir, run_id, chunk_size=8192)
+    channels = {topic: writer.add_topic(topic, type_name, qos) for topic, type_name, qos in (
+        (rc.ROBOT_PLAN_TOPIC, 'bioplan_msgs/msg/RobotPlan', latched),
+        (rc.LIMB_PLAN_TOPIC, 'bioplan_msgs/msg/LimbTrajectory', latched),
+        (rc.ROBOT_STATE_TOPIC, 'bioplan_msgs/msg/FrankaRobotState', robot_qos),
+        (rc.ZERO_JACOBIAN_TOPIC, 'bioplan_msgs/msg/ZeroJacobian', robot_qos),
+        (rc.SAFETY_STATUS_TOPIC, 'bioplan_msgs/msg/SafetyStatus', latched))}
+    robot_plan = RobotPlan(plan_id=run_id)
+    robot_plan.base_pose.pose = rc.pose_msg(scene.wMb)
+    robot_plan.hand_to_grasp = rc.pose_msg(scene.eMg)
+    limb_plan = LimbTrajectory(plan_id=run_id, side=scene.arm.side, force_model=plan_model)
+    for s in scene.samples[:samples:10]:
+        limb_plan.trajectory.points.append(JointTrajectoryPoint(positions=[float(v) for v in s.theta]))
+    writer.write(channels[rc.ROBOT_PLAN_TOPIC], t0_ns - 10 * period_ns, serialize_message(robot_plan))
+    writer.write(channels[rc.LIMB_PLAN_TOPIC], t0_ns - 9 * period_ns, serialize_message(limb_plan))
+    truth = []
+    for k in range(samples):
+        s = scene.samples[k % len(scene.samples)]
+        stamp = t0_ns + k * period_ns
+        tau, wrench = scene.overloaded_tau(s, push) if k in overload else (s.tau_J, s.wrench)
+        state = FrankaRobotState()
+        state.header.stamp = rc.ns_to_stamp(stamp)
+        state.measured_joint_state.position = [float(v) for v in s.q]
+        state.measured_joint_state.effort = [float(v) for v in tau]
+        state.o_t_ee.pose = rc.pose_msg(s.bMe)
+        jac = ZeroJacobian()
+        jac.header.stamp = rc.ns_to_stamp(stamp)
+        jac.q = s.q.astype(float)
+        jac.zero_jacobian = s.J.reshape(-1, order='F').astype(float)
+        pair = [(rc.ROBOT_STATE_TOPIC, state), (rc.ZERO_JACOBIAN_TOPIC, jac)]
+        for topic, msg in (pair if k % 2 else pair[::-1]):
+            writer.write(channels[topic], stamp + period_ns // 5, serialize_message(msg))
+        if status_at == k:
+            status = SafetyStatus(state=SafetyStatus.STOP, latched=True, reason='test stop',
+                                  plan_id=run_id)
+            status.limits.shoulder_force_max, status.limits.elbow_force_max = 150.0, 400.0
+            status.limits.elbow_torque_max, status.limits.warn_fraction = 10.0, 0.8
+            status.sample_stamp = rc.ns_to_stamp(stamp)
+            writer.write(channels[rc.SAFETY_STATUS_TOPIC], stamp + period_ns // 3,
+                         serialize_message(status))
+        truth.append((s.theta, wrench))
+    writer.close()
+    return writer.directory, truth
+
+
 # --------------------------------------------------------------------------------------------
 # The publisher process
 # --------------------------------------------------------------------------------------------

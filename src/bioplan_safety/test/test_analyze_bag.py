@@ -8,17 +8,10 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from rclpy.serialization import serialize_message  # noqa: E402
-from trajectory_msgs.msg import JointTrajectoryPoint  # noqa: E402
-
-from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, RobotPlan, SafetyStatus,  # noqa: E402
-                              ZeroJacobian)
-from bioplan_safety import ros_common as rc  # noqa: E402
 from bioplan_safety.analyze_bag import analyze  # noqa: E402
 from bioplan_safety.biomech import FORCE_MODELS, SafetyLimits, evaluate_reactions, solve_reactions  # noqa: E402
-from bioplan_safety.monitor_bench import SyntheticScene  # noqa: E402
+from bioplan_safety.monitor_bench import SyntheticScene, write_scene_bag  # noqa: E402
 from bioplan_safety.processes import find_executable  # noqa: E402
-from bioplan_safety.recorder_core import BagWriter  # noqa: E402
 
 MS = 1_000_000
 T0 = 1_700_000_000 * 1_000_000_000
@@ -33,48 +26,8 @@ def scene():
 
 
 def write_known_bag(directory, scene, run_id='known'):
-    writer = BagWriter(directory, run_id, chunk_size=8192)
-    channels = {topic: writer.add_topic(topic, type_name) for topic, type_name in (
-        (rc.ROBOT_PLAN_TOPIC, 'bioplan_msgs/msg/RobotPlan'),
-        (rc.LIMB_PLAN_TOPIC, 'bioplan_msgs/msg/LimbTrajectory'),
-        (rc.ROBOT_STATE_TOPIC, 'bioplan_msgs/msg/FrankaRobotState'),
-        (rc.ZERO_JACOBIAN_TOPIC, 'bioplan_msgs/msg/ZeroJacobian'),
-        (rc.SAFETY_STATUS_TOPIC, 'bioplan_msgs/msg/SafetyStatus'))}
-    robot_plan = RobotPlan(plan_id='known')
-    robot_plan.base_pose.pose = rc.pose_msg(scene.wMb)
-    robot_plan.hand_to_grasp = rc.pose_msg(scene.eMg)
-    limb_plan = LimbTrajectory(plan_id='known', side='right', force_model='balanced')
-    for s in scene.samples[:N:10]:
-        limb_plan.trajectory.points.append(JointTrajectoryPoint(positions=list(s.theta)))
-    writer.write(channels[rc.ROBOT_PLAN_TOPIC], T0 - 10 * MS, serialize_message(robot_plan))
-    writer.write(channels[rc.LIMB_PLAN_TOPIC], T0 - 9 * MS, serialize_message(limb_plan))
-    status = SafetyStatus(state=SafetyStatus.STOP, latched=True, reason='test stop')
-    status.limits.shoulder_force_max, status.limits.elbow_force_max = 150.0, 400.0
-    status.limits.elbow_torque_max, status.limits.warn_fraction = 10.0, 0.8
-    status.sample_stamp = rc.ns_to_stamp(T0 + OVER[0] * MS)
-    truth = []
-    for k in range(N):
-        s = scene.samples[k]
-        stamp = T0 + k * MS
-        tau, wrench = (scene.overloaded_tau(s, PUSH) if k in OVER else (s.tau_J, s.wrench))
-        state = FrankaRobotState()
-        state.header.stamp = rc.ns_to_stamp(stamp)
-        state.measured_joint_state.position = list(s.q)
-        state.measured_joint_state.effort = list(tau)
-        state.o_t_ee.pose = rc.pose_msg(s.bMe)
-        jac = ZeroJacobian()
-        jac.header.stamp = rc.ns_to_stamp(stamp)
-        jac.q = s.q
-        jac.zero_jacobian = s.J.reshape(-1, order='F')
-        # the Jacobian arrives first on every other sample: pairing is by stamp, not order
-        pair = [(rc.ROBOT_STATE_TOPIC, state), (rc.ZERO_JACOBIAN_TOPIC, jac)]
-        for topic, msg in (pair if k % 2 else pair[::-1]):
-            writer.write(channels[topic], stamp + 200_000, serialize_message(msg))
-        if k == OVER[0]:
-            writer.write(channels[rc.SAFETY_STATUS_TOPIC], stamp + 300_000, serialize_message(status))
-        truth.append((s.theta, wrench))
-    writer.close()
-    return writer.directory, truth
+    return write_scene_bag(directory, scene, run_id, samples=N, overload=OVER, push=PUSH,
+                           plan_model='balanced', t0_ns=T0, status_at=OVER[0])
 
 
 def test_numbers_equal_the_core_on_a_known_bag(scene, tmp_path):

@@ -1,0 +1,84 @@
+"""replay_bag: republishes a bag with its timing so that a live monitor re-runs on it."""
+
+import threading
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+
+from bioplan_msgs.msg import FrankaRobotState, SafetyStatus  # noqa: E402
+
+from bioplan_safety import ros_common as rc  # noqa: E402
+from bioplan_safety.biomech import solve_reactions  # noqa: E402
+from bioplan_safety.monitor_bench import SyntheticScene, write_scene_bag  # noqa: E402
+from bioplan_safety.processes import wait_until  # noqa: E402
+
+N = 150
+
+
+@pytest.fixture(scope='module')
+def scene():
+    return SyntheticScene(model='balanced', period=0.2, amplitude_deg=5.0)
+
+
+def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ros_node, tmp_path):
+    bag, truth = write_scene_bag(tmp_path, scene, 'replayed', samples=N, period_ns=2_000_000)
+    monitor = node_process('bioplan_safety', 'safety_monitor', '--ros-args',
+                           '-p', 'stale_timeout:=0.5', '-p', 'silence_timeout:=5.0')
+    lock = threading.Lock()
+    stamps, statuses = [], []
+
+    def on_state(msg):
+        with lock:
+            stamps.append(rc.stamp_to_ns(msg.header.stamp))
+
+    def on_status(msg):
+        with lock:
+            statuses.append(msg)
+
+    ros_node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC, on_state, rc.ROBOT_STATE_QOS)
+    ros_node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, on_status, 100)
+    assert wait_until(lambda: ros_node.count_publishers(rc.SAFETY_STATUS_TOPIC) > 0, 30.0)
+    replay = node_process('bioplan_safety', 'replay_bag', str(bag), '--rate', '2.0',
+                          '--wait-subscribers', '10')
+    assert wait_until(lambda: replay.returncode() is not None, 60.0)
+    assert replay.returncode() == 0, replay.log_text()
+    assert wait_until(lambda: len(stamps) == N, 10.0), len(stamps)
+    # The recorded 2 ms spacing, replayed at 2x: restamped exactly 1 ms apart, in order.
+    assert np.all(np.diff(stamps) == 1_000_000)
+    assert 'replayed 302 messages' in replay.log_text()  # 2 plans + 2 x 150 samples
+
+    with lock:
+        seen = [s for s in statuses if s.plan_id == 'replayed' and len(s.limb_joints) == 5]
+    assert seen, 'the monitor never reported on the replayed plan'
+    assert all(s.state in (SafetyStatus.OK, SafetyStatus.WARN) for s in seen), \
+        [(s.state, s.reason) for s in seen if s.state > 1]
+    last = seen[-1]
+    index = (rc.stamp_to_ns(last.sample_stamp) - stamps[0]) // 1_000_000
+    theta, _ = truth[index]
+    assert np.allclose(last.limb_joints, theta, atol=1e-6)
+    expected = solve_reactions(scene.arm, theta, 'balanced')
+    assert last.measured.elbow_force.z == pytest.approx(expected.elbow_force[2], abs=1e-5)
+    assert monitor.alive()
+
+
+def test_without_restamping_the_monitor_sees_stale_data(scene, node_process, ros_node, tmp_path):
+    bag, _ = write_scene_bag(tmp_path, scene, 'old', samples=40)
+    node_process('bioplan_safety', 'safety_monitor')
+    faults = []
+    ros_node.create_subscription(
+        SafetyStatus, rc.SAFETY_STATUS_TOPIC,
+        lambda msg: faults.append(msg.reason) if msg.state == SafetyStatus.FAULT else None, 100)
+    assert wait_until(lambda: ros_node.count_publishers(rc.SAFETY_STATUS_TOPIC) > 0, 30.0)
+    replay = node_process('bioplan_safety', 'replay_bag', str(bag), '--no-restamp',
+                          '--wait-subscribers', '10')
+    assert wait_until(lambda: replay.returncode() is not None, 60.0)
+    assert wait_until(lambda: bool(faults), 10.0)
+    assert 'stale' in faults[0]
+
+
+def test_unreadable_bag_exits_2(node_process, tmp_path):
+    replay = node_process('bioplan_safety', 'replay_bag', str(tmp_path / 'missing'))
+    assert wait_until(lambda: replay.returncode() is not None, 30.0)
+    assert replay.returncode() == 2 and 'does not exist' in replay.log_text()
