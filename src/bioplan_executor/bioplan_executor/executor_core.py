@@ -104,9 +104,11 @@ class ExecutorParams:
     max_stored_plans : robot plans kept (least recently used dropped first).
     """
 
-    # 250 ms: the 1 kHz Python driver shows scheduling gaps of ~110 ms on a loaded 2-core machine
-    # (measured), and timeout + one tick + the hold must stay inside the 500 ms reaction budget.
-    monitor_timeout: float = 0.25
+    # The 1 kHz Python driver shows scheduling gaps of ~110 ms on a loaded 2-core machine
+    # (measured); timeout + two ticks + the hold must stay inside the 500 ms reaction budget.
+    # The monitor's heartbeat (50 Hz) gets 200 ms (10 beats): the robot is at rest ~0.35 s after
+    # the monitor dies.
+    monitor_timeout: float = 0.2
     driver_timeout: float = 0.25
     supervise_rate: float = 50.0
     feedback_rate: float = 10.0
