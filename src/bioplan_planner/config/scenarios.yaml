@@ -7,7 +7,7 @@
 # per planning request (START_INVALID / GOAL_INVALID).
 #
 # The poses from `rest` to `elbow_bent_90_ground` are bioplan_safety.biomech.reference_poses()
-# (a test keeps them equal); `abducted_135` is added here.
+# (a test keeps them equal); `abducted_135` and `across_chest_pronated` are added here.
 units: deg
 joint_names: [shoulder_flexion, shoulder_abduction, shoulder_rotation, elbow_flexion,
               forearm_pronation]
@@ -37,9 +37,16 @@ poses:
   abducted_135:
     description: straight arm abducted 135 deg, lying on the ground above shoulder level
     positions: [0, 135, 0, 0, 0]
+  across_chest_pronated:
+    description: across_chest with the forearm pronated 80 deg, so the grasp faces the robot
+    positions: [90, 0, 70, 90, -80]
 
 # Five scenarios modelled on the paper's Table II (trajectories 1-5; the paper gives the start
-# and goal of trajectory 1 only: Fig. 4, "rest beside the body -> raised vertically").
+# and goal of trajectory 1 only: Fig. 4, "rest beside the body -> raised vertically"). Each is
+# also feasible for the robot: the Panda hand reaches the grasp along the whole path from some
+# sampled base pose (stage 3). Goals that leave the grasp facing the ground or the chest, such as
+# `across_chest` (unpronated) or `above_head`, stay as named poses for planning the limb alone:
+# no base pose lets the hand follow them (the hand would have to come from below).
 scenarios:
   - name: rest_to_raised_vertical
     description: "Fig. 4: arm resting beside the body raised vertically (lift off the ground)"
@@ -48,22 +55,22 @@ scenarios:
     paper_trajectory: 1
     default: true
   - name: rest_to_across_chest
-    description: far arm brought over the chest before a log roll
+    description: arm brought over the chest (pronated, grasp towards the robot) before a log roll
     start: rest
-    goal: across_chest
+    goal: across_chest_pronated
     paper_trajectory: 2
-  - name: rest_to_above_head
-    description: arm swung over to lie above the head (log roll / drag extraction)
+  - name: rest_to_abducted_90
+    description: arm moved out to the side, clear of the body, for access to the chest
     start: rest
-    goal: above_head
+    goal: abducted_90
     paper_trajectory: 3
-  - name: abducted_to_elbow_raised
-    description: arm lying out to the side lifted up with the elbow bent
-    start: abducted_90
-    goal: elbow_bent_90_raised
+  - name: raised_to_abducted_90
+    description: arm held up vertically lowered out to the side onto the ground
+    start: raised_vertical
+    goal: abducted_90
     paper_trajectory: 4
-  - name: across_chest_to_abducted_135
-    description: arm from across the chest out to the ground above shoulder level (blocked straight line)
-    start: across_chest
+  - name: abducted_90_to_abducted_135
+    description: arm lying out to the side moved above shoulder level (drag-extraction position)
+    start: abducted_90
     goal: abducted_135
     paper_trajectory: 5

@@ -162,7 +162,7 @@ def test_to_without_time_keeps_the_input_and_says_so(arm, poses):
 def test_to_never_raises_cost_on_mp_paths(arm):
     ss = load_scenarios()
     pb = SafetyProblem(arm)
-    for name in ('rest_to_across_chest', 'across_chest_to_abducted_135'):
+    for name in ('rest_to_across_chest', 'raised_to_abducted_90'):
         sc = ss.scenario(name)
         mp = plan_motion(pb, ss.pose(sc.start).theta, ss.pose(sc.goal).theta,
                          MPConfig(time_budget=0.6, stall_batches=2), seed=4)
