@@ -2,6 +2,8 @@
 # stack and, once built, the bioplan workspace overlay. Do not source it in a subshell or a pipe.
 _bioplan_ws="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 export BIOPLAN_ROOT="$(dirname "$_bioplan_ws")"
+# Small matrices everywhere: BLAS threads only contend (measured: TO 2.4 s with 2 threads, 0.5 s with 1).
+export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"
 if [ -f /opt/ros/jazzy/setup.bash ] && [ "${BIOPLAN_FORCE_WHEELS:-0}" != 1 ]; then
   # shellcheck disable=SC1091
   . /opt/ros/jazzy/setup.bash
