@@ -5,8 +5,8 @@
 
 The driver runs as its own process (the installed ``mock_franka_driver``, as `ros2 run` starts it)
 under a realistic load: the simulated arm is attached (robot plan + limb plan published) and the
-robot follows a slow streamed motion, so every cycle samples a trajectory and the load worker
-runs the limb IK. Two views of the timing:
+robot carries it along a slow streamed motion of the arm's own kinematics, so every cycle samples
+a trajectory and the load worker runs the limb IK of a moving, held arm. Two views of the timing:
 
 - the driver's own loop statistics (``~/reset_loop_stats`` after a warm-up, then /diagnostics):
   period jitter |period - 1/rate|, wake-up latency and work per cycle, missed deadlines;
@@ -132,16 +132,31 @@ def _plan_messages(panda, theta):
     plan.joint_trajectory = rc.joint_trajectory_msg(ARM_JOINT_NAMES, [0.0], q[None, :])
     limb = LimbTrajectory(plan_id='driver_bench', side='right', force_model='balanced')
     limb.trajectory = rc.joint_trajectory_msg(biomech.JOINT_NAMES, [0.0], np.asarray(theta)[None, :])
-    return plan, limb, q
+    return plan, limb, q, (arm, wMb, eMg)
 
 
-def _motion(q0: np.ndarray, duration: float):
-    """A slow back-and-forth joint motion (amplitude 0.03 rad, 4 s period) lasting ``duration``."""
-    times = np.arange(0.5, duration + 0.5, 0.5)
-    phase = 2.0 * np.pi * times / 4.0
-    amp = 0.03 * np.array([1.0, 0.5, 1.0, 0.5, 1.0, 0.5, 1.0])
-    positions = q0 + np.sin(phase)[:, None] * amp
-    velocities = (2.0 * np.pi / 4.0) * np.cos(phase)[:, None] * amp
+def _motion(panda, theta0: np.ndarray, q0: np.ndarray, frames, duration: float):
+    """A slow motion the held arm can follow: the robot carries the grasp along the arm's own
+    kinematics (shoulder flexion and elbow +-4 deg, 8 s period), robot IK at 0.25 s steps.
+
+    Returns (times, positions, velocities) for the streamed trajectory (velocities by central
+    differences, zero at the end).
+    """
+    from bioplan_safety import biomech
+    from bioplan_executor.robot_ik import IKSolver
+    arm, wMb, eMg = frames
+    bMw, gMe = np.linalg.inv(wMb), np.linalg.inv(eMg)
+    solver = IKSolver(panda)
+    times = np.arange(0.25, duration + 0.25, 0.25)
+    amp = np.radians([4.0, 0.0, 0.0, 4.0, 0.0])
+    q, rows = q0, []
+    for t in times:
+        theta = theta0 + np.sin(2.0 * np.pi * t / 8.0) * amp
+        q = solver.solve(bMw @ biomech.grasp_pose(arm, theta) @ gMe, q).q
+        rows.append(q)
+    positions = np.array(rows)
+    padded = np.vstack([q0, positions, positions[-1]])
+    velocities = (padded[2:] - padded[:-2]) / 0.5
     velocities[-1] = 0.0
     return times, positions, velocities
 
@@ -232,11 +247,12 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
                           and traj_pub.get_subscription_count() > 0, 30.0):
             raise RuntimeError(f'driver did not come up; log in {log_dir}')
         theta = np.radians([45.0, 10.0, 0.0, 30.0, 0.0])
-        plan, limb, q0 = _plan_messages(panda, theta)
+        plan, limb, q0, frames = _plan_messages(panda, theta)
         limb_pub.publish(limb)
         plan_pub.publish(plan)
         time.sleep(0.5)
-        times, positions, velocities = _motion(q0, duration_s + warmup_s + 2.0)
+        times, positions, velocities = _motion(panda, theta, q0, frames,
+                                               duration_s + warmup_s + 2.0)
         traj_pub.publish(rc.joint_trajectory_msg(ARM_JOINT_NAMES, times, positions, velocities))
         time.sleep(warmup_s)
         future = reset.call_async(Trigger.Request())

@@ -17,8 +17,10 @@ Ground truth for tests and benchmarks (frames: base axes, wrench about the TCP; 
 Services
     ~/reset_loop_stats (std_srvs/Trigger): restart the loop statistics (benchmarks)
 Parameters: every field of driver_sim.DriverParams under its name (``rate_hz``, ``load.model``,
-``faults.nan_tau`` ...), validated and changeable at run time, plus the read-only
-``initial_positions`` and ``realtime_priority``.
+``faults.nan_tau`` ...), validated and changeable at run time, ``ground_truth_decimation``, and
+the read-only ``initial_positions`` and ``realtime_priority`` (SCHED_FIFO of the control thread;
+0 by default, 40 in config/mock_driver.yaml: on a loaded 2-core machine it is what keeps the p99
+period jitter under 1 ms, see driver_bench). config/mock_driver.yaml lists them all.
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from bioplan_msgs.msg import FrankaRobotState, LimbTrajectory, RobotPlan, SafetyStatus, ZeroJacobian
+from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
+                              SafetyStatus, ZeroJacobian)
 from bioplan_safety import ros_common as rc
 from bioplan_safety.biomech import JOINT_NAMES as LIMB_JOINT_NAMES
 
@@ -327,7 +330,6 @@ class MockFrankaDriver(Node):
         self.true_wrench_pub = self.create_publisher(WrenchStamped, '~/true_wrench',
                                                      rc.ROBOT_STATE_QOS)
         self.limb_pub = self.create_publisher(JointState, '~/limb_state', rc.ROBOT_STATE_QOS)
-        from bioplan_msgs.msg import ReactionForces
         self.reactions_pub = self.create_publisher(ReactionForces, '~/true_reactions',
                                                    rc.ROBOT_STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', QoSProfile(depth=10))

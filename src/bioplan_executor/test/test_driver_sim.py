@@ -1,6 +1,5 @@
 """Mock Franka driver, simulator core (ROS-free): trajectory following, the arm's load, the torque
 round trip, stops, the watchdog, fault injection, parameter validation, loop statistics."""
-import math
 import threading
 import time
 
