@@ -94,6 +94,10 @@ def unpack_jacobian(data: Sequence[float]) -> np.ndarray:
     return np.asarray(data, dtype=float).reshape((6, 7), order='F')
 
 
+#: How long one stream may wait for the other's first sample (discovery at startup) [s].
+STARTUP_GRACE_S = 1.0
+
+
 @dataclass(frozen=True)
 class MonitorParams:
     """Monitor parameters (ROS parameters of the node under the same names).
@@ -362,6 +366,8 @@ class MonitorCore:
     def _reset_streams(self) -> None:
         self._last_state_ns: Optional[int] = None
         self._last_jacobian_ns: Optional[int] = None
+        self._first_state_ns: Optional[int] = None
+        self._first_jacobian_ns: Optional[int] = None
         self._states: dict = {}
         self._jacobians: dict = {}
         self._last_arrival_ns: Optional[int] = None
@@ -393,6 +399,8 @@ class MonitorCore:
         if problem:
             return self.fault(problem)
         self._last_state_ns = stamp_ns
+        if self._first_state_ns is None:
+            self._first_state_ns = stamp_ns
         partner = self._jacobians.pop(stamp_ns, None)
         if partner is None:
             self._states[stamp_ns] = (q, tau_J, bMe)
@@ -411,6 +419,8 @@ class MonitorCore:
         if problem:
             return self.fault(problem)
         self._last_jacobian_ns = stamp_ns
+        if self._first_jacobian_ns is None:
+            self._first_jacobian_ns = stamp_ns
         partner = self._states.pop(stamp_ns, None)
         if partner is None:
             self._jacobians[stamp_ns] = (q, jacobian)
@@ -430,15 +440,26 @@ class MonitorCore:
         newest_ns = max(stamps)
         limit = newest_ns - int(self.params.pair_timeout * _NS)
         changed = False
-        for name, buffer in (('robot state', self._states), ('zero Jacobian', self._jacobians)):
-            if buffer and min(buffer) < limit:
+        streams = (('robot state', self._states, self._first_jacobian_ns),
+                   ('zero Jacobian', self._jacobians, self._first_state_ns))
+        for name, buffer, partner_first_ns in streams:
+            # The two subscriptions match the publisher one after the other, so the first samples
+            # of one stream can have partners that were published before the other stream's
+            # subscription existed. Samples older than the partner stream's first sample can never
+            # be paired: drop them. A partner stream that never starts gets STARTUP_GRACE_S.
+            if partner_first_ns is not None:
+                for stamp in [s for s in buffer if s < partner_first_ns]:
+                    del buffer[stamp]
+            wait_limit = limit if partner_first_ns is not None else (
+                newest_ns - int(max(self.params.pair_timeout, STARTUP_GRACE_S) * _NS))
+            if buffer and min(buffer) < wait_limit:
                 old = min(buffer)
                 other = 'zero Jacobian' if name == 'robot state' else 'robot state'
                 changed |= self.fault(
                     f'mismatched data: {name} at {old / _NS:.6f} s has no {other} with the same '
                     f'stamp after {1e3 * (newest_ns - old) / _NS:.0f} ms ({len(self._states)} states,'
                     f' {len(self._jacobians)} Jacobians unpaired)')
-                for stamp in [s for s in buffer if s < limit]:
+                for stamp in [s for s in buffer if s < wait_limit]:
                     del buffer[stamp]
         return changed
 

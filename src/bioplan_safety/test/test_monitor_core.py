@@ -282,3 +282,30 @@ def test_unknown_plan_model_falls_back_with_a_note(scene):
 def test_invalid_parameters_are_rejected(bad):
     with pytest.raises(MonitorError):
         MonitorParams(**bad)
+
+
+def test_states_older_than_the_first_jacobian_are_startup_not_mismatch(scene):
+    # The Jacobian subscription matched 30 ms after the state subscription: the first 30 states'
+    # partners were never delivered. That is discovery, not a mismatch; pairing then works.
+    core = make_core(scene)
+    for k in range(30):
+        s = scene.samples[k]
+        core.on_robot_state(T0 + k * MS, s.q, s.tau_J, s.bMe, T0 + k * MS)
+        core.check_pairs()
+    for k in range(30, 120):
+        feed(core, scene.samples[k], k)
+    assert core.state == OK, core.reason
+    assert core.samples_processed == 90
+
+
+def test_a_jacobian_stream_that_never_starts_faults_after_the_grace(scene):
+    from bioplan_safety.monitor_core import STARTUP_GRACE_S
+    core = make_core(scene)
+    n = int(STARTUP_GRACE_S * 1000) + 60
+    for k in range(n):
+        s = scene.samples[k % len(scene.samples)]
+        core.on_robot_state(T0 + k * MS, s.q, s.tau_J, s.bMe, T0 + k * MS)
+        core.check_pairs()
+        if k == int(STARTUP_GRACE_S * 1000) - 50:
+            assert core.state == OK, 'faulted before the startup grace ran out'
+    assert core.state == FAULT and 'no zero Jacobian' in core.reason
