@@ -84,6 +84,11 @@ class MonitorError(Exception):
             self.code = code
 
 
+def _finite(a: np.ndarray) -> bool:
+    """All entries finite (one reduction: a NaN or inf anywhere makes the sum non-finite)."""
+    return math.isfinite(float(np.sum(a)))
+
+
 def load_panda() -> PandaModel:
     """The Panda model the monitor uses for g(q) (example-robot-data URDF via Pinocchio)."""
     return PandaModel.load()
@@ -216,7 +221,9 @@ class WrenchEstimator:
         w_tcp = -self.torque_sign * w_on_robot            # on the human, at E, base axes
         r = bMe[:3, :3] @ self.eMg[:3, 3]                  # E -> G, base axes
         f = w_tcp[:3]
-        t_g = w_tcp[3:] - np.cross(r, f)                   # t_G = t_E + (E - G) x f
+        # t_G = t_E + (E - G) x f, written out (np.cross costs more than the rest of this line)
+        t_g = w_tcp[3:] - (r[1] * f[2] - r[2] * f[1], r[2] * f[0] - r[0] * f[2],
+                           r[0] * f[1] - r[1] * f[0])
         wrench = np.concatenate([self.wRb @ f, self.wRb @ t_g])
         wMg = self.wMb @ bMe @ self.eMg
         return wrench, wMg, condition
@@ -231,7 +238,7 @@ class WrenchEstimator:
         theta, perr, rerr = limb_ik(self.arm, wMg, self.theta)
         self.theta = theta
         m.theta, m.ik_position_error, m.ik_orientation_error = theta, perr, rerr
-        if solve and np.all(np.isfinite(wrench)):
+        if solve and _finite(wrench):
             m.reactions = solve_measured(self.arm, theta, wrench, limits=limits)
         return m
 
@@ -269,9 +276,11 @@ class MonitorCore:
         self.latched = False
         self.reason = ''
         self.measurement: Optional[Measurement] = None
-        self.margin = math.nan
+        self.samples_processed = 0
+        self.unpaired_dropped = 0  # samples whose partner never came (lost under load, startup)
         self.sample_stamp_ns = 0
-        self.waypoint = -1
+        self._waypoint = -1
+        self._waypoint_theta: Optional[np.ndarray] = None
         self._over = 0
         # counters (diagnostics)
         self.states_received = 0
@@ -368,6 +377,7 @@ class MonitorCore:
         self._last_jacobian_ns: Optional[int] = None
         self._first_state_ns: Optional[int] = None
         self._first_jacobian_ns: Optional[int] = None
+        self._last_pair_ns: Optional[int] = None
         self._states: dict = {}
         self._jacobians: dict = {}
         self._last_arrival_ns: Optional[int] = None
@@ -392,7 +402,7 @@ class MonitorCore:
         self._last_arrival_ns = now_ns
         if q.shape != (7,) or tau_J.shape != (7,):
             return self.fault(f'robot state has {q.size} positions and {tau_J.size} efforts, expected 7')
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(tau_J)) and np.all(np.isfinite(bMe))):
+        if not (_finite(q) and _finite(tau_J) and _finite(bMe)):
             return self.fault(f'non-finite value in the robot state at {stamp_ns / _NS:.6f} s '
                               f'(q, tau_J or o_t_ee)')
         problem = self._check_time('robot state', stamp_ns, self._last_state_ns, now_ns)
@@ -405,6 +415,7 @@ class MonitorCore:
         if partner is None:
             self._states[stamp_ns] = (q, tau_J, bMe)
             return False
+        self._last_pair_ns = stamp_ns
         return self._process(stamp_ns, q, tau_J, bMe, partner[0], partner[1])
 
     def on_jacobian(self, stamp_ns: int, q: np.ndarray, jacobian: np.ndarray, now_ns: int) -> bool:
@@ -413,7 +424,7 @@ class MonitorCore:
         self._last_arrival_ns = now_ns
         if jacobian.shape != (6, 7) or q.shape != (7,):
             return self.fault('zero Jacobian must be 6x7 (42 values) with 7 joint positions')
-        if not (np.all(np.isfinite(jacobian)) and np.all(np.isfinite(q))):
+        if not (_finite(jacobian) and _finite(q)):
             return self.fault(f'non-finite value in the zero Jacobian at {stamp_ns / _NS:.6f} s')
         problem = self._check_time('zero Jacobian', stamp_ns, self._last_jacobian_ns, now_ns)
         if problem:
@@ -425,43 +436,56 @@ class MonitorCore:
         if partner is None:
             self._jacobians[stamp_ns] = (q, jacobian)
             return False
+        self._last_pair_ns = stamp_ns
         return self._process(stamp_ns, partner[0], partner[1], partner[2], q, jacobian)
 
     def check_pairs(self) -> bool:
-        """FAULT when a state or Jacobian is more than pair_timeout (stamp time) older than the
-        newest sample of either stream and still has no partner.
+        """FAULT when states and Jacobians stop pairing: both streams flow but no state and
+        Jacobian with the same stamp has arrived for more than pair_timeout of stamp time.
+
+        Each stream is in stamp order (checked on arrival), so a sample older than the last pair,
+        or older than the other stream's first sample, can never be paired: its partner was lost
+        (a reader queue overflowing under load) or published before the other subscription
+        matched (startup). Those are dropped and counted in ``unpaired_dropped``, not faulted;
+        lost data shows up as silence or staleness. A partner stream that never starts gets
+        STARTUP_GRACE_S.
 
         Call it after everything queued has been fed in (not after every message): a reader that
         drains one stream's backlog before the other's would otherwise see partners as missing.
         """
         stamps = [s for s in (self._last_state_ns, self._last_jacobian_ns) if s is not None]
-        if not stamps or not (self._states or self._jacobians):
+        if not stamps:
             return False
         newest_ns = max(stamps)
-        limit = newest_ns - int(self.params.pair_timeout * _NS)
-        changed = False
-        streams = (('robot state', self._states, self._first_jacobian_ns),
-                   ('zero Jacobian', self._jacobians, self._first_state_ns))
-        for name, buffer, partner_first_ns in streams:
-            # The two subscriptions match the publisher one after the other, so the first samples
-            # of one stream can have partners that were published before the other stream's
-            # subscription existed. Samples older than the partner stream's first sample can never
-            # be paired: drop them. A partner stream that never starts gets STARTUP_GRACE_S.
-            if partner_first_ns is not None:
-                for stamp in [s for s in buffer if s < partner_first_ns]:
+        both_started = self._first_state_ns is not None and self._first_jacobian_ns is not None
+        if both_started:
+            pairable_from = max(self._first_state_ns, self._first_jacobian_ns)
+            if self._last_pair_ns is not None:
+                pairable_from = max(pairable_from, self._last_pair_ns)
+            for buffer in (self._states, self._jacobians):
+                for stamp in [s for s in buffer if s < pairable_from]:
                     del buffer[stamp]
-            wait_limit = limit if partner_first_ns is not None else (
-                newest_ns - int(max(self.params.pair_timeout, STARTUP_GRACE_S) * _NS))
-            if buffer and min(buffer) < wait_limit:
-                old = min(buffer)
-                other = 'zero Jacobian' if name == 'robot state' else 'robot state'
-                changed |= self.fault(
-                    f'mismatched data: {name} at {old / _NS:.6f} s has no {other} with the same '
-                    f'stamp after {1e3 * (newest_ns - old) / _NS:.0f} ms ({len(self._states)} states,'
-                    f' {len(self._jacobians)} Jacobians unpaired)')
-                for stamp in [s for s in buffer if s < wait_limit]:
-                    del buffer[stamp]
-        return changed
+                    self.unpaired_dropped += 1
+            allowed_ns = int(self.params.pair_timeout * _NS)
+        else:
+            pairable_from = self._first_state_ns if self._first_state_ns is not None else self._first_jacobian_ns
+            allowed_ns = int(max(self.params.pair_timeout, STARTUP_GRACE_S) * _NS)
+        if not (self._states or self._jacobians) or newest_ns - pairable_from <= allowed_ns:
+            return False
+        oldest = min(list(self._states) + list(self._jacobians))
+        if newest_ns - oldest <= allowed_ns:
+            return False
+        if not both_started:
+            missing = 'zero Jacobian' if self._first_jacobian_ns is None else 'robot state'
+            reason = (f'mismatched data: no {missing} at all {1e3 * (newest_ns - pairable_from) / _NS:.0f} ms '
+                      f'after the first sample of the other stream')
+        else:
+            reason = (f'mismatched data: no robot state and zero Jacobian with the same stamp for '
+                      f'{1e3 * (newest_ns - pairable_from) / _NS:.0f} ms ({len(self._states)} states, '
+                      f'{len(self._jacobians)} Jacobians unpaired)')
+        self._states.clear()
+        self._jacobians.clear()
+        return self.fault(reason)
 
     def check_silence(self, now_ns: int) -> bool:
         """FAULT when data were flowing and nothing arrived for silence_timeout."""
@@ -492,7 +516,7 @@ class MonitorCore:
         if m.condition > self.params.jacobian_condition_max:
             return self.fault(f'zero Jacobian ill-conditioned (condition {m.condition:.3g} > '
                               f'{self.params.jacobian_condition_max:g}): wrench not recoverable')
-        self.waypoint = self._nearest_waypoint(m.theta)
+        self._waypoint_theta = m.theta  # the waypoint is found when asked (status rate)
         if not m.attached(self.params):
             self.margin = math.nan
             self._over = 0
@@ -513,6 +537,19 @@ class MonitorCore:
             return self._set(WARN, f'measured {verdict.reason}')
         return self._set(OK, '')
 
+    @property
+    def waypoint(self) -> int:
+        """Plan waypoint nearest to the latest measured limb configuration (-1: none)."""
+        if self._waypoint_theta is not None:
+            self._waypoint = self._nearest_waypoint(self._waypoint_theta)
+            self._waypoint_theta = None
+        return self._waypoint
+
+    @waypoint.setter
+    def waypoint(self, value: int) -> None:
+        self._waypoint = int(value)
+        self._waypoint_theta = None
+
     def _nearest_waypoint(self, theta: Optional[np.ndarray]) -> int:
         """Index of the plan waypoint nearest to ``theta`` in joint space. A path may pass the
         same configuration twice: among the waypoints within ``_WAYPOINT_SLACK`` of the nearest
@@ -522,7 +559,7 @@ class MonitorCore:
         d = self.limb_plan.waypoints - theta
         dist = np.sqrt(np.einsum('ij,ij->i', d, d))
         near = np.flatnonzero(dist <= dist.min() + _WAYPOINT_SLACK)
-        previous = max(self.waypoint, 0)
+        previous = max(self._waypoint, 0)
         # index distance to the previous waypoint, going back counts a little more than forward
         cost = np.abs(near - previous) + 0.5 * (near < previous)
         return int(near[np.argmin(cost)])

@@ -308,4 +308,17 @@ def test_a_jacobian_stream_that_never_starts_faults_after_the_grace(scene):
         core.check_pairs()
         if k == int(STARTUP_GRACE_S * 1000) - 50:
             assert core.state == OK, 'faulted before the startup grace ran out'
-    assert core.state == FAULT and 'no zero Jacobian' in core.reason
+    assert core.state == FAULT and 'no zero Jacobian at all' in core.reason
+
+
+def test_a_lost_partner_under_load_is_dropped_not_faulted(scene):
+    # Every 7th Jacobian is lost (a reader queue overflowing); pairing goes on, nothing latches.
+    core = make_core(scene)
+    for k in range(150):
+        s = scene.samples[k]
+        core.on_robot_state(T0 + k * MS, s.q, s.tau_J, s.bMe, T0 + k * MS)
+        if k % 7 != 3:
+            core.on_jacobian(T0 + k * MS, s.q, s.J, T0 + k * MS)
+        core.check_pairs()
+    assert core.state == OK, core.reason
+    assert core.unpaired_dropped == len([k for k in range(149) if k % 7 == 3])
