@@ -3,7 +3,7 @@ std_msgs/Header header                        # frame_id: the casualty/world fra
 string plan_id
 geometry_msgs/PoseStamped base_pose           # wMb: robot base (panda_link0) in the world frame
 trajectory_msgs/JointTrajectory joint_trajectory   # Panda joints, time-parameterised (quasi-static)
-geometry_msgs/Pose hand_to_grasp              # hMg: fixed grasp transform used
+geometry_msgs/Pose hand_to_grasp              # eMg: grasp frame in the hand TCP frame (the hold actually used)
 int32 samples_tried
 int32 rejected_ik                             # per rejection cause
 int32 rejected_joint_limits
