@@ -24,7 +24,14 @@ Interfaces (names in :mod:`bioplan_safety.ros_common`):
   receipt), supervise at ``supervise_rate`` with feedback at ``feedback_rate``. A stop (cancel ->
   CANCELED, SAFETY_STOP, SAFETY_FAULT, DRIVER_STALE, NO_MONITOR, TRACKING_ERROR) sends a hold: one
   point at the measured position. The recorder is stopped in every outcome, ``record_tail``
-  seconds after the end.
+  seconds after the end. Before moving, the executor waits up to ``start_wait`` for the robot
+  to be at the plan start (a mock driver places its robot there when a new plan arrives), then
+  approaches from where it is (at most ``max_approach_distance``, else NOT_READY).
+  Result: ``duration`` = time from the trajectory sent to the end [s]; ``min_margin`` = lowest
+  measured margin in the statuses received during the run (NaN when none);
+  ``final_safety_state`` = the live monitor's state at the end, FAULT when no monitor is live.
+  Reaction to a cause: STOP/FAULT/cancel within one tick (1 / supervise_rate); a silent
+  monitor or driver within its timeout + two ticks (staleness is confirmed over two ticks).
 
 Robot state and safety status are not processed in callbacks: 1 kHz FrankaRobotState callbacks
 cost a Python executor most of a core. The supervisor takes them on demand, each tick, from
@@ -32,6 +39,12 @@ subscriptions of a hidden helper node that no executor spins (:class:`LatestMess
 middleware's reception timestamp gives each sample's age. Services, clients and the action
 server run in a MultiThreadedExecutor with separate callback groups, so blocking calls (GetPlan,
 recorder) run in worker threads and never hold up the action server.
+
+Shutdown (SIGINT/SIGTERM): a running execution sends a hold, ends NOT_READY and closes its
+recording before the process exits 0. The trajectory is sent whole, as to a
+joint_trajectory_controller: if the executor itself is killed -9 mid-run, the driver finishes it
+under the monitor's watch (the driver holds on STOP/FAULT; its optional watchdog holds when the
+monitor falls silent).
 
 Frames: world = casualty frame; RobotPlan.base_pose = wMb (panda_link0 in world);
 RobotPlan.hand_to_grasp = eMg (grasp frame in the hand TCP frame, per arm side).
@@ -657,7 +670,8 @@ class ExecutorNode(Node):
             if decision.done:
                 decision_code, decision_message = decision.code, decision.message
                 break
-            next_tick += period
+            # Fixed-rate ticks; after a stall (descheduled process) resume from now, no burst.
+            next_tick = max(next_tick + period, time.monotonic())
             time.sleep(max(0.0, next_tick - time.monotonic()))
         if decision_code in ('CANCELED', 'SAFETY_STOP', 'SAFETY_FAULT', 'NO_MONITOR', 'TRACKING_ERROR'):
             rest = self._wait_for_rest(names)

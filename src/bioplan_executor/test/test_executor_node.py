@@ -39,9 +39,13 @@ from bioplan_executor import executor_core  # noqa: E402
 from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E402
 from bioplan_executor.panda import PandaModel  # noqa: E402
 
-# Faster quasi-static limits than the paper's so that a run takes seconds, not minutes.
+# Faster quasi-static limits than the paper's so that a run takes seconds, not minutes. Liveness
+# timeouts doubled: on a shared 2-core machine under a full test load the Python driver can
+# go silent for ~0.3 s while alive, and these tests are about codes and holds; the reaction with
+# the default timeouts is proven in test_executor_core.py and measured by the fault drills.
 EXECUTOR_ARGS = [
     '--ros-args', '-p', 'startup_wait:=0.5', '-p', 'plan_fetch_timeout:=2.0', '-p', 'service_timeout:=1.0',
+    '-p', 'driver_timeout:=0.5', '-p', 'monitor_timeout:=0.4',
     '-p', 'record_tail:=0.0', '-p', 'max_approach_distance:=3.0',
     '-p', 'robot.max_grasp_speed:=0.15', '-p', 'robot.max_grasp_angular_speed:=0.75',
     '-p', 'robot.joint_speed_fraction:=0.5']
