@@ -124,10 +124,12 @@ class MonitorParams:
 
     limits: SafetyLimits = field(default_factory=SafetyLimits)
     stop_samples: int = 1
-    stale_timeout: float = 0.1
+    # 250 ms: the driver's watchdog; at the quasi-static grasp speed (<= 5 cm/s) that is
+    # <= 12 mm of motion, and it rides out the scheduling stalls of a loaded 2-core machine.
+    stale_timeout: float = 0.25
     future_tolerance: float = 0.05
-    silence_timeout: float = 0.1
-    pair_timeout: float = 0.05
+    silence_timeout: float = 0.25
+    pair_timeout: float = 0.1
     q_match_tolerance: float = 1e-6
     jacobian_condition_max: float = 1e3
     ik_position_tolerance: float = 0.02

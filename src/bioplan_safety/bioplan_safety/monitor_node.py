@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 import signal
 import struct
+import sys
 import threading
 import time
 
@@ -415,6 +416,9 @@ class SafetyMonitorNode(Node):
 
 
 def main(args=None) -> None:
+    # The sample thread must not wait the default 5 ms for the GIL while the executor thread
+    # builds a heartbeat: switch every 0.5 ms.
+    sys.setswitchinterval(0.0005)
     rclpy.init(args=args, signal_handler_options=rclpy.SignalHandlerOptions.NO)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -427,6 +431,12 @@ def main(args=None) -> None:
             executor.spin_once(timeout_sec=0.05)
     finally:
         node.reader.stop()
+        core = node.core
+        mean_us = 1e6 * node._proc_total / node._proc_count if node._proc_count else 0.0
+        node.get_logger().info(
+            f'processed {core.samples_processed} samples ({core.states_received} states, '
+            f'{core.jacobians_received} Jacobians); callback mean {mean_us:.0f} us, max '
+            f'{1e6 * node._proc_max:.0f} us')
         executor.shutdown(timeout_sec=1.0)
         node.sample_node.destroy_node()
         node.destroy_node()
