@@ -174,7 +174,7 @@ def test_bad_data_faults_and_latches(scene, fault):
         pose[0, 3] = math.inf
         core.on_robot_state(stamp, s.q, s.tau_J, pose, stamp)
     elif fault == 'stale':
-        feed(core, s, 5, now_offset_ms=150.0)
+        feed(core, s, 5, now_offset_ms=1e3 * MonitorParams().stale_timeout + 50.0)
     elif fault == 'future':
         feed(core, s, 5, now_offset_ms=-80.0)
     elif fault == 'out_of_order':
@@ -183,8 +183,8 @@ def test_bad_data_faults_and_latches(scene, fault):
         feed(core, s, 4)
     elif fault == 'mismatched_stamp':
         # Jacobians stamped 3 ms off their states: nothing pairs.
-        for k in range(5, 5 + 60):
-            sk = scene.samples[k]
+        for k in range(5, 5 + 2 * int(1e3 * MonitorParams().pair_timeout)):
+            sk = scene.samples[k % len(scene.samples)]
             core.on_robot_state(T0 + k * MS, sk.q, sk.tau_J, sk.bMe, T0 + k * MS)
             core.on_jacobian(T0 + k * MS + 3 * MS // 10, sk.q, sk.J, T0 + k * MS)
             core.check_pairs()
@@ -224,8 +224,9 @@ def test_silence_faults_only_once_data_flowed(scene):
     core = make_core(scene)
     assert not core.check_silence(T0)
     feed(core, scene.samples[0], 0)
-    assert not core.check_silence(T0 + 50 * MS)
-    assert core.check_silence(T0 + 200 * MS)
+    timeout_ms = 1e3 * MonitorParams().silence_timeout
+    assert not core.check_silence(T0 + int(0.5 * timeout_ms) * MS)
+    assert core.check_silence(T0 + int(timeout_ms + 50) * MS)
     assert core.state == FAULT and 'no robot data' in core.reason
 
 
