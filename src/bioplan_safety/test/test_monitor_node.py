@@ -1,0 +1,181 @@
+"""Safety monitor node in a real process, driven by the synthetic robot (also a real process)."""
+
+import json
+import threading
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+
+from bioplan_msgs.msg import SafetyStatus  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from bioplan_safety import ros_common as rc  # noqa: E402
+from bioplan_safety.biomech import ArmModel, solve_reactions  # noqa: E402
+from bioplan_safety.monitor_bench import SyntheticScene  # noqa: E402
+from bioplan_safety.processes import wait_until  # noqa: E402
+
+MS = 1_000_000
+# This machine is shared: generous data-health timeouts where a test is about something else.
+RELAXED = ['-p', 'stale_timeout:=1.0', '-p', 'pair_timeout:=1.0', '-p', 'silence_timeout:=3.0']
+
+
+class StatusLog:
+    """Every SafetyStatus the test node receives."""
+
+    def __init__(self, node):
+        self.lock = threading.Lock()
+        self.items = []
+        node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on, 1000)
+
+    def _on(self, msg):
+        with self.lock:
+            self.items.append(msg)
+
+    def where(self, predicate):
+        with self.lock:
+            return [m for m in self.items if predicate(m)]
+
+    def first(self, predicate, timeout):
+        found = []
+        wait_until(lambda: found.extend(self.where(predicate)[:1]) or bool(found), timeout)
+        return found[0] if found else None
+
+
+def events(process):
+    return [json.loads(line) for line in process.log_text().splitlines() if line.startswith('{')]
+
+
+def start_monitor(node_process, *params):
+    return node_process('bioplan_safety', 'safety_monitor', '--ros-args', *params)
+
+
+def start_robot(node_process, *args, name='synthetic_robot'):
+    return node_process('bioplan_safety', 'monitor_bench', 'publish', '--wait-subscribers', '1',
+                        *args, log_name=name)
+
+
+def trigger(node, name):
+    return rc.call_service(node, Trigger, name, Trigger.Request(), timeout=20.0)
+
+
+def test_overload_stops_within_10_ms_of_the_offending_sample(node_process, ros_node):
+    monitor = start_monitor(node_process, *RELAXED)
+    log = StatusLog(ros_node)
+    assert log.first(lambda m: True, 30.0) is not None, 'no status from the monitor'
+    robot = start_robot(node_process, '--duration', '6', '--overload-at', '1.5')
+    stop = log.first(lambda m: m.state == SafetyStatus.STOP, 60.0)
+    assert stop is not None, [(m.state, m.reason) for m in log.where(lambda m: m.state)][-5:]
+    overload = next(e for e in events(robot) if e['event'] == 'overload')
+    # STOP on exactly the first overloaded sample (N = 1) ...
+    assert rc.stamp_to_ns(stop.sample_stamp) == overload['stamp_ns']
+    # ... published within 10 ms of that sample's stamp
+    latency_ms = (rc.stamp_to_ns(stop.header.stamp) - overload['stamp_ns']) / MS
+    assert latency_ms <= 10.0, f'STOP {latency_ms:.2f} ms after the offending sample'
+    assert stop.latched and 'reaches the limit' in stop.reason and stop.plan_id == 'synthetic'
+    assert stop.margin <= 0.0 and stop.measured.model == 'measured'
+    before = log.where(lambda m: m.plan_id == 'synthetic' and m.state == SafetyStatus.OK)
+    assert before, 'the monitor never was OK on the normal load'
+    # Latched: the heartbeat keeps saying STOP.
+    n = len(log.where(lambda m: True))
+    assert wait_until(lambda: len(log.where(lambda m: True)) > n + 10, 10.0)
+    assert log.where(lambda m: True)[-1].state == SafetyStatus.STOP
+    # A reset while the overload goes on: the next sample stops again.
+    reset = trigger(ros_node, rc.MONITOR_RESET_SERVICE)
+    assert reset.success and 'cleared STOP' in reset.message
+    n_stops = len(log.where(lambda m: m.state == SafetyStatus.STOP))
+    assert wait_until(lambda: len(log.where(lambda m: m.state == SafetyStatus.STOP and
+                                            'reaches the limit' in m.reason)) > n_stops, 20.0)
+    assert monitor.alive()
+
+
+def test_forces_equal_the_core_and_operator_stop(node_process, ros_node):
+    start_monitor(node_process, *RELAXED)
+    log = StatusLog(ros_node)
+    start_robot(node_process, '--duration', '4', '--model', 'min_reaction',
+                '--plan-model', 'balanced')
+    assert wait_until(lambda: len(log.where(lambda m: len(m.limb_joints) == 5)) >= 20, 60.0)
+    scene = SyntheticScene(model='min_reaction')  # the publisher's scene, rebuilt here
+    arm = ArmModel.default('right')
+    thetas = np.array([s.theta for s in scene.samples])
+    checked = 0
+    for status in log.where(lambda m: len(m.limb_joints) == 5)[:40]:
+        assert status.state == SafetyStatus.OK, status.reason
+        theta = np.array(status.limb_joints)
+        k = int(np.argmin(np.linalg.norm(thetas - theta, axis=1)))
+        assert np.allclose(theta, thetas[k], atol=1e-6)
+        measured = solve_reactions(arm, thetas[k], 'min_reaction')  # the "true" load
+        predicted = solve_reactions(arm, thetas[k], 'balanced')     # the plan's model
+        got = status.measured
+        assert np.allclose(rc.from_vector3(got.shoulder_force), measured.shoulder_force, atol=1e-5)
+        assert np.allclose(rc.from_vector3(got.elbow_force), measured.elbow_force, atol=1e-5)
+        assert np.allclose(rc.from_wrench(got.wrench), measured.wrench, atol=1e-5)
+        assert got.residual < 1e-5 and got.model == 'measured'
+        assert status.predicted.model == 'balanced'
+        assert np.allclose(rc.from_vector3(status.predicted.elbow_force), predicted.elbow_force,
+                           atol=1e-5)
+        checked += 1
+    assert checked >= 20
+    stop = trigger(ros_node, rc.MONITOR_STOP_SERVICE)
+    assert stop.success
+    latched = log.first(lambda m: m.state == SafetyStatus.STOP and m.reason == 'operator stop', 10.0)
+    assert latched is not None and latched.latched
+    assert trigger(ros_node, rc.MONITOR_RESET_SERVICE).success
+    assert log.first(lambda m: m.state == SafetyStatus.OK and
+                     m.header.stamp.sec * 10**9 + m.header.stamp.nanosec >
+                     rc.stamp_to_ns(latched.header.stamp), 10.0) is not None
+
+
+def test_nan_then_stale_then_silence_give_fault(node_process, ros_node):
+    start_monitor(node_process, '-p', 'stale_timeout:=1.0', '-p', 'pair_timeout:=1.0',
+                  '-p', 'silence_timeout:=1.5')
+    log = StatusLog(ros_node)
+
+    def after(status):
+        return lambda m: rc.stamp_to_ns(m.header.stamp) > rc.stamp_to_ns(status.header.stamp)
+
+    robot = start_robot(node_process, '--duration', '2', '--nan-at', '0.8', name='robot_nan')
+    fault = log.first(lambda m: m.state == SafetyStatus.FAULT, 60.0)
+    assert fault is not None and fault.latched and 'non-finite' in fault.reason, \
+        fault and fault.reason
+    assert wait_until(lambda: robot.returncode() is not None, 30.0)
+    reset = trigger(ros_node, rc.MONITOR_RESET_SERVICE)
+    assert reset.success and 'non-finite' in reset.message
+    # Nothing flows after the reset: OK, and no silence FAULT (it is armed by new data only).
+    ok = log.first(lambda m: m.state == SafetyStatus.OK and after(fault)(m), 10.0)
+    assert ok is not None
+
+    # every sample 3 s old (a later onset would first show as stamps going backwards)
+    robot = start_robot(node_process, '--duration', '2', '--stale-at', '0', '--stale-ms',
+                        '3000', name='robot_stale')
+    stale = log.first(lambda m: m.state == SafetyStatus.FAULT and after(ok)(m), 60.0)
+    assert stale is not None and stale.latched and 'stale' in stale.reason, stale and stale.reason
+    assert wait_until(lambda: robot.returncode() is not None, 30.0)
+    assert trigger(ros_node, rc.MONITOR_RESET_SERVICE).success
+    ok = log.first(lambda m: m.state == SafetyStatus.OK and after(stale)(m), 10.0)
+    assert ok is not None
+
+    # Data flow, then stop: silence is a FAULT.
+    robot = start_robot(node_process, '--duration', '1', name='robot_quiet')
+    assert wait_until(lambda: robot.returncode() is not None, 60.0)
+    silent = log.first(lambda m: m.state == SafetyStatus.FAULT and after(ok)(m), 20.0)
+    assert silent is not None and 'no robot data' in silent.reason, silent and silent.reason
+
+
+def test_heartbeat_and_idle_before_any_plan(node_process, ros_node):
+    start_monitor(node_process, '-p', 'status_rate_hz:=50.0')
+    log = StatusLog(ros_node)
+    first = log.first(lambda m: True, 30.0)
+    assert first is not None and first.state == SafetyStatus.OK and first.plan_id == ''
+    assert first.waypoint == -1 and first.limits.elbow_force_max == 400.0
+    n = len(log.where(lambda m: True))
+    assert wait_until(lambda: len(log.where(lambda m: True)) >= n + 25, 10.0)
+    stamps = [rc.stamp_to_ns(m.header.stamp) for m in log.where(lambda m: True)]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))  # fresh stamps: a live heartbeat
+
+
+def test_invalid_parameter_exits(node_process):
+    monitor = start_monitor(node_process, '-p', 'stop_samples:=0')
+    assert wait_until(lambda: monitor.returncode() is not None, 30.0)
+    assert monitor.returncode() != 0 and 'stop_samples' in monitor.log_text()
