@@ -31,7 +31,9 @@ Supervision rules (checked in this order every tick, the first that applies wins
 8. after the nominal end: at the goal (``goal_tolerance``, at rest) -> SUCCESS; not there
    ``goal_time_tolerance`` after the end                          -> TRACKING_ERROR
 
-Every stop except success asks the node to send a hold (the current measured position).
+Every stop except success asks the node to send a hold: one point reached after
+``hold_duration`` with zero velocity, placed where a constant deceleration from the measured
+velocity brings the robot (:func:`hold_target`), so the robot stops without turning back.
 
 Staleness (rules 1, 3 and 4) must be seen at two consecutive ticks: when the whole executor
 process has been descheduled, the supervisor thread can wake before the middleware thread has
@@ -51,6 +53,7 @@ from .timing import TimedTrajectory
 __all__ = [
     'SAFETY_OK', 'SAFETY_WARN', 'SAFETY_STOP', 'SAFETY_FAULT', 'STALENESS_CODES', 'ExecutionError', 'ExecutorParams',
     'effective_speed_scale', 'ExecutionTrajectory', 'build_execution_trajectory', 'approach_duration',
+    'hold_target',
     'Observation', 'Decision', 'preflight', 'ExecutionSupervisor', 'reorder_joints',
 ]
 
@@ -104,11 +107,11 @@ class ExecutorParams:
     max_stored_plans : robot plans kept (least recently used dropped first).
     """
 
-    # The 1 kHz Python driver shows scheduling gaps of ~110 ms on a loaded 2-core machine
-    # (measured); timeout + two ticks + the hold must stay inside the 500 ms reaction budget.
-    # The monitor's heartbeat (50 Hz) gets 200 ms (10 beats): the robot is at rest ~0.35 s after
-    # the monitor dies.
-    monitor_timeout: float = 0.2
+    # Measured on the shared 2-core machine: the 1 kHz Python driver goes silent for up to
+    # ~110 ms (up to ~280 ms under a full test load); the monitor's 50 Hz heartbeat arrives at
+    # ~38 Hz during a run with gaps up to 336 ms (p99 127 ms). Timeout + two ticks + the hold
+    # (0.1 s) must stay inside the 500 ms reaction budget: 0.3 + 0.04 + 0.1 s.
+    monitor_timeout: float = 0.3
     driver_timeout: float = 0.25
     supervise_rate: float = 50.0
     feedback_rate: float = 10.0
@@ -194,6 +197,26 @@ def reorder_joints(names: Sequence[str], values: Sequence[float],
     if missing:
         raise ExecutionError('INVALID_ARGUMENT', f'joints {missing} missing (have {list(names)})')
     return values[[index[n] for n in wanted]]
+
+
+def hold_target(q: Sequence[float], dq: Optional[Sequence[float]], age: float, hold_duration: float,
+                q_min: Optional[Sequence[float]] = None,
+                q_max: Optional[Sequence[float]] = None) -> np.ndarray:
+    """Where to hold a robot measured at (q, dq) ``age`` seconds ago: a smooth stop.
+
+    The driver blends from its current state (about q + dq * age, moving at dq) to the hold
+    point in ``hold_duration`` T with a cubic ending at rest. With the point at
+    ``q + dq * (age + T / 2)`` that cubic is exactly a constant deceleration dq / T: no reversal,
+    the least peak deceleration for the time. Clipped to the joint limits when given. An age
+    beyond T is not extrapolated: so old a sample says little about where the robot is now.
+    """
+    q = np.asarray(q, dtype=float)
+    v = np.zeros_like(q) if dq is None else np.nan_to_num(np.asarray(dq, dtype=float))
+    age = min(float(age), float(hold_duration)) if math.isfinite(age) and age > 0 else 0.0
+    target = q + v * (age + 0.5 * float(hold_duration))
+    if q_min is not None and q_max is not None:
+        target = np.clip(target, q_min, q_max)
+    return target
 
 
 def approach_duration(q_from: np.ndarray, q_to: np.ndarray, dq_max: np.ndarray,

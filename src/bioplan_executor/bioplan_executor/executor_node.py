@@ -23,7 +23,7 @@ Interfaces (names in :mod:`bioplan_safety.ros_common`):
   as one JointTrajectory on ``/panda_arm_controller/joint_trajectory`` (header stamp 0: start on
   receipt), supervise at ``supervise_rate`` with feedback at ``feedback_rate``. A stop (cancel ->
   CANCELED, SAFETY_STOP, SAFETY_FAULT, DRIVER_STALE, NO_MONITOR, TRACKING_ERROR) sends a hold: one
-  point at the measured position. The recorder is stopped in every outcome, ``record_tail``
+  point at rest, where a constant deceleration from the measured velocity stops the robot. The recorder is stopped in every outcome, ``record_tail``
   seconds after the end. Before moving, the executor waits up to ``start_wait`` for the robot
   to be at the plan start (a mock driver places its robot there when a new plan arrives), then
   approaches from where it is (at most ``max_approach_distance``, else NOT_READY).
@@ -82,7 +82,7 @@ from bioplan_safety import ros_common as rc
 from .base_sampler import PAPER_SIGMA_DIAG, BaseSamplerParams
 from .executor_core import (SAFETY_FAULT, STALENESS_CODES, ExecutionError, ExecutionSupervisor,
                             ExecutorParams, Observation, build_execution_trajectory,
-                            effective_speed_scale, preflight, reorder_joints)
+                            effective_speed_scale, hold_target, preflight, reorder_joints)
 from .panda import PandaModel, RobotCoreError
 from .robot_ik import CollisionParams, IKParams
 from .robot_planner import RobotPlanner, RobotPlannerParams
@@ -594,6 +594,7 @@ class ExecutorNode(Node):
                     result.min_margin = sup.min_margin
             if run['recording']:
                 code = self._stop_recording(result, code, tail=run['moved'])
+            self._status.poll()
             status, age = self._status.latest()
             if status is not None and age <= p.monitor_timeout:
                 result.final_safety_state = int(status.state)
@@ -650,20 +651,20 @@ class ExecutorNode(Node):
         period = p.supervise_period
         next_tick = time.monotonic()
         next_feedback = next_tick
-        last_q = None
+        last_good = None   # latest observation with finite joints: where a hold is computed from
         while True:
             obs, statuses = self._observe(names, cancel_requested=goal_handle.is_cancel_requested)
             for status in statuses:
                 supervisor.note_margin(status.margin)
             if obs.q is not None and np.all(np.isfinite(obs.q)):
-                last_q = obs.q
+                last_good = obs
             if self._shutdown.is_set():
                 decision_code, decision_message = 'NOT_READY', 'the executor is shutting down'
-                self._send_hold(names, run, last_q)
+                self._send_hold(names, run, last_good)
                 break
             decision = supervisor.step(obs)
             if decision.send_hold:
-                self._send_hold(names, run, last_q)
+                self._send_hold(names, run, last_good)
             if obs.now >= next_feedback or decision.done:
                 self._publish_feedback(goal_handle, supervisor, obs)
                 next_feedback = obs.now + 1.0 / p.feedback_rate
@@ -701,18 +702,21 @@ class ExecutorNode(Node):
                 return False
             time.sleep(p.supervise_period)
 
-    def _send_hold(self, names, run, q=None) -> None:
-        """Hold: one point at the measured position (the latest good one) reached in hold_duration."""
-        if q is None:
+    def _send_hold(self, names, run, obs: Optional[Observation] = None) -> None:
+        """Hold: one point at rest after hold_duration, where a constant deceleration from the
+        measured velocity stops the robot (executor_core.hold_target)."""
+        if obs is None or obs.q is None or not np.all(np.isfinite(obs.q)):
             obs, _ = self._observe(names)
-            q = obs.q
-        if q is None or not np.all(np.isfinite(q)):
+        if obs.q is None or not np.all(np.isfinite(obs.q)):
             # No usable measurement: an empty trajectory, which joint_trajectory_controller treats
             # as "stop and hold the current position".
             msg = JointTrajectory()
             msg.joint_names = list(names)
         else:
-            msg = rc.joint_trajectory_msg(names, [self.params.hold_duration], np.asarray(q)[None, :],
+            limits = ((self.panda.q_min, self.panda.q_max) if tuple(names) == tuple(self.panda.joint_names)
+                      else (None, None))
+            target = hold_target(obs.q, obs.dq, obs.driver_age, self.params.hold_duration, *limits)
+            msg = rc.joint_trajectory_msg(names, [self.params.hold_duration], target[None, :],
                                           np.zeros((1, len(names))))
         self._trajectory_pub.publish(msg)
         run['hold_sent'] = True

@@ -4,7 +4,7 @@
 executor:
   ros__parameters:
     # --- supervision of an execution (executor_core.ExecutorParams) ---
-    monitor_timeout: 0.2          # [s] safety status older than this: no live monitor -> NO_MONITOR
+    monitor_timeout: 0.3          # [s] safety status older than this: no live monitor -> NO_MONITOR
     driver_timeout: 0.25          # [s] robot state older than this: stale driver -> DRIVER_STALE
     supervise_rate: 50.0          # [Hz] supervision ticks (a cause is acted on within timeout + 1 tick)
     feedback_rate: 10.0           # [Hz] action feedback

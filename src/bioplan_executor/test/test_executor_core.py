@@ -8,9 +8,9 @@ import pytest
 
 from bioplan_executor.executor_core import (
     SAFETY_FAULT, SAFETY_OK, SAFETY_STOP, SAFETY_WARN, ExecutionError, ExecutionSupervisor,
-    ExecutorParams, Observation, build_execution_trajectory, effective_speed_scale, preflight,
-    reorder_joints)
-from bioplan_executor.timing import TimedTrajectory, hermite_peak_speed, time_parameterize
+    ExecutorParams, Observation, build_execution_trajectory, effective_speed_scale, hold_target,
+    preflight, reorder_joints)
+from bioplan_executor.timing import TimedTrajectory, _hermite, hermite_peak_speed, time_parameterize
 
 NAMES = tuple(f'panda_joint{i}' for i in range(1, 8))
 DQ_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
@@ -315,3 +315,24 @@ def test_a_single_stale_look_is_not_enough():
     sim.observe = blip
     _, d = sim.run()
     assert d.success, d.message
+
+
+def test_hold_is_a_constant_deceleration_without_reversal():
+    q = np.array([0.1, -0.5, 0.3, -2.0, 0.0, 1.5, 0.7])
+    v = np.array([0.4, -0.2, 0.0, 0.1, -0.5, 0.05, 0.3])
+    age, T = 0.015, 0.1
+    target = hold_target(q, v, age, T)
+    # The driver blends from where the robot is now, moving at v, to the target at rest.
+    start = q + v * age
+    ts = np.linspace(0.0, T, 51)
+    pos, vel = zip(*[_hermite(start, target, v, np.zeros(7), T, t / T) for t in ts])
+    pos, vel = np.array(pos), np.array(vel)
+    np.testing.assert_allclose(vel[-1], 0.0, atol=1e-12)
+    np.testing.assert_allclose(pos[-1], target)
+    acc = np.diff(vel, axis=0) / np.diff(ts)[:, None]
+    np.testing.assert_allclose(acc, np.broadcast_to(-v / T, acc.shape), atol=1e-9)   # constant v/T
+    assert np.all(np.diff(pos, axis=0) * np.sign(v) >= -1e-15)    # never turns back
+    lo, hi = q - 0.01, q + 0.01
+    assert np.all(hold_target(q, v, age, T, lo, hi) <= hi) and np.all(hold_target(q, v, age, T, lo, hi) >= lo)
+    np.testing.assert_allclose(hold_target(q, None, age, T), q)
+    np.testing.assert_allclose(hold_target(q, v, 5.0, T), q + v * 1.5 * T)   # stale: capped

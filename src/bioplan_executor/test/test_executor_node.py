@@ -31,7 +31,7 @@ from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 from bioplan_msgs.action import ExecutePlan  # noqa: E402
 from bioplan_msgs.msg import (ErrorCodes, FrankaRobotState, LimbTrajectory, RobotPlan,  # noqa: E402
                               SafetyStatus)
-from bioplan_msgs.srv import GetPlan, PlanRobotMotion  # noqa: E402
+from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecording  # noqa: E402
 from bioplan_safety import ros_common as rc  # noqa: E402
 from bioplan_safety.biomech.model import JOINT_NAMES, ArmModel, grasp_pose_batch  # noqa: E402
 from bioplan_safety.processes import NodeProcess, wait_until  # noqa: E402
@@ -46,7 +46,7 @@ from bioplan_executor.panda import PandaModel  # noqa: E402
 EXECUTOR_ARGS = [
     '--ros-args', '-p', 'startup_wait:=0.5', '-p', 'plan_fetch_timeout:=2.0', '-p', 'service_timeout:=1.0',
     '-p', 'driver_timeout:=0.5', '-p', 'monitor_timeout:=0.4',
-    '-p', 'record_tail:=0.0', '-p', 'max_approach_distance:=3.0',
+    '-p', 'max_approach_distance:=3.0',
     '-p', 'robot.max_grasp_speed:=0.15', '-p', 'robot.max_grasp_angular_speed:=0.75',
     '-p', 'robot.joint_speed_fraction:=0.5']
 DRIVER_ARGS = ['--ros-args', '-p', 'seed:=3', '-p', 'tau_noise_std:=0.0']
@@ -115,6 +115,36 @@ class FakeMonitor:
             self.timer = self.publisher = None
 
 
+class FakeRecorder:
+    """The recorder's services; remembers every start and stop."""
+
+    def __init__(self, node):
+        self.node = node
+        self.calls = []
+        self.services = []
+
+    def enable(self, on: bool):
+        if on and not self.services:
+            self.services = [self.node.create_service(StartRecording, rc.RECORDER_START_SERVICE, self._start),
+                             self.node.create_service(StopRecording, rc.RECORDER_STOP_SERVICE, self._stop)]
+        elif not on:
+            for service in self.services:
+                self.node.destroy_service(service)
+            self.services = []
+
+    def _start(self, request, response):
+        run_id = f'run{len(self.calls)}'
+        self.calls.append(('start', run_id))
+        response.success, response.run_id, response.bag_path = True, run_id, f'/bags/{run_id}/{run_id}_0.mcap'
+        return response
+
+    def _stop(self, request, response):
+        run_id = self.calls[-1][1] if self.calls else ''
+        self.calls.append(('stop', run_id))
+        response.success, response.run_id, response.bag_path = True, run_id, f'/bags/{run_id}/{run_id}_0.mcap'
+        return response
+
+
 class Graph:
     """Test-side node + the executor and driver processes."""
 
@@ -132,6 +162,7 @@ class Graph:
         self.planner_service = None
         self.serve_plans(True)
         self.monitor = FakeMonitor(self.node)
+        self.recorder = FakeRecorder(self.node)
         self.commands = []   # (monotonic receive time, JointTrajectory)
         self.node.create_subscription(JointTrajectory, rc.TRAJECTORY_TOPIC,
                                       lambda m: self.commands.append((time.monotonic(), m)), rc.COMMAND_QOS)
@@ -376,7 +407,8 @@ def test_goal_refusals_come_with_codes(graph):
         status, result = graph.execute(**goal).result()
         assert status == GoalStatus.STATUS_ABORTED and code_of(result) == code, (goal, result.message)
         assert result.message
-    # Record asked, no recorder in this graph: refused before any motion.
+    # Record asked, no recorder in the graph: refused before any motion.
+    graph.recorder.enable(False)
     q_before = graph.q()
     status, result = graph.execute('ok', record=True).result()
     assert code_of(result) == 'RECORDER_FAILED', result.message
@@ -414,10 +446,15 @@ def test_execution_streams_and_the_driver_follows(graph):
     robot_plan = graph.new_plan('run')
     _, times, q_plan, _ = rc.from_joint_trajectory(robot_plan.joint_trajectory)
     n_commands = len(graph.commands)
-    run = graph.execute('run', speed_scale=0.8)
+    graph.recorder.enable(True)
+    n_calls = len(graph.recorder.calls)
+    run = graph.execute('run', speed_scale=0.8, record=True)
     status, result = run.result()
     assert status == GoalStatus.STATUS_SUCCEEDED and result.success, result.message
     assert code_of(result) == 'SUCCESS'
+    # Recorded: started before, stopped after (record_tail later), the run id in the result.
+    assert graph.recorder.calls[n_calls:] == [('start', result.run_id), ('stop', result.run_id)]
+    assert result.bag_path.endswith(f'{result.run_id}_0.mcap')
     # One trajectory: the measured start, then every plan waypoint at its scaled time.
     sent = [m for _, m in graph.commands[n_commands:]]
     assert len(sent) == 1
@@ -476,7 +513,9 @@ def test_second_goal_is_busy_and_cancel_holds(graph):
 def _abort_drill(graph, plan_id, cause, expected, speed=0.4, restore=None):
     graph.monitor.start()
     graph.new_plan(plan_id)
-    run = graph.execute(plan_id, speed_scale=speed)
+    graph.recorder.enable(True)
+    n_calls = len(graph.recorder.calls)
+    run = graph.execute(plan_id, speed_scale=speed, record=True)
     run.wait_progress(0.35)
     t_cause = time.monotonic()
     cause()
@@ -486,6 +525,8 @@ def _abort_drill(graph, plan_id, cause, expected, speed=0.4, restore=None):
         if restore is not None:
             restore()
     assert status == GoalStatus.STATUS_ABORTED and code_of(result) == expected, result.message
+    # the recording is finished in every outcome
+    assert [c[0] for c in graph.recorder.calls[n_calls:]] == ['start', 'stop'] and result.run_id
     holds = holds_after(graph, t_cause)
     assert holds, f'no hold after {expected}'
     print(f'{expected}: cause -> hold {1e3 * (holds[0][0] - t_cause):.0f} ms, '
@@ -498,6 +539,7 @@ def test_safety_stop_aborts_and_holds(graph):
                                  'SAFETY_STOP',
                                  restore=lambda: (time.sleep(0.5), graph.monitor.set(SafetyStatus.OK, '')))
     assert 'limit crossed' in result.message
+    assert result.final_safety_state == SafetyStatus.STOP
     assert_at_rest(graph)
 
 
@@ -510,7 +552,7 @@ def test_monitor_fault_with_live_driver_is_safety_fault(graph):
 
 def test_dead_monitor_aborts_with_no_monitor(graph):
     result, holds = _abort_drill(graph, 'dead-monitor', graph.monitor.kill, 'NO_MONITOR')
-    # The hold is one point at the measured position (the robot is stopped where it is).
+    # The hold is one point at rest (a smooth stop from the measured state).
     hold = holds[0][1]
     assert len(hold.points) == 1
     assert_at_rest(graph)

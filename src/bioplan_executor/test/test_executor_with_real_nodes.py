@@ -30,10 +30,11 @@ from bioplan_safety import ros_common as rc  # noqa: E402
 from bioplan_safety.processes import NodeProcess, wait_until  # noqa: E402
 from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E402
 
-FAST = ['-p', 'robot.max_grasp_speed:=0.15', '-p', 'robot.max_grasp_angular_speed:=0.75',
-        '-p', 'robot.joint_speed_fraction:=0.5', '-p', 'startup_wait:=1.0',
-        # after a cleared stop the mock driver no longer places its robot at a new plan's start
-        '-p', 'max_approach_distance:=3.2']
+# Fast quasi-static limits (a run in seconds) and lenient liveness limits: this test is about
+# the executor among real nodes on a shared 2-core machine, not about reaction times.
+FAST = ['-p', 'monitor_timeout:=0.6', '-p', 'driver_timeout:=0.6', '-p', 'startup_wait:=1.0',
+        '-p', 'robot.max_grasp_speed:=0.15', '-p', 'robot.max_grasp_angular_speed:=0.75',
+        '-p', 'robot.joint_speed_fraction:=0.5']
 REAL_MONITOR = importlib.util.find_spec('bioplan_safety.monitor_node') is not None
 
 
@@ -79,8 +80,8 @@ def real_graph(tmp_path_factory):
         if REAL_MONITOR:
             # Lenient data-age limits: this test is about the executor among real nodes, on a
             # shared 2-core machine where a Python process can be descheduled for 100+ ms.
-            start('monitor', 'bioplan_safety', 'safety_monitor', '--ros-args', '-p', 'stale_timeout:=0.3',
-                  '-p', 'silence_timeout:=0.3', '-p', 'pair_timeout:=0.15')
+            start('monitor', 'bioplan_safety', 'safety_monitor', '--ros-args', '-p', 'stale_timeout:=0.6',
+                  '-p', 'silence_timeout:=0.6', '-p', 'pair_timeout:=0.3')
         else:
             graph['fake_monitor'] = FakeMonitor(node)
         start('recorder', 'bioplan_safety', 'recorder', '--ros-args', '-p', f'bags_dir:={tmp / "bags"}')
@@ -113,6 +114,14 @@ def _reset_monitor(graph):
     ok = wait_until(lambda: latest and latest[-1].state in (SafetyStatus.OK, SafetyStatus.WARN), 10.0)
     graph['node'].destroy_subscription(sub)
     assert ok, f'monitor not OK after reset: {latest[-1].reason if latest else "no status"}'
+    # A mock driver that has held on a STOP/FAULT places its robot at a new plan's start only
+    # after its next command: an empty trajectory (hold) re-arms it.
+    from trajectory_msgs.msg import JointTrajectory
+    hold = graph['node'].create_publisher(JointTrajectory, rc.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
+    wait_until(lambda: hold.get_subscription_count() > 0, 5.0)
+    hold.publish(JointTrajectory())
+    time.sleep(0.2)
+    graph['node'].destroy_publisher(hold)
 
 
 def _plan(graph, seed):
