@@ -121,8 +121,8 @@ def run(args) -> int:
         out_dir = Path(bag).parent / 'analysis'
         summary_file = out_dir / 'summary.json'
         _step(f'analysing {bag}')
-        done = subprocess.run([find_executable('bioplan_safety', 'analyze_bag'), bag, '--out', str(out_dir),
-                               '--json', str(summary_file)], capture_output=True, text=True)
+        done = subprocess.run([find_executable('bioplan_safety', 'analyze_bag'), bag, '--out', str(out_dir)],
+                              capture_output=True, text=True)
         if done.returncode == 0 and summary_file.exists():
             report['analysis'] = json.loads(summary_file.read_text())
             report['analysis_dir'] = str(out_dir)
@@ -162,13 +162,24 @@ def print_summary(report: dict) -> None:
                  ('measured min margin', f"{execution['min_margin']:.3f}"), ('bag', execution['bag_path'])]
     analysis = report.get('analysis')
     if analysis:
-        for key, value in analysis.items():
-            if isinstance(value, (int, float, str)):
-                rows.append((key.replace('_', ' '), f'{value:.3f}' if isinstance(value, float) else str(value)))
-            elif isinstance(value, dict) and all(isinstance(v, (int, float)) for v in value.values()):
-                rows.append((key.replace('_', ' '), ', '.join(f'{k} {v:.2f}' if isinstance(v, float)
-                                                             else f'{k} {v}' for k, v in value.items())))
-        rows.append(('analysis', report.get('analysis_dir', '')))
+        limits = analysis.get('limits', {})
+        measured = analysis.get('measured', {})
+        for key, label, limit in (('peak_r1', 'peak shoulder force', 'shoulder_force_max'),
+                                  ('peak_r2', 'peak elbow force', 'elbow_force_max'),
+                                  ('peak_t2', 'peak elbow torque', 'elbow_torque_max')):
+            peak = measured.get(key, {}).get('value')
+            if peak is not None:
+                per_model = ', '.join(f"{m} {v.get(key, {}).get('value', float('nan')):.1f}"
+                                      for m, v in analysis.get('models', {}).items())
+                rows.append((label, f"measured {peak:.1f} / limit {limits.get(limit, float('nan')):.0f}"
+                                    f"  (predicted: {per_model})"))
+        if 'min_margin' in measured:
+            rows.append(('measured min margin (bag)', f"{measured['min_margin']['value']:.3f}"))
+        if 'residual' in measured:
+            rows.append(('equilibrium residual', f"max {measured['residual']['max']:.1f}, "
+                                                 f"mean {measured['residual']['mean']:.1f} [N, N*m]"))
+        for name, path in analysis.get('files', {}).items():
+            rows.append((name.replace('_', ' '), str(path)))
     width = max((len(k) for k, _ in rows), default=10)
     print('\n' + '=' * 78)
     for key, value in rows:
