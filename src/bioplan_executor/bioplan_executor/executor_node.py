@@ -67,6 +67,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -243,6 +244,7 @@ class ExecutorNode(Node):
         self._run_lock = threading.Lock()
         self._running = threading.Event()
         self._shutdown = threading.Event()
+        self.hold_sent_in_shutdown = False
 
         self._service_group = MutuallyExclusiveCallbackGroup()
         self._action_group = ReentrantCallbackGroup()
@@ -661,6 +663,7 @@ class ExecutorNode(Node):
             if self._shutdown.is_set():
                 decision_code, decision_message = 'NOT_READY', 'the executor is shutting down'
                 self._send_hold(names, run, last_good)
+                self.hold_sent_in_shutdown = True
                 break
             decision = supervisor.step(obs)
             if decision.send_hold:
@@ -781,6 +784,10 @@ class ExecutorNode(Node):
     def execution_active(self) -> bool:
         return self._running.is_set()
 
+    def flush_commands(self, timeout: float = 1.0) -> bool:
+        """Wait until the driver has acknowledged every command sent (the last hold above all)."""
+        return self._trajectory_pub.wait_for_all_acked(Duration(seconds=timeout))
+
     def destroy_node(self):
         self._action_server.destroy()
         self._poll_node.destroy_node()
@@ -822,6 +829,9 @@ def main(args=None):
                 pass
             executor.shutdown(timeout_sec=2.0)
         if node is not None:
+            if node.hold_sent_in_shutdown:
+                # a hold published just before the writer is deleted could be lost
+                node.flush_commands()
             node.destroy_node()
         rclpy.try_shutdown()
     return code
