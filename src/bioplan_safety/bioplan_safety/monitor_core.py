@@ -120,6 +120,9 @@ class MonitorParams:
     default_model : prediction model when the limb plan names none (or an unknown one)
     default_side : arm side before a limb plan is known
     torque_sign : sign convention of tau_J (module docstring), +1 or -1
+    rest_timeout : stale/silence limit while the robot is at rest [s] (>= the two above)
+    rest_speed : the robot is moving while any joint is faster than this, and for
+        ``rest_timeout`` after [rad/s]
     """
 
     limits: SafetyLimits = field(default_factory=SafetyLimits)
@@ -137,12 +140,18 @@ class MonitorParams:
     default_model: str = 'balanced'
     default_side: str = 'right'
     torque_sign: float = 1.0
+    # A robot holding still is not endangered by a late sample; a data gap there is most often
+    # the host stalling (up to ~0.35 s seen on a loaded 2-core VM), so at rest the monitor waits
+    # longer before it latches FAULT. In motion the tight limits above apply.
+    rest_timeout: float = 1.0
+    rest_speed: float = 0.01
 
     def __post_init__(self) -> None:
         if int(self.stop_samples) != self.stop_samples or self.stop_samples < 1:
             raise MonitorError(f'stop_samples must be an integer >= 1, got {self.stop_samples}')
         for name in ('stale_timeout', 'future_tolerance', 'silence_timeout', 'pair_timeout',
-                     'q_match_tolerance', 'ik_position_tolerance', 'ik_orientation_tolerance'):
+                     'q_match_tolerance', 'ik_position_tolerance', 'ik_orientation_tolerance',
+                     'rest_timeout', 'rest_speed'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise MonitorError(f'{name} must be finite and > 0, got {value}')
@@ -380,6 +389,8 @@ class MonitorCore:
         self._first_state_ns: Optional[int] = None
         self._first_jacobian_ns: Optional[int] = None
         self._last_pair_ns: Optional[int] = None
+        self._motion_ref: Optional[tuple] = None
+        self._moving_until_ns = -1
         self._states: dict = {}
         self._jacobians: dict = {}
         self._last_arrival_ns: Optional[int] = None
@@ -391,11 +402,27 @@ class MonitorCore:
             return (f'{what} stamp {kind}: {stamp_ns / _NS:.6f} s after '
                     f'{last_ns / _NS:.6f} s')
         age = (now_ns - stamp_ns) / _NS
-        if age > self.params.stale_timeout:
-            return f'stale {what}: {1e3 * age:.1f} ms old (limit {1e3 * self.params.stale_timeout:.0f} ms)'
+        limit = self._data_timeout(self.params.stale_timeout)
+        if age > limit:
+            return f'stale {what}: {1e3 * age:.1f} ms old (limit {1e3 * limit:.0f} ms)'
         if -age > self.params.future_tolerance:
             return f'{what} stamped {-1e3 * age:.1f} ms in the future (clock mismatch)'
         return ''
+
+    def moving(self) -> bool:
+        """True while the robot moves, or moved within rest_timeout (stamp time)."""
+        return self._last_state_ns is not None and self._last_state_ns <= self._moving_until_ns
+
+    def _data_timeout(self, in_motion: float) -> float:
+        return in_motion if self.moving() else max(in_motion, self.params.rest_timeout)
+
+    def _note_motion(self, stamp_ns: int, q: np.ndarray) -> None:
+        if self._motion_ref is not None:
+            previous_ns, previous_q = self._motion_ref
+            dt = (stamp_ns - previous_ns) / _NS
+            if dt > 0.0 and float(np.max(np.abs(q - previous_q))) > self.params.rest_speed * dt:
+                self._moving_until_ns = stamp_ns + int(self.params.rest_timeout * _NS)
+        self._motion_ref = (stamp_ns, q.copy())
 
     def on_robot_state(self, stamp_ns: int, q: np.ndarray, tau_J: np.ndarray, bMe: np.ndarray,
                        now_ns: int) -> bool:
@@ -410,6 +437,7 @@ class MonitorCore:
         problem = self._check_time('robot state', stamp_ns, self._last_state_ns, now_ns)
         if problem:
             return self.fault(problem)
+        self._note_motion(stamp_ns, q)
         self._last_state_ns = stamp_ns
         if self._first_state_ns is None:
             self._first_state_ns = stamp_ns
@@ -494,7 +522,7 @@ class MonitorCore:
         if self._last_arrival_ns is None:
             return False
         silent = (now_ns - self._last_arrival_ns) / _NS
-        if silent > self.params.silence_timeout:
+        if silent > self._data_timeout(self.params.silence_timeout):
             self._last_arrival_ns = None  # report once; re-armed by the next sample
             return self.fault(f'stale: no robot data for {1e3 * silent:.0f} ms')
         return False

@@ -223,11 +223,30 @@ def test_pairing_in_either_order_and_batches(scene):
 def test_silence_faults_only_once_data_flowed(scene):
     core = make_core(scene)
     assert not core.check_silence(T0)
-    feed(core, scene.samples[0], 0)
+    for k in range(5):  # the scene moves: the tight in-motion limit applies
+        feed(core, scene.samples[k], k)
+    assert core.moving()
     timeout_ms = 1e3 * MonitorParams().silence_timeout
-    assert not core.check_silence(T0 + int(0.5 * timeout_ms) * MS)
-    assert core.check_silence(T0 + int(timeout_ms + 50) * MS)
+    assert not core.check_silence(T0 + int(4 + 0.5 * timeout_ms) * MS)
+    assert core.check_silence(T0 + int(4 + timeout_ms + 50) * MS)
     assert core.state == FAULT and 'no robot data' in core.reason
+
+
+def test_at_rest_a_data_gap_waits_for_the_rest_timeout(scene):
+    params = MonitorParams()
+    core = make_core(scene)
+    still = scene.samples[0]
+    for k in range(5):  # the robot holds still
+        feed(core, still, k)
+    assert not core.moving()
+    gap_ms = int(1e3 * params.silence_timeout) + 100
+    assert not core.check_silence(T0 + (4 + gap_ms) * MS), 'a host stall at rest latched FAULT'
+    # a late sample at rest is not stale either, until rest_timeout
+    late_ms = 1e3 * params.stale_timeout + 50
+    assert not feed(core, still, 5, now_offset_ms=late_ms)
+    assert core.state == OK
+    assert core.check_silence(T0 + int(5 + late_ms + 1e3 * params.rest_timeout + 50) * MS)
+    assert core.state == FAULT
 
 
 def test_ill_conditioned_jacobian_faults(scene):
