@@ -838,8 +838,11 @@ class DriverSim:
         """
         self._wMb = _finite('base_pose', wMb, (4, 4)).copy()
         self.eMg = _finite('hand_to_grasp', eMg, (4, 4)).copy()
+        # A stop that the monitor has already cleared no longer holds the robot: placing it at
+        # the next plan's start is then as allowed as it is before any stop.
+        held = self._stop_reason is not None and not self._stop_cleared
         if (first_q is not None and self.params.start_at_plan and self._spline is None
-                and self._stop_reason is None):
+                and not held):
             q = _finite('first configuration', first_q, (7,))
             if self.panda.within_limits(q, 1e-6):
                 self._pending_place = np.clip(q, self.panda.q_min, self.panda.q_max)
