@@ -1,0 +1,61 @@
+"""Helpers of the end-to-end tests (bag reading, waiting, driver parameters)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def read_bag(path):
+    """Every message of an MCAP bag as (topic, log_time_ns, decoded message), read with mcap_ros2."""
+    from mcap_ros2.reader import read_ros2_messages
+    return [(m.channel.topic, m.log_time_ns, m.ros_msg) for m in read_ros2_messages(str(path))]
+
+
+def plan_default(operator, seed: int = 1):
+    """Plan the default scenario and its robot motion; returns (plan response, robot response)."""
+    scenarios = operator.list_scenarios()
+    assert scenarios.success, scenarios.message
+    scenario = {s.name: s for s in scenarios.scenarios}[scenarios.default_scenario]
+    plan = operator.plan(scenario.start_pose, scenario.goal_pose, seed=seed)
+    assert plan.success, plan.message
+    robot = operator.plan_robot(plan.plan_id, seed=seed)
+    assert robot.success, robot.message
+    return plan, robot
+
+
+def set_parameters(node, target_node: str, values: dict, timeout: float = 10.0):
+    """Set parameters of another node through its ~/set_parameters service; return the results."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    from bioplan_safety.ros_common import call_service
+
+    def value(v):
+        if isinstance(v, bool):
+            return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=v)
+        if isinstance(v, int):
+            return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=v)
+        if isinstance(v, float):
+            return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v)
+        return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
+
+    request = SetParameters.Request(parameters=[Parameter(name=k, value=value(v)) for k, v in values.items()])
+    return call_service(node, SetParameters, f'/{target_node}/set_parameters', request, timeout).results
+
+
+def wait_for(predicate, timeout: float, period: float = 0.02):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(period)
+    return predicate()
+
+
+def joint_speeds(states) -> np.ndarray:
+    """Max |dq| of each FrankaRobotState."""
+    return np.array([np.max(np.abs(s.measured_joint_state.velocity)) if len(s.measured_joint_state.velocity)
+                     else 0.0 for s in states])
