@@ -233,6 +233,8 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
     ap.add_argument('--nan-at', type=float, default=-1.0)
     ap.add_argument('--stale-at', type=float, default=-1.0)
     ap.add_argument('--stale-ms', type=float, default=500.0)
+    ap.add_argument('--realtime-priority', type=int, default=40,
+                    help='SCHED_FIFO priority of the publishing loop, as the driver (0: normal)')
     args = ap.parse_args(argv)
 
     import rclpy
@@ -298,6 +300,11 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
             return 2
         time.sleep(0.02)
     time.sleep(args.settle)
+    if args.realtime_priority > 0:
+        try:  # a real robot publishes on time; so does the mock driver (SCHED_FIFO 40)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(99, args.realtime_priority)))
+        except (OSError, AttributeError):
+            _event(event='warning', message='SCHED_FIFO not permitted: normal scheduling')
 
     period = 1.0 / args.rate
     published = 0

@@ -11,8 +11,11 @@ Interfaces
 
 Parameters: every field of :class:`~bioplan_safety.monitor_core.MonitorParams` under its name,
 the limits as ``shoulder_force_max``, ``elbow_force_max``, ``elbow_torque_max``,
-``warn_fraction``, plus ``status_rate_hz`` (50) and ``diagnostics_period`` (1 s). Defaults in
-config/safety_monitor.yaml (the paper's limits).
+``warn_fraction``, plus ``status_rate_hz`` (50), ``diagnostics_period`` (1 s) and
+``realtime_priority`` (30; 0: normal scheduling; 1..99: SCHED_FIFO for the sample thread and the
+process's DDS receive/event threads, which keeps the sample age low on a loaded machine; needs
+the permission, else a warning). Defaults and
+their reasons in config/safety_monitor.yaml.
 
 Why the samples bypass the executor: at 2 x 1 kHz on a 2-core machine, rclpy's cost per message
 decides whether the monitor keeps up. Measured on this machine: converting a deserialized
@@ -30,6 +33,7 @@ within the processing time of the offending sample.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import struct
 import sys
@@ -107,6 +111,27 @@ def pose7_matrix(p: np.ndarray) -> np.ndarray:
     return out
 
 
+def raise_dds_threads(priority: int) -> int:
+    """SCHED_FIFO ``priority`` for this process's DDS threads (Fast DDS names them ``dds.*``:
+    the transport receive threads that put a sample into the reader queue, and the event thread
+    of the reliable protocol); returns how many were raised (0 without the permission)."""
+    raised = 0
+    try:
+        tasks = os.listdir('/proc/self/task')
+    except OSError:
+        return 0
+    for tid in tasks:
+        try:
+            with open(f'/proc/self/task/{tid}/comm') as stream:
+                name = stream.read().strip()
+            if name.startswith('dds.'):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(min(99, priority)))
+                raised += 1
+        except (OSError, ValueError):
+            continue
+    return raised
+
+
 class SampleReader:
     """A thread that drains the raw 1 kHz subscriptions of an executor-less node (module docstring).
 
@@ -114,14 +139,17 @@ class SampleReader:
     arrival order per topic (all queued states, then all queued Jacobians, per wake-up).
     """
 
-    def __init__(self, node: Node, on_state, on_jacobian) -> None:
+    def __init__(self, node: Node, on_state, on_jacobian, realtime_priority: int = 0) -> None:
         self.node = node
+        self.realtime_priority = int(realtime_priority)
+        self.realtime = False
         self.state_sub = node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
                                                   lambda *_: None, rc.ROBOT_STATE_QOS, raw=True)
         self.jacobian_sub = node.create_subscription(ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC,
                                                      lambda *_: None, rc.ROBOT_STATE_QOS, raw=True)
         self._handlers = ((self.state_sub, on_state), (self.jacobian_sub, on_jacobian))
         self._stop = threading.Event()
+        self.started = threading.Event()
         self._thread = threading.Thread(target=self._run, name='monitor_samples', daemon=True)
 
     def start(self) -> 'SampleReader':
@@ -134,6 +162,13 @@ class SampleReader:
 
     def _run(self) -> None:
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        if self.realtime_priority > 0:
+            try:  # SCHED_FIFO for this thread only (pid 0 = the calling thread on Linux)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(99, self.realtime_priority)))
+                self.realtime = True
+            except (OSError, AttributeError):
+                self.realtime = False
+        self.started.set()
         context = self.node.context
         wait_set = _rclpy.WaitSet(2, 0, 0, 0, 0, 0, context.handle)
         state_sub, jacobian_sub = self.state_sub, self.jacobian_sub
@@ -189,6 +224,9 @@ class SafetyMonitorNode(Node):
             'torque_sign': defaults.torque_sign,
             'status_rate_hz': 50.0,
             'diagnostics_period': 1.0,
+            # SCHED_FIFO 30 for the sample thread (below the driver's 40): measured here with a
+            # 1 kHz publisher, mean sample age 1.6 ms instead of 13 ms on a loaded 2-core VM
+            'realtime_priority': 30,
         }
         for name, value in declared.items():
             self.declare_parameter(name, value)
@@ -222,12 +260,16 @@ class SafetyMonitorNode(Node):
         self._proc_total = 0.0
         self._proc_max = 0.0
         self._proc_count = 0
+        self._lag_total = 0.0   # sample age when its callback ran [s]
+        self._lag_max = 0.0
+        self._late = 0          # samples older than 10 ms when processed
         self.status_pub = self.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._lock = threading.Lock()
         # The 1 kHz subscriptions live on their own node, outside any executor (module docstring).
         self.sample_node = rclpy.create_node('safety_monitor_samples', context=self.context)
-        self.reader = SampleReader(self.sample_node, self._on_state, self._on_jacobian)
+        self.reader = SampleReader(self.sample_node, self._on_state, self._on_jacobian,
+                                   int(p['realtime_priority']))
         self.reader.on_drained = self._on_drained
         self.create_subscription(RobotPlan, rc.ROBOT_PLAN_TOPIC, self._on_robot_plan, rc.LATCHED_QOS)
         self.create_subscription(LimbTrajectory, rc.LIMB_PLAN_TOPIC, self._on_limb_plan,
@@ -239,6 +281,14 @@ class SafetyMonitorNode(Node):
         with self._lock:
             self.publish_status()
         self.reader.start()
+        self.reader.started.wait(2.0)
+        priority = self.reader.realtime_priority
+        if priority > 0 and not self.reader.realtime:
+            self.get_logger().warn(f'realtime_priority {priority}: SCHED_FIFO not permitted, the '
+                                   'sample thread runs with normal scheduling')
+        elif priority > 0:
+            # The sample thread only helps if the DDS threads that feed it run on time too.
+            raise_dds_threads(priority)
         self.get_logger().info(
             f'safety monitor ready: limits {lim.shoulder_force_max:g} N / {lim.elbow_force_max:g} N '
             f'/ {lim.elbow_torque_max:g} N*m, warn at {lim.warn_fraction:.0%}, STOP after '
@@ -264,6 +314,12 @@ class SafetyMonitorNode(Node):
         self._proc_count += 1
         if dt > self._proc_max:
             self._proc_max = dt
+        lag = (args[-1] - args[0]) * 1e-9  # (stamp, ..., now)
+        self._lag_total += lag
+        if lag > self._lag_max:
+            self._lag_max = lag
+        if lag > 0.01:
+            self._late += 1
 
     def _on_drained(self) -> None:
         with self._lock:
@@ -386,6 +442,9 @@ class SafetyMonitorNode(Node):
             'jacobians_received': core.jacobians_received,
             'samples_processed': core.samples_processed,
             'callback_mean_us': round(mean_us, 1), 'callback_max_us': round(1e6 * self._proc_max, 1),
+            'sample_age_mean_ms': round(1e3 * self._lag_total / max(1, self._proc_count), 2),
+            'sample_age_max_ms': round(1e3 * self._lag_max, 2),
+            'samples_older_than_10ms': self._late,
             'plan_id': core.plan_id,
         }
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
@@ -436,7 +495,9 @@ def main(args=None) -> None:
         node.get_logger().info(
             f'processed {core.samples_processed} samples ({core.states_received} states, '
             f'{core.jacobians_received} Jacobians); callback mean {mean_us:.0f} us, max '
-            f'{1e6 * node._proc_max:.0f} us')
+            f'{1e6 * node._proc_max:.0f} us; sample age mean '
+            f'{1e3 * node._lag_total / max(1, node._proc_count):.1f} ms, max '
+            f'{1e3 * node._lag_max:.1f} ms, {node._late} older than 10 ms')
         executor.shutdown(timeout_sec=1.0)
         node.sample_node.destroy_node()
         node.destroy_node()

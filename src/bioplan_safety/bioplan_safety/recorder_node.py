@@ -12,14 +12,19 @@ bags_dir (str, "" = $BIOPLAN_ROOT/bags when set, else ./bags), topics (glob patt
 /bioplan/*, /panda/* topic and /panda_arm_controller/joint_trajectory), exclude_topics,
 discovery_period [s], flush_period [s], chunk_size [bytes], compression (zstd|lz4|none),
 queue_limit (messages waiting for the disk before new ones are dropped and counted),
-subscription_depth, record_on_start (a run id: start recording at once; "" = wait for the service).
+subscription_depth, match_timeout [s], record_on_start (a run id: start recording at once; "" = wait
+for the service).
 
 How it records: messages arrive as raw CDR (``raw=True``: no decode, no re-encode) and go, with
-their receive and source timestamps, through a queue to one writer thread that owns the
-:class:`~bioplan_safety.recorder_core.BagWriter`; the ROS callbacks never touch the disk.
-Subscriptions are made once per discovered topic and kept between runs, so a start records from
-the first message on; the last message of every latched (transient-local) topic is kept while
-idle and written at the start of each bag, as a late-joining subscriber would have received it.
+their DDS receive and source timestamps, through a queue to one writer thread that owns the
+:class:`~bioplan_safety.recorder_core.BagWriter`; nothing on the receiving side touches the disk.
+The subscriptions belong to a second node that no executor spins: one reader thread waits on all
+of them and takes every queued message per wake-up (rclpy's executor costs ~100 us per message,
+several times the rest; at 5,000 msgs/s that decides whether the recorder keeps up).
+Latched (transient-local) topics stay subscribed between runs and their last message is written
+at the start of each bag, as a late-joining subscriber would have received it; the other topics
+are subscribed only while recording (an idle recorder costs nothing at 2 kHz of robot data), and
+a start returns once every one of them has matched its publishers (``match_timeout``).
 SIGINT/SIGTERM finish an open bag before the process exits.
 """
 
@@ -74,17 +79,19 @@ def qos_to_dict(qos: QoSProfile) -> dict:
 
 
 class _Topic:
-    __slots__ = ('name', 'type', 'qos_yaml', 'type_hash', 'latched', 'subscription', 'last',
-                 'failed')
+    __slots__ = ('name', 'type', 'msg_type', 'qos', 'qos_yaml', 'type_hash', 'latched',
+                 'subscription', 'last', 'failed')
 
-    def __init__(self, name, type_name, qos_yaml, type_hash, latched):
+    def __init__(self, name, type_name, msg_type, qos, qos_yaml, type_hash, latched):
         self.name = name
         self.type = type_name
+        self.msg_type = msg_type
+        self.qos = qos
         self.qos_yaml = qos_yaml
         self.type_hash = type_hash
         self.latched = latched
         self.subscription = None
-        self.last = None      # latest (log_ns, pub_ns, data) of a latched topic
+        self.last = None      # latest (topic, log_ns, pub_ns, data) of a latched topic
         self.failed = False   # no schema: cannot be recorded
 
 
@@ -102,6 +109,7 @@ class RecorderNode(Node):
         self.declare_parameter('compression', 'zstd')
         self.declare_parameter('queue_limit', 200_000)
         self.declare_parameter('subscription_depth', 2000)
+        self.declare_parameter('match_timeout', 2.0)
         self.declare_parameter('record_on_start', '')
         p = self.get_parameter
         self.bags_dir = p('bags_dir').value or default_bags_dir()
@@ -112,21 +120,28 @@ class RecorderNode(Node):
         self.compression = str(p('compression').value)
         self.queue_limit = int(p('queue_limit').value)
         self.depth = int(p('subscription_depth').value)
+        self.match_timeout = float(p('match_timeout').value)
 
         self.definitions = MessageDefinitionSource()
         self._topics: Dict[str, _Topic] = {}
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()          # recording flag, latched caches, subscriptions
         self._recording = False
         self._run_patterns: List[str] = []
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._writer: Optional[BagWriter] = None      # owned by the writer thread
         self.dropped = 0
         self.write_errors = 0
-        self._last_error = ''
         self._closing = False
+        # Subscriptions live on a node without an executor; the reader thread takes from them.
+        self.sub_node = rclpy.create_node('recorder_subscriptions', context=self.context)
+        self._subscribed: Dict[str, _Topic] = {}
+        self._to_destroy: list = []
+        self._stop_reader = threading.Event()
 
         self._thread = threading.Thread(target=self._writer_loop, name='bag_writer', daemon=True)
         self._thread.start()
+        self._reader = threading.Thread(target=self._reader_loop, name='bag_reader', daemon=True)
+        self._reader.start()
         services = MutuallyExclusiveCallbackGroup()
         self.create_service(StartRecording, rc.RECORDER_START_SERVICE, self._on_start,
                             callback_group=services)
@@ -159,8 +174,6 @@ class RecorderNode(Node):
             type_hash = next((h for h in hashes if h.startswith('RIHS')), '')
             reliable = all(o['reliability'] == 'reliable' for o in offered)
             latched = bool(offered) and all(o['durability'] == 'transient_local' for o in offered)
-            topic = _Topic(name, type_name, qos_yaml=qos_profiles_yaml(offered),
-                           type_hash=type_hash, latched=latched)
             qos = QoSProfile(
                 history=HistoryPolicy.KEEP_LAST, depth=self.depth,
                 reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
@@ -169,34 +182,88 @@ class RecorderNode(Node):
                 msg_type = _import_type(type_name)
             except (ImportError, AttributeError, ValueError) as exc:
                 self.get_logger().warn(f'cannot record {name}: type {type_name} not importable ({exc})')
+                topic = _Topic(name, type_name, None, qos, '', '', latched)
                 topic.failed = True
                 self._topics[name] = topic
                 continue
-            topic.subscription = self.create_subscription(
-                msg_type, name, self._make_callback(topic), qos, raw=True)
+            topic = _Topic(name, type_name, msg_type, qos, qos_profiles_yaml(offered), type_hash,
+                           latched)
             self._topics[name] = topic
-            self.get_logger().info(f'subscribed {name} [{type_name}]'
-                                   f'{" (latched)" if latched else ""}')
+            self.get_logger().info(f'discovered {name} [{type_name}]{" (latched)" if latched else ""}')
             with self._lock:
-                if self._recording and topic_matches(name, self._run_patterns):
-                    self._queue.put(('topic', topic))
+                recording = self._recording and topic_matches(name, self._run_patterns)
+            if latched or recording:
+                self._subscribe(topic)
+            if recording:
+                self._queue.put(('topic', topic))
 
-    def _make_callback(self, topic: _Topic):
-        put = self._queue.put
-        lock = self._lock
+    def _subscribe(self, topic: _Topic) -> None:
+        with self._lock:
+            if topic.subscription is None and not topic.failed:
+                topic.subscription = self.sub_node.create_subscription(
+                    topic.msg_type, topic.name, lambda *_: None, topic.qos, raw=True)
+                self._subscribed[topic.name] = topic
 
-        def on_message(data: bytes, info) -> None:
-            log_ns = info.get('received_timestamp') or time.time_ns()
-            pub_ns = info.get('source_timestamp') or log_ns
-            item = (topic, log_ns, pub_ns, data)
-            if topic.latched:
-                with lock:
-                    topic.last = item
-                    if self._recording:
-                        self._enqueue(item)
-            elif self._recording:
-                self._enqueue(item)
-        return on_message
+    def _unsubscribe(self, topic: _Topic) -> None:
+        with self._lock:
+            if topic.subscription is not None:
+                self._to_destroy.append(topic.subscription)  # the reader thread destroys it
+                topic.subscription = None
+                self._subscribed.pop(topic.name, None)
+
+    # ---------------------------------------------------------------------------- reader thread
+    def _reader_loop(self) -> None:
+        from contextlib import ExitStack
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        context = self.sub_node.context
+        wait_set, size = None, -1
+        while not self._stop_reader.is_set() and context.ok():
+            with self._lock:
+                for subscription in self._to_destroy:
+                    self.sub_node.destroy_subscription(subscription)
+                self._to_destroy.clear()
+                # (topic, subscription) pairs: another thread may unsubscribe a topic meanwhile,
+                # the subscription object itself stays valid until this thread destroys it
+                active = [(t, t.subscription) for t in self._subscribed.values()]
+            if not active:
+                time.sleep(0.02)
+                continue
+            if len(active) != size:
+                wait_set, size = _rclpy.WaitSet(len(active), 0, 0, 0, 0, 0, context.handle), len(active)
+            try:
+                with ExitStack() as handles:
+                    for _, subscription in active:
+                        handles.enter_context(subscription.handle)
+                    wait_set.clear_entities()
+                    for _, subscription in active:
+                        wait_set.add_subscription(subscription.handle)
+                    wait_set.wait(20_000_000)  # 20 ms: new subscriptions join quickly
+                    ready = set(wait_set.get_ready_entities('subscription'))
+                    for topic, subscription in active:
+                        handle = subscription.handle
+                        if handle.pointer not in ready:
+                            continue
+                        while True:
+                            taken = handle.take_message(topic.msg_type, True)
+                            if taken is None:
+                                break
+                            self._on_message(topic, *taken)
+            except Exception as exc:  # keep recording the other topics; say what happened
+                self.get_logger().error(f'reading subscriptions failed: {exc!r}',
+                                        throttle_duration_sec=5.0)
+                time.sleep(0.02)
+
+    def _on_message(self, topic: _Topic, data: bytes, info) -> None:
+        log_ns = info.get('received_timestamp') or time.time_ns()
+        pub_ns = info.get('source_timestamp') or log_ns
+        item = (topic, log_ns, pub_ns, data)
+        if topic.latched:
+            with self._lock:
+                topic.last = item
+                if self._recording:
+                    self._enqueue(item)
+        elif self._recording:
+            self._enqueue(item)
 
     def _enqueue(self, item) -> None:
         if self._queue.qsize() >= self.queue_limit:
@@ -243,7 +310,6 @@ class RecorderNode(Node):
             return fn(*args)
         except Exception as exc:  # a full disk must not stop the node: count and report
             self.write_errors += 1
-            self._last_error = str(exc)
             if self.write_errors == 1 or self.write_errors % 1000 == 0:
                 self.get_logger().error(f'bag write failed ({self.write_errors}x): {exc}')
             return None
@@ -270,6 +336,16 @@ class RecorderNode(Node):
         return box['result']
 
     # ---------------------------------------------------------------------------- start / stop
+    def _wait_matched(self, topics: List[_Topic]) -> List[str]:
+        """Wait until every subscription sees all publishers of its topic; the late ones."""
+        deadline = time.monotonic() + self.match_timeout
+        while True:
+            late = [t.name for t in topics if t.subscription is not None and
+                    t.subscription.get_publisher_count() < self.count_publishers(t.name)]
+            if not late or time.monotonic() >= deadline:
+                return late
+            time.sleep(0.01)
+
     def start_recording(self, run_id: str, patterns: List[str]):
         """Open a bag; returns (ok, code, message, run_id, bag_path)."""
         if self._recording:
@@ -286,28 +362,34 @@ class RecorderNode(Node):
             if not pattern.startswith('/'):
                 return (False, ErrorCodes.INVALID_ARGUMENT,
                         f'topic pattern {pattern!r} must be absolute', run_id, '')
+        self._discover()  # everything published right now is in this bag from the start
 
         def open_bag():
             self._writer = BagWriter(self.bags_dir, run_id, self.definitions,
                                      chunk_size=self.chunk_size, compression=self.compression,
                                      flush_period=self.flush_period)
-            for topic in self._topics.values():
+            for topic in list(self._topics.values()):
                 if topic_matches(topic.name, patterns) and not topic.failed:
                     self._add_channel(topic)
             return self._writer.path
 
+        box: dict = {}
+        opened = threading.Event()
         with self._lock:
             self._run_patterns = patterns
             self._recording = True
             self.dropped = 0
             self.write_errors = 0
-            box: dict = {}
-            opened = threading.Event()
             self._queue.put(('call', open_bag, box, opened))
             for topic in self._topics.values():
                 if topic.latched and topic.last is not None and topic_matches(topic.name, patterns):
                     self._queue.put(topic.last)
-        # The open runs first in the writer thread (FIFO); wait for its outcome.
+        volatile = [t for t in self._topics.values()
+                    if not t.latched and not t.failed and topic_matches(t.name, patterns)]
+        for topic in volatile:
+            self._subscribe(topic)
+        late = self._wait_matched(volatile)
+        # The open ran first in the writer thread (FIFO); wait for its outcome.
         try:
             if not opened.wait(30.0):
                 raise RecorderError('bag writer did not answer in time')
@@ -317,10 +399,13 @@ class RecorderNode(Node):
         except Exception as exc:
             with self._lock:
                 self._recording = False
+            for topic in volatile:
+                self._unsubscribe(topic)
             code = getattr(ErrorCodes, getattr(exc, 'code', 'RECORDER_FAILED'), ErrorCodes.RECORDER_FAILED)
             return (False, code, f'cannot start recording: {exc}', run_id, '')
-        self.get_logger().info(f'recording {run_id} -> {path}')
-        return (True, ErrorCodes.SUCCESS, f'recording to {path}', run_id, str(path))
+        note = f' ({", ".join(late)} not matched yet)' if late else ''
+        self.get_logger().info(f'recording {run_id} -> {path}{note}')
+        return (True, ErrorCodes.SUCCESS, f'recording to {path}{note}', run_id, str(path))
 
     def _writer_run_id(self) -> str:
         writer = self._writer
@@ -332,6 +417,9 @@ class RecorderNode(Node):
             if not self._recording:
                 return (False, ErrorCodes.NOT_READY, 'not recording', '', '', 0)
             self._recording = False
+        for topic in list(self._topics.values()):
+            if not topic.latched:
+                self._unsubscribe(topic)
 
         def close_bag():
             writer, self._writer = self._writer, None
@@ -364,13 +452,15 @@ class RecorderNode(Node):
         return response
 
     def shutdown(self) -> None:
-        """Finish an open bag and stop the writer thread (called on SIGINT/SIGTERM)."""
+        """Finish an open bag and stop the threads (called on SIGINT/SIGTERM)."""
         if self._closing:
             return
         self._closing = True
         if self._recording:
             ok, _, message, *_ = self.stop_recording()
             self.get_logger().info(f'shutdown: {message}')
+        self._stop_reader.set()
+        self._reader.join(timeout=2.0)
         self._queue.put(('quit',))
         self._thread.join(timeout=10.0)
 
@@ -399,6 +489,7 @@ def main(args=None) -> None:
     finally:
         node.shutdown()
         executor.shutdown(timeout_sec=1.0)
+        node.sub_node.destroy_node()
         node.destroy_node()
         rclpy.try_shutdown()
 

@@ -63,6 +63,8 @@ def main(argv: Optional[List[str]] = None) -> None:
     ap.add_argument('--no-restamp', action='store_true', help='keep the recorded header stamps')
     ap.add_argument('--wait-subscribers', type=float, default=2.0,
                     help='wait up to this long for subscribers before starting [s]')
+    ap.add_argument('--delay', type=float, default=0.0,
+                    help='pause after the subscribers matched, before the first message [s]')
     ap.add_argument('--hold', type=float, default=1.0,
                     help='keep publishers alive this long after the last message [s]')
     args, ros_args = ap.parse_known_args(argv)
@@ -106,13 +108,16 @@ def main(argv: Optional[List[str]] = None) -> None:
         if all(p.get_subscription_count() > 0 for p in publishers.values()):
             break
         time.sleep(0.05)
+    stop.wait(max(0.0, args.delay))
 
     t_bag0 = messages[0].log_time_ns
     wall0 = time.time_ns()
     mono0 = time.monotonic()
     sent = 0
+    counts = ', '.join(f'{name} {pub.get_subscription_count()}' for name, pub in publishers.items())
     print(f'replaying {len(messages)} messages on {len(publishers)} topics at {args.rate:g}x '
-          f'({(messages[-1].log_time_ns - t_bag0) / _NS / args.rate:.1f} s)', flush=True)
+          f'({(messages[-1].log_time_ns - t_bag0) / _NS / args.rate:.1f} s); subscribers: {counts}',
+          flush=True)
     for message in messages:
         if stop.is_set():
             break

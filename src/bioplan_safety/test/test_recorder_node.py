@@ -41,12 +41,15 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
     status_pub = ros_node.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
     other_pub = ros_node.create_publisher(String, '/not_recorded', 10)
     plan_pub.publish(LimbTrajectory(plan_id='before_start'))  # latched, before the bag opens
-    wait_subscribed(plan_pub, state_pub, status_pub)
+    # Latched topics are subscribed as soon as they are discovered, the others on start.
+    wait_subscribed(plan_pub, status_pub)
+    assert state_pub.get_subscription_count() == 0
     time.sleep(0.3)
 
     started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
                    StartRecording.Request(run_id='counts'))
     assert started.success, started.message
+    assert state_pub.get_subscription_count() == 1  # matched before the start returned
     assert started.bag_path == str(tmp_path / 'counts' / 'counts_0.mcap')
     busy = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
                 StartRecording.Request(run_id='other'))
@@ -65,6 +68,7 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
     stopped = call(ros_node, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request())
     assert stopped.success, stopped.message
     assert stopped.message_count == n_states + n_status + 1
+    assert wait_until(lambda: state_pub.get_subscription_count() == 0, 10.0)  # idle: unsubscribed
     again = call(ros_node, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request())
     assert not again.success and again.error_code == ErrorCodes.NOT_READY
     exists = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
@@ -119,10 +123,10 @@ def test_kill_9_loses_at_most_the_last_second(node_process, ros_node, tmp_path):
     recorder = start_recorder(node_process, tmp_path, '-p', 'flush_period:=0.25')
     state_pub = ros_node.create_publisher(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
                                           rc.ROBOT_STATE_QOS)
-    wait_subscribed(state_pub)
     started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
                    StartRecording.Request(run_id='crash'))
     assert started.success, started.message
+    assert state_pub.get_subscription_count() == 1
     sent = []
     t_kill = None
     t_end = time.time() + 4.0

@@ -1,13 +1,15 @@
 """replay_bag: republishes a bag with its timing so that a live monitor re-runs on it."""
 
 import threading
+import time
 
 import numpy as np
 import pytest
 
 pytest.importorskip('rclpy')
 
-from bioplan_msgs.msg import FrankaRobotState, SafetyStatus  # noqa: E402
+from bioplan_msgs.msg import SafetyStatus  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from bioplan_safety import ros_common as rc  # noqa: E402
 from bioplan_safety.biomech import solve_reactions  # noqa: E402
@@ -25,38 +27,44 @@ def scene():
 def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ros_node, tmp_path):
     bag, truth = write_scene_bag(tmp_path, scene, 'replayed', samples=N, period_ns=2_000_000)
     monitor = node_process('bioplan_safety', 'safety_monitor', '--ros-args',
-                           '-p', 'stale_timeout:=0.5', '-p', 'silence_timeout:=5.0')
+                           '-p', 'stale_timeout:=0.5', '-p', 'silence_timeout:=5.0',
+                           '-p', 'diagnostics_period:=0.2')
     lock = threading.Lock()
-    stamps, statuses = [], []
-
-    def on_state(msg):
-        with lock:
-            stamps.append(rc.stamp_to_ns(msg.header.stamp))
+    statuses, diagnostics = [], {}
 
     def on_status(msg):
         with lock:
             statuses.append(msg)
 
-    ros_node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC, on_state, rc.ROBOT_STATE_QOS)
+    def on_diagnostics(msg):
+        for status in msg.status:
+            if status.name == 'safety_monitor':
+                with lock:
+                    diagnostics.update({kv.key: kv.value for kv in status.values})
+
     ros_node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, on_status, 100)
+    ros_node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
     assert wait_until(lambda: ros_node.count_publishers(rc.SAFETY_STATUS_TOPIC) > 0, 30.0)
+    t_start = time.time_ns()
     replay = node_process('bioplan_safety', 'replay_bag', str(bag), '--rate', '2.0',
                           '--wait-subscribers', '10')
     assert wait_until(lambda: replay.returncode() is not None, 60.0)
     assert replay.returncode() == 0, replay.log_text()
-    assert wait_until(lambda: len(stamps) == N, 10.0), len(stamps)
-    # The recorded 2 ms spacing, replayed at 2x: restamped exactly 1 ms apart, in order.
-    assert np.all(np.diff(stamps) == 1_000_000)
     assert 'replayed 302 messages' in replay.log_text()  # 2 plans + 2 x 150 samples
+    # Every sample reached the live monitor and paired (same restamped stamp on both topics).
+    assert wait_until(lambda: diagnostics.get('samples_processed') == str(N), 10.0), diagnostics
 
     with lock:
         seen = [s for s in statuses if s.plan_id == 'replayed' and len(s.limb_joints) == 5]
     assert seen, 'the monitor never reported on the replayed plan'
     assert all(s.state in (SafetyStatus.OK, SafetyStatus.WARN) for s in seen), \
         [(s.state, s.reason) for s in seen if s.state > 1]
+    # Restamped: fresh stamps, on the recorded 2 ms grid replayed at 2x, i.e. 1 ms apart.
+    stamps = sorted({rc.stamp_to_ns(s.sample_stamp) for s in seen})
+    assert stamps[0] >= t_start and stamps[-1] <= time.time_ns()
+    assert all((b - a) % 1_000_000 == 0 for a, b in zip(stamps, stamps[1:]))
     last = seen[-1]
-    index = (rc.stamp_to_ns(last.sample_stamp) - stamps[0]) // 1_000_000
-    theta, _ = truth[index]
+    theta = min((t for t, _ in truth), key=lambda t: np.linalg.norm(t - np.array(last.limb_joints)))
     assert np.allclose(last.limb_joints, theta, atol=1e-6)
     expected = solve_reactions(scene.arm, theta, 'balanced')
     assert last.measured.elbow_force.z == pytest.approx(expected.elbow_force[2], abs=1e-5)

@@ -1,0 +1,32 @@
+# Safety monitor (bioplan_safety/safety_monitor): every parameter, with its default.
+# Read at start-up. Floats must be written as floats (150.0, not 150).
+safety_monitor:
+  ros__parameters:
+    # Biomechanical limits, paper Eq. 16 (strict: a value equal to its limit is over).
+    shoulder_force_max: 150.0     # |r1| [N]
+    elbow_force_max: 400.0        # |r2| [N]
+    elbow_torque_max: 10.0        # |t2| [N*m] (the paper's "N/m" is a typo)
+    warn_fraction: 0.8            # WARN above this fraction of any limit
+    stop_samples: 1               # STOP after this many consecutive over-limit samples (N)
+    # Data health (FAULT, latched). 250 ms is the driver's own watchdog; at the quasi-static grasp
+    # speed (<= 5 cm/s) it is <= 12 mm of motion, and it rides out the ~0.1 s scheduling stalls
+    # of a shared 2-core machine.
+    stale_timeout: 0.25           # a sample older than this on arrival [s]
+    future_tolerance: 0.05        # a sample stamped this far ahead of the monitor's clock [s]
+    silence_timeout: 0.25         # no robot data for this long, once data flowed [s]
+    pair_timeout: 0.1             # states and Jacobians stop pairing for this long (stamp time) [s]
+    q_match_tolerance: 1.0e-06    # |ZeroJacobian.q - state q| of a pair [rad]
+    jacobian_condition_max: 1000.0   # above: wrench not recoverable (near a Panda singularity)
+    # Grasp vs limb model: beyond these IK residuals the hand is not holding the modelled limb
+    # (WARN, reactions not judged).
+    ik_position_tolerance: 0.02   # [m]
+    ik_orientation_tolerance: 0.2 # [rad]
+    default_model: balanced       # prediction model when the limb plan names none
+    default_side: right           # arm side before a limb plan is known
+    # tau_J - g(q) = J^T w_on_robot with w_on_robot the human's wrench on the robot (+1, the mock
+    # driver's convention); -1 for the link-side torque convention of a real Panda (check once
+    # with a known load).
+    torque_sign: 1.0
+    status_rate_hz: 50.0          # heartbeat rate of /bioplan/safety_status [Hz]
+    diagnostics_period: 1.0       # /diagnostics (counters, callback time, sample age) [s]
+    realtime_priority: 30         # SCHED_FIFO priority of the sample thread; 0: normal scheduling
