@@ -12,9 +12,9 @@ Interfaces
 Parameters: every field of :class:`~bioplan_safety.monitor_core.MonitorParams` under its name,
 the limits as ``shoulder_force_max``, ``elbow_force_max``, ``elbow_torque_max``,
 ``warn_fraction``, plus ``status_rate_hz`` (50), ``diagnostics_period`` (1 s) and
-``realtime_priority`` (30; 0: normal scheduling; 1..99: SCHED_FIFO for the sample thread and the
-process's DDS receive/event threads, which keeps the sample age low on a loaded machine; needs
-the permission, else a warning). Defaults and
+``realtime_priority`` (30; 0: normal scheduling; 1..99: SCHED_FIFO for every thread of the
+process, which keeps the sample age low on a loaded machine, see :func:`raise_process_threads`;
+needs the permission, else a warning). Defaults and
 their reasons in config/safety_monitor.yaml.
 
 Why the samples bypass the executor: at 2 x 1 kHz on a 2-core machine, rclpy's cost per message
@@ -32,6 +32,7 @@ within the processing time of the offending sample.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -53,6 +54,7 @@ from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, 
 from bioplan_safety import ros_common as rc
 from bioplan_safety.bag_reader import robot_state_fields, zero_jacobian_fields
 from bioplan_safety.biomech import SafetyLimits
+from bioplan_safety.recorder_core import raise_process_threads
 from bioplan_safety.monitor_core import (STATE_NAMES, MonitorCore, MonitorError, MonitorParams,
                                          load_panda, unpack_jacobian)
 from bioplan_safety.transforms import matrix_from_quaternion
@@ -109,27 +111,6 @@ def pose7_matrix(p: np.ndarray) -> np.ndarray:
     out[:3, :3] = matrix_from_quaternion(p[3:7])
     out[:3, 3] = p[:3]
     return out
-
-
-def raise_dds_threads(priority: int) -> int:
-    """SCHED_FIFO ``priority`` for this process's DDS threads (Fast DDS names them ``dds.*``:
-    the transport receive threads that put a sample into the reader queue, and the event thread
-    of the reliable protocol); returns how many were raised (0 without the permission)."""
-    raised = 0
-    try:
-        tasks = os.listdir('/proc/self/task')
-    except OSError:
-        return 0
-    for tid in tasks:
-        try:
-            with open(f'/proc/self/task/{tid}/comm') as stream:
-                name = stream.read().strip()
-            if name.startswith('dds.'):
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(min(99, priority)))
-                raised += 1
-        except (OSError, ValueError):
-            continue
-    return raised
 
 
 class SampleReader:
@@ -287,8 +268,7 @@ class SafetyMonitorNode(Node):
             self.get_logger().warn(f'realtime_priority {priority}: SCHED_FIFO not permitted, the '
                                    'sample thread runs with normal scheduling')
         elif priority > 0:
-            # The sample thread only helps if the DDS threads that feed it run on time too.
-            raise_dds_threads(priority)
+            raise_process_threads(priority)
         self.get_logger().info(
             f'safety monitor ready: limits {lim.shoulder_force_max:g} N / {lim.elbow_force_max:g} N '
             f'/ {lim.elbow_torque_max:g} N*m, warn at {lim.warn_fraction:.0%}, STOP after '
@@ -485,6 +465,11 @@ def main(args=None) -> None:
     node = SafetyMonitorNode()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    # Everything loaded so far (numpy, Pinocchio, rclpy, the Panda model) lives for the whole run:
+    # move it out of the collector's sight, so that a full collection triggered by the per-sample
+    # garbage scans only new objects instead of stalling the sample thread for tens of ms.
+    gc.collect()
+    gc.freeze()
     try:
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.05)

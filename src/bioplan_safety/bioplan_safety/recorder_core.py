@@ -39,7 +39,7 @@ __all__ = [
     'MessageDefinitionSource', 'qos_profiles_yaml', 'parse_qos_profiles_yaml', 'qos_profile_dict',
     'validate_run_id', 'default_run_id', 'bag_paths', 'TopicInfo', 'BagWriter', 'BagSummary',
     'metadata_dict', 'ROS2_PROFILE', 'SCHEMA_ENCODING', 'MESSAGE_ENCODING', 'DEFAULT_TOPICS',
-    'topic_matches',
+    'topic_matches', 'raise_process_threads',
 ]
 
 ROS2_PROFILE = 'ros2'
@@ -285,6 +285,34 @@ def topic_matches(topic: str, patterns: Iterable[str]) -> bool:
         if re.match(regex, topic):
             return True
     return False
+
+
+# --------------------------------------------------------------------------------------------
+# Scheduling of the recording process (OS level)
+# --------------------------------------------------------------------------------------------
+def raise_process_threads(priority: int) -> int:
+    """SCHED_FIFO ``priority`` for every thread of this process; returns how many were raised.
+
+    Used by the monitor and the recorder, whose receiving must keep up at 1-5 kHz on a loaded
+    machine. All threads, not only the receiving one: Fast DDS's receive threads put the samples
+    into the reader queue, and a normal-priority Python thread preempted while it holds the GIL
+    (or a lock) stalls a SCHED_FIFO thread waiting for it (priority inversion; measured in the
+    monitor: 124 ms callbacks with only its sample thread raised). Both nodes need well under one
+    core, and the kernel's RT throttling caps SCHED_FIFO anyway. Threads started later inherit
+    the policy from their creator.
+    """
+    raised = 0
+    try:
+        tasks = os.listdir('/proc/self/task')
+    except OSError:
+        return 0
+    for tid in tasks:
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(min(99, priority)))
+            raised += 1
+        except (OSError, ValueError):
+            continue
+    return raised
 
 
 # --------------------------------------------------------------------------------------------

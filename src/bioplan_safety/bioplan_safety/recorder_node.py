@@ -13,7 +13,8 @@ bags_dir (str, "" = $BIOPLAN_ROOT/bags when set, else ./bags), topics (glob patt
 discovery_period [s], flush_period [s], chunk_size [bytes], compression (zstd|lz4|none),
 queue_limit (messages waiting for the disk before new ones are dropped and counted),
 subscription_depth, match_timeout [s], record_on_start (a run id: start recording at once; "" = wait
-for the service).
+for the service), realtime_priority (20: SCHED_FIFO for the process's threads so that a loaded
+machine does not make it drop messages; 0: normal scheduling).
 
 How it records: messages arrive as raw CDR (``raw=True``: no decode, no re-encode) and go, with
 their DDS receive and source timestamps, through a queue to one writer thread that owns the
@@ -49,8 +50,8 @@ from bioplan_msgs.srv import StartRecording, StopRecording
 from bioplan_safety import ros_common as rc
 from bioplan_safety.recorder_core import (DEFAULT_TOPICS, BagWriter, MessageDefinitionSource,
                                           RecorderError, bag_paths, default_run_id,
-                                          qos_profile_dict, qos_profiles_yaml, topic_matches,
-                                          validate_run_id)
+                                          qos_profile_dict, qos_profiles_yaml,
+                                          raise_process_threads, topic_matches, validate_run_id)
 
 _INFINITE_NS = 2 ** 62
 
@@ -111,6 +112,7 @@ class RecorderNode(Node):
         self.declare_parameter('subscription_depth', 2000)
         self.declare_parameter('match_timeout', 2.0)
         self.declare_parameter('record_on_start', '')
+        self.declare_parameter('realtime_priority', 20)
         p = self.get_parameter
         self.bags_dir = p('bags_dir').value or default_bags_dir()
         self.patterns: List[str] = [t for t in p('topics').value if t]
@@ -142,6 +144,10 @@ class RecorderNode(Node):
         self._thread.start()
         self._reader = threading.Thread(target=self._reader_loop, name='bag_reader', daemon=True)
         self._reader.start()
+        priority = int(p('realtime_priority').value)
+        if priority > 0 and not raise_process_threads(priority):
+            self.get_logger().warn(f'realtime_priority {priority}: SCHED_FIFO not permitted, '
+                                   'recording with normal scheduling')
         services = MutuallyExclusiveCallbackGroup()
         self.create_service(StartRecording, rc.RECORDER_START_SERVICE, self._on_start,
                             callback_group=services)

@@ -14,3 +14,4 @@ recorder:
     subscription_depth: 2000      # reader queue per topic
     match_timeout: 2.0            # a start waits this long for its subscriptions to match [s]
     record_on_start: ''           # a run id: start recording at once ('' = wait for the service)
+    realtime_priority: 20         # SCHED_FIFO for the recorder's threads (below the monitor's 30); 0: off
