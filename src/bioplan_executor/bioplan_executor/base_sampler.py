@@ -22,7 +22,8 @@ from typing import Callable, Dict, Optional, Sequence
 
 import numpy as np
 
-from .panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
+from bioplan_safety.panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
+
 from .robot_ik import FAILURE_CAUSES, IKSolver, PathIKResult, tcp_targets_from_grasp_path
 
 __all__ = ['PAPER_SIGMA_DIAG', 'BaseSamplerParams', 'BaseSampleResult', 'BaseSampleStream',

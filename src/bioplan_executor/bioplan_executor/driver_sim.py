@@ -60,12 +60,9 @@ import numpy as np
 import pinocchio as pin
 
 from bioplan_safety import biomech
-try:
-    from bioplan_safety.biomech import limb_ik
-except ImportError:  # older biomech __init__ without the re-export
-    from bioplan_safety.biomech.ik import limb_ik
-# The one import of the Panda model in the driver (it may move to bioplan_safety later).
-from bioplan_executor.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp
+from bioplan_safety.biomech import limb_ik
+from bioplan_safety.errors import BioplanError
+from bioplan_safety.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp
 
 __all__ = [
     'DriverSimError', 'InvalidArgumentError', 'TrajectoryRejected', 'MotionLocked',
@@ -95,15 +92,8 @@ NS = 1_000_000_000
 # --------------------------------------------------------------------------------------------
 # Errors (codes are the names of bioplan_msgs/msg/ErrorCodes constants)
 # --------------------------------------------------------------------------------------------
-class DriverSimError(Exception):
+class DriverSimError(BioplanError):
     """Base of the driver simulator's errors; ``code`` names a bioplan_msgs/ErrorCodes constant."""
-
-    code: str = 'INTERNAL_ERROR'
-
-    def __init__(self, message: str, code: Optional[str] = None):
-        super().__init__(message)
-        if code is not None:
-            self.code = code
 
 
 class InvalidArgumentError(DriverSimError, ValueError):

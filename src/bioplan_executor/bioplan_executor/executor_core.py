@@ -48,6 +48,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from bioplan_safety.errors import BioplanError
+
 from .timing import TimedTrajectory
 
 __all__ = [
@@ -61,16 +63,11 @@ __all__ = [
 SAFETY_OK, SAFETY_WARN, SAFETY_STOP, SAFETY_FAULT = 0, 1, 2, 3
 
 
-class ExecutionError(Exception):
+class ExecutionError(BioplanError):
     """A refusal or failure of an execution; ``code`` is a bioplan_msgs/ErrorCodes constant name."""
 
     def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-
-    @property
-    def message(self) -> str:
-        return str(self)
+        super().__init__(message, code)
 
 
 @dataclass

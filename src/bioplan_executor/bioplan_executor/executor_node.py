@@ -80,30 +80,19 @@ from bioplan_msgs.msg import ErrorCodes, FrankaRobotState, LimbTrajectory, Robot
 from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecording
 from bioplan_safety import ros_common as rc
 
+from bioplan_safety.panda import PandaModel, RobotCoreError
+
 from .base_sampler import PAPER_SIGMA_DIAG, BaseSamplerParams
 from .executor_core import (SAFETY_FAULT, STALENESS_CODES, ExecutionError, ExecutionSupervisor,
                             ExecutorParams, Observation, build_execution_trajectory,
                             effective_speed_scale, hold_target, preflight, reorder_joints)
-from .panda import PandaModel, RobotCoreError
 from .robot_ik import CollisionParams, IKParams
 from .robot_planner import RobotPlanner, RobotPlannerParams
 from .timing import TimedTrajectory, TimingParams
 
 __all__ = ['ExecutorNode', 'LatestMessage', 'main', 'code_value', 'code_name']
 
-_CODE_VALUES = {name: value for name, value in vars(ErrorCodes).items()
-                if name.isupper() and isinstance(value, int)}
-_CODE_NAMES = {value: name for name, value in _CODE_VALUES.items()}
-
-
-def code_value(name: str) -> int:
-    """ErrorCodes value of a code name (INTERNAL_ERROR for an unknown name)."""
-    return _CODE_VALUES.get(name, ErrorCodes.INTERNAL_ERROR)
-
-
-def code_name(value: int) -> str:
-    """ErrorCodes name of a value ('CODE_<n>' for an unknown value)."""
-    return _CODE_NAMES.get(int(value), f'CODE_{value}')
+code_value, code_name = rc.code_value, rc.code_name
 
 
 # --- latest message on demand -------------------------------------------------------------------

@@ -37,7 +37,7 @@ def run(args) -> int:
     from bioplan_safety.processes import find_executable
 
     from bioplan_executor.operator_client import STATE_NAMES, OperatorClient
-    from bioplan_executor.operator_cli import code_name
+    from bioplan_safety.ros_common import code_name
 
     graph = Graph(args.params)
     _step(f'starting the graph ({", ".join(graph.processes)}); logs in {graph.log_dir}')

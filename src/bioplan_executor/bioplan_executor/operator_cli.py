@@ -20,17 +20,9 @@ import json
 import math
 import sys
 
-from bioplan_msgs.msg import ErrorCodes
-from bioplan_safety.ros_common import from_vector3, message_to_dict
+from bioplan_safety.ros_common import code_name, from_vector3, message_to_dict
 
 from bioplan_executor.operator_client import STATE_NAMES, OperatorClient, OperatorError
-
-ERROR_NAMES = {v: k for k, v in vars(ErrorCodes).items() if k.isupper() and isinstance(v, int)}
-
-
-def code_name(code: int) -> str:
-    """Name of an ErrorCodes value (e.g. 'UNKNOWN_POSE'), or the number when unknown."""
-    return ERROR_NAMES.get(int(code), str(code))
 
 
 def _joints(text: str | None) -> list[float]:

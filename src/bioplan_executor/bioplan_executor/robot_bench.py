@@ -26,15 +26,15 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .panda import PandaModel, RobotCoreError, UnreachableError
+from bioplan_safety.panda import PandaModel, RobotCoreError, UnreachableError
+
 from .robot_planner import RobotPlanner, RobotPlannerParams, interpolate_joint_path
 
 __all__ = ['default_scenarios', 'bench_robot_planning', 'driver_rate_benchmark', 'main']
 
 
 #: Robot-side scenarios added to the planner's (grasp reachable from above along the whole path).
-EXTRA_SCENARIOS = [('extra:rest_to_abducted_90', 'rest', 'abducted_90'),
-                   ('extra:rest_to_elbow_bent_90_raised', 'rest', 'elbow_bent_90_raised')]
+EXTRA_SCENARIOS = [('extra:rest_to_elbow_bent_90_raised', 'rest', 'elbow_bent_90_raised')]
 
 
 def default_scenarios() -> List[Tuple[str, str, str]]:

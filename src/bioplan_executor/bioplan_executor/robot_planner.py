@@ -27,9 +27,11 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 import pinocchio as pin
 
+from bioplan_safety.panda import (DEFAULT_LATERAL_TILT, InvalidArgumentError, PandaModel,
+                                  RobotCoreError, UnreachableError, default_hand_to_grasp,
+                                  pose_from_xyz_rpy)
+
 from .base_sampler import BaseSamplerParams, base_mean_facing, sample_base_pose
-from .panda import (DEFAULT_LATERAL_TILT, InvalidArgumentError, PandaModel, RobotCoreError,
-                    UnreachableError, default_hand_to_grasp, pose_from_xyz_rpy)
 from .robot_ik import (Box, CapsuleSet, CollisionParams, IKParams, IKSolver, RobotCollisionChecker,
                        pose_errors)
 from .timing import TimedTrajectory, TimingParams, time_parameterize

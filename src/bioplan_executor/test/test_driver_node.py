@@ -21,7 +21,7 @@ from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from bioplan_safety import biomech  # noqa: E402
 from bioplan_safety import ros_common as rc  # noqa: E402
 from bioplan_safety.processes import wait_until  # noqa: E402
-from bioplan_executor.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp  # noqa: E402
+from bioplan_safety.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp  # noqa: E402
 
 DRIVER = ('bioplan_executor', 'mock_franka_driver')
 MOVE, IDLE, REFLEX, USER_STOPPED = (FrankaRobotState.ROBOT_MODE_MOVE, FrankaRobotState.ROBOT_MODE_IDLE,

@@ -7,20 +7,16 @@ the core importing ROS.
 
 from __future__ import annotations
 
+from bioplan_safety.errors import BioplanError
+
 __all__ = [
     'PlannerError', 'InvalidArgument', 'UnknownPose', 'UnknownModel', 'UnknownPlanner',
     'UnknownPlan', 'UnknownSide', 'StartInvalid', 'GoalInvalid', 'NoSolution', 'ScenarioError',
 ]
 
 
-class PlannerError(Exception):
+class PlannerError(BioplanError):
     """Base class: ``code`` names a bioplan_msgs/ErrorCodes constant."""
-
-    code = 'INTERNAL_ERROR'
-
-    def __init__(self, message: str):
-        super().__init__(message)
-        self.message = message
 
     def __str__(self) -> str:
         return f'{self.code}: {self.message}'

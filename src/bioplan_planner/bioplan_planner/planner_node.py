@@ -250,7 +250,7 @@ class PlannerNode(Node):
 
     def _fail(self, response, code: str, message: str) -> None:
         response.success = False
-        response.error_code = getattr(ErrorCodes, code, ErrorCodes.INTERNAL_ERROR)
+        response.error_code = rc.code_value(code)
         response.message = f'{code}: {message}'
 
     def _on_get_plan(self, request, response):

@@ -58,7 +58,8 @@ from bioplan_safety import biomech
 from bioplan_safety.biomech import (ArmModel, Reactions, SafetyLimits, evaluate_reactions,
                                     limb_ik, solve_measured, solve_reactions)
 # The one import of the Panda model in the safety package's monitor/analysis code.
-from bioplan_executor.panda import PandaModel
+from bioplan_safety.errors import BioplanError
+from bioplan_safety.panda import PandaModel
 
 __all__ = [
     'OK', 'WARN', 'STOP', 'FAULT', 'STATE_NAMES', 'MonitorError', 'MonitorParams',
@@ -73,15 +74,10 @@ _GRAVITY_WORLD = np.array([0.0, 0.0, -biomech.GRAVITY])
 _WAYPOINT_SLACK = 1e-3  # [rad] how much farther the "progress" waypoint may be than the nearest
 
 
-class MonitorError(Exception):
+class MonitorError(BioplanError):
     """Invalid monitor input or parameter; ``code`` names a bioplan_msgs/ErrorCodes constant."""
 
     code = 'INVALID_ARGUMENT'
-
-    def __init__(self, message: str, code: Optional[str] = None) -> None:
-        super().__init__(message)
-        if code is not None:
-            self.code = code
 
 
 def _finite(a: np.ndarray) -> bool:

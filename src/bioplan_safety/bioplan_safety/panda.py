@@ -46,6 +46,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import pinocchio as pin
 
+from bioplan_safety.errors import BioplanError
+
 __all__ = [
     'RobotCoreError', 'InvalidArgumentError', 'UnreachableError', 'ModelUnavailableError',
     'Capsule', 'PandaModel', 'find_panda_urdf', 'pack_column_major', 'unpack_column_major',
@@ -63,19 +65,8 @@ BASE_FRAME = 'panda_link0'
 # --------------------------------------------------------------------------------------------
 # Errors (codes are the names of bioplan_msgs/msg/ErrorCodes constants)
 # --------------------------------------------------------------------------------------------
-class RobotCoreError(Exception):
+class RobotCoreError(BioplanError):
     """Base of the robot-side core errors; ``code`` is a bioplan_msgs/ErrorCodes constant name."""
-
-    code: str = 'INTERNAL_ERROR'
-
-    def __init__(self, message: str, code: Optional[str] = None):
-        super().__init__(message)
-        if code is not None:
-            self.code = code
-
-    @property
-    def message(self) -> str:
-        return str(self)
 
 
 class InvalidArgumentError(RobotCoreError, ValueError):

@@ -200,6 +200,33 @@ def reaction_forces_msg(result: Any, model: str, stamp: Time | None = None,
     return msg
 
 
+# --- error codes ----------------------------------------------------------------------------------------
+def _error_codes() -> dict[str, int]:
+    from bioplan_msgs.msg import ErrorCodes
+    return {name: value for name, value in vars(ErrorCodes).items()
+            if name.isupper() and isinstance(value, int)}
+
+
+def code_value(name: str) -> int:
+    """bioplan_msgs/ErrorCodes value of a code name (INTERNAL_ERROR for an unknown name)."""
+    codes = _error_codes()
+    return codes.get(name, codes['INTERNAL_ERROR'])
+
+
+def code_name(value: int) -> str:
+    """bioplan_msgs/ErrorCodes name of a value ('CODE_<n>' for an unknown value)."""
+    for name, code in _error_codes().items():
+        if code == int(value):
+            return name
+    return f'CODE_{value}'
+
+
+def error_code_value(exc: BaseException) -> int:
+    """The ErrorCodes value of a core error (bioplan_safety.errors.BioplanError); INTERNAL_ERROR
+    for anything else, which is then a bug."""
+    return code_value(getattr(exc, 'code', 'INTERNAL_ERROR'))
+
+
 # --- service calls ------------------------------------------------------------------------------------------
 class ServiceCallError(RuntimeError):
     """A service was not available or did not answer in time."""

@@ -7,16 +7,11 @@ Every exception carries ``code``: the *name* of a constant of ``bioplan_msgs/msg
 
 from __future__ import annotations
 
+from ..errors import BioplanError
 
-class BiomechError(Exception):
+
+class BiomechError(BioplanError):
     """Base class of all errors raised by :mod:`bioplan_safety.biomech`."""
-
-    code: str = "INTERNAL_ERROR"
-
-    def __init__(self, message: str, code: str | None = None) -> None:
-        super().__init__(message)
-        if code is not None:
-            self.code = code
 
 
 class InvalidArgumentError(BiomechError, ValueError):
