@@ -242,7 +242,7 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
     from bioplan_msgs.msg import FrankaRobotState, LimbTrajectory, RobotPlan, ZeroJacobian
     from trajectory_msgs.msg import JointTrajectoryPoint
     from bioplan_safety import ros_common as rc
-    from bioplan_executor.panda import ARM_JOINT_NAMES
+    from bioplan_safety.panda import ARM_JOINT_NAMES
 
     scene = SyntheticScene(model=args.model, amplitude_deg=args.amplitude_deg)
     rclpy.init(args=None)
@@ -301,9 +301,10 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
         time.sleep(0.02)
     time.sleep(args.settle)
     if args.realtime_priority > 0:
-        try:  # a real robot publishes on time; so does the mock driver (SCHED_FIFO 40)
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(99, args.realtime_priority)))
-        except (OSError, AttributeError):
+        # A real robot publishes on time (the mock driver runs at SCHED_FIFO 40). All threads:
+        # DDS may hand the sample to its own sending thread.
+        from bioplan_safety.recorder_core import raise_process_threads
+        if not raise_process_threads(args.realtime_priority):
             _event(event='warning', message='SCHED_FIFO not permitted: normal scheduling')
 
     period = 1.0 / args.rate
@@ -318,7 +319,7 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
         if t >= args.duration:
             break
         if now < next_t:
-            time.sleep(min(next_t - now, 0.0005) if next_t - now > 0.0002 else 0)
+            time.sleep(next_t - now)  # no busy waiting: at SCHED_FIFO that would hog a core
             continue
         next_t += period
         sample_t = published * period
@@ -463,7 +464,9 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
         events = _read_events(work / 'publisher.log')
         done = next((e for e in events if e.get('event') == 'done'), {})
         published = int(done.get('published', 0))
-        received = int(diag.get('samples_processed', 0))
+        # received: state/Jacobian pairs that reached the monitor (its own counters)
+        received = min(int(diag.get('robot_states_received', 0)),
+                       int(diag.get('jacobians_received', 0)))
         t0, c0 = results.pop('cpu0', cpu_end)
         cpu = 100.0 * (cpu_end[1] - c0) / max(cpu_end[0] - t0, 1e-9)
         rc.call_service(node, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request(),
