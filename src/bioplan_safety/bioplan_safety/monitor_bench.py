@@ -4,7 +4,8 @@
 recorder as real processes and a synthetic robot (``monitor_bench publish``, also a real process)
 that publishes consistent FrankaRobotState + ZeroJacobian pairs at ``--rate`` for ``--duration``
 seconds while the recorder records the run. It reports what the monitor received and dropped,
-the latency from a sample's stamp to the status that carries it (received by the bench), the
+the latency from a sample's stamp to the stamp of the status that carries it (the heartbeat at
+50 Hz plus every state change; the status stamp is taken when the monitor publishes it), the
 monitor's CPU use, and then the recorder's sustained throughput in a second phase (the publisher
 at ``--recorder-rate`` pairs per second, i.e. twice that many messages, monitor stopped).
 JSON fields: rate_hz, duration_s, published, received, dropped, latency_ms {p50, p99, max},
@@ -426,12 +427,13 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
     states = []
 
     def on_status(msg: SafetyStatus):
-        recv = time.time_ns()
+        # sample stamp -> the status's own stamp (when the monitor published it): what a consumer
+        # of the status can rely on, without this process's own receive delay
         sample = rc.stamp_to_ns(msg.sample_stamp)
         states.append(msg.state)
         if sample and sample != last_sample[0]:
             last_sample[0] = sample
-            latencies.append((recv - sample) / 1e6)
+            latencies.append((rc.stamp_to_ns(msg.header.stamp) - sample) / 1e6)
 
     def on_diag(msg: DiagnosticArray):
         for status in msg.status:
