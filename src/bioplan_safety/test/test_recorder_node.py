@@ -156,3 +156,27 @@ def test_kill_9_loses_at_most_the_last_second(node_process, ros_node, tmp_path):
     assert not result.summary['bag']['complete']
     assert result.summary['bag']['messages'] == len(bag.messages)
     assert result.summary['topics'][rc.ROBOT_STATE_TOPIC] >= len(old)
+
+
+@pytest.mark.parametrize('sig', ['SIGTERM', 'SIGINT'])
+def test_signal_finishes_the_open_bag(node_process, ros_node, tmp_path, sig):
+    import signal
+    recorder = start_recorder(node_process, tmp_path)
+    state_pub = ros_node.create_publisher(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
+                                          rc.ROBOT_STATE_QOS)
+    started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+                   StartRecording.Request(run_id='signalled'))
+    assert started.success, started.message
+    for i in range(100):
+        msg = FrankaRobotState()
+        msg.time = float(i)
+        state_pub.publish(msg)
+        time.sleep(0.002)
+    time.sleep(0.5)
+    recorder.signal(getattr(signal, sig))
+    assert wait_until(lambda: recorder.returncode() is not None, 20.0)
+    assert recorder.returncode() == 0, recorder.log_text()
+    bag = open_bag(tmp_path / 'signalled')
+    assert bag.report.complete and len(bag.on(rc.ROBOT_STATE_TOPIC)) == 100
+    info = yaml.safe_load((tmp_path / 'signalled' / 'metadata.yaml').read_text())
+    assert info['rosbag2_bagfile_information']['message_count'] == 100
