@@ -17,7 +17,8 @@ configuration. Every sample is exact: the Panda configuration solves the grasp p
 configuration (damped least squares to 1e-10), the wrench is the biomech core's prediction under
 ``--model``, and ``tau_J = g(q) + J^T w_on_robot`` with the monitor's conventions (base tilted as
 it comes out of the construction, gravity rotated accordingly). Faults for the tests:
-``--overload-at T`` (an axial push of ``--overload-push`` newtons along the humerus from T s on),
+``--overload-at T`` (an axial push of ``--overload-push`` newtons along the humerus from T s on,
+or in episodes of ``--overload-length`` every ``--overload-period`` seconds),
 ``--nan-at T`` (NaN in tau_J), ``--stale-at T`` (stamps ``--stale-ms`` old). Events (the stamp of the
 first faulty sample, the final count) are printed on stdout as JSON lines.
 """
@@ -230,6 +231,10 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
     ap.add_argument('--settle', type=float, default=0.5, help='pause after matching [s]')
     ap.add_argument('--overload-at', type=float, default=-1.0)
     ap.add_argument('--overload-push', type=float, default=600.0)
+    ap.add_argument('--overload-period', type=float, default=0.0,
+                    help='repeat the overload every this many seconds (0: once, for good)')
+    ap.add_argument('--overload-length', type=float, default=0.05,
+                    help='length of each repeated overload episode [s]')
     ap.add_argument('--nan-at', type=float, default=-1.0)
     ap.add_argument('--stale-at', type=float, default=-1.0)
     ap.add_argument('--stale-ms', type=float, default=500.0)
@@ -328,7 +333,13 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
         stamp = time.time_ns()
         state_bytes, jac_bytes = normal[index]
         fault = None
-        if 0.0 <= args.overload_at <= sample_t:
+        overloaded = 0.0 <= args.overload_at <= sample_t
+        if overloaded and args.overload_period > 0.0:
+            phase = (sample_t - args.overload_at) % args.overload_period
+            overloaded = phase < args.overload_length
+            if overloaded and phase < period:  # the first sample of an episode
+                _event(event='overload_episode', stamp_ns=stamp, index=published)
+        if overloaded:
             tau, wrench = scene.overloaded_tau(sample, args.overload_push)
             state_bytes, _ = build(sample, tau)
             fault = 'overload'
