@@ -501,6 +501,19 @@ class MonitorCore:
         oldest = min(list(self._states) + list(self._jacobians))
         if newest_ns - oldest <= allowed_ns:
             return False
+        if both_started and not (self._states and self._jacobians):
+            # Only one stream has unpaired samples: the other is late, not mismatched (its reader
+            # is behind, e.g. the larger robot-state messages under load). Lateness is judged by
+            # the staleness limit, like any late data.
+            late = 'robot state' if not self._states else 'zero Jacobian'
+            lag_ns = newest_ns - pairable_from
+            limit = self._data_timeout(self.params.stale_timeout)
+            if lag_ns <= int(limit * _NS):
+                return False
+            self._states.clear()
+            self._jacobians.clear()
+            return self.fault(f'stale {late}: none for {1e3 * lag_ns / _NS:.0f} ms while the other '
+                              f'stream arrives (limit {1e3 * limit:.0f} ms)')
         if not both_started:
             missing = 'zero Jacobian' if self._first_jacobian_ns is None else 'robot state'
             reason = (f'mismatched data: no {missing} at all {1e3 * (newest_ns - pairable_from) / _NS:.0f} ms '

@@ -342,3 +342,29 @@ def test_a_lost_partner_under_load_is_dropped_not_faulted(scene):
         core.check_pairs()
     assert core.state == OK, core.reason
     assert core.unpaired_dropped == len([k for k in range(149) if k % 7 == 3])
+
+
+def test_one_late_stream_is_judged_by_staleness_not_as_a_mismatch(scene):
+    # The robot-state reader falls 150 ms behind the Jacobian reader (more than pair_timeout,
+    # less than stale_timeout): late, not mismatched. Then the states catch up and pair.
+    params = MonitorParams()
+    assert params.pair_timeout < 0.15 < params.stale_timeout
+    core = make_core(scene)
+    for k in range(10):
+        feed(core, scene.samples[k], k)
+    for k in range(10, 160):
+        s = scene.samples[k]
+        core.on_jacobian(T0 + k * MS, s.q, s.J, T0 + k * MS)
+        core.check_pairs()
+    assert core.state == OK, core.reason
+    for k in range(10, 160):
+        s = scene.samples[k]
+        core.on_robot_state(T0 + k * MS, s.q, s.tau_J, s.bMe, T0 + 160 * MS)
+    assert not core.check_pairs() and core.state == OK
+    assert core.samples_processed == 160
+    # A state stream that stays away longer than the staleness limit is a FAULT.
+    for k in range(160, 160 + int(1e3 * params.stale_timeout) + 20):
+        s = scene.samples[k % len(scene.samples)]
+        core.on_jacobian(T0 + k * MS, s.q, s.J, T0 + k * MS)
+        core.check_pairs()
+    assert core.state == FAULT and 'stale robot state' in core.reason
