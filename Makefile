@@ -24,9 +24,10 @@ demo: build
 	@$(ENV) && ros2_ws/.venv/bin/python -m bioplan_executor.main_job
 
 bench: build
-	@$(ENV) && mkdir -p bench && force_bench --json bench/force.json \
-	  && plan_bench --json bench/plan.json && robot_bench --json bench/robot.json \
-	  && monitor_bench --json bench/monitor.json
+	@$(ENV) && mkdir -p bench && ros2 run bioplan_safety force_bench --json bench/force.json \
+	  && ros2 run bioplan_planner plan_bench --json bench/plan.json --planner bitstar --planner rrtconnect \
+	  && ros2 run bioplan_executor robot_bench --json bench/robot.json --driver \
+	  && ros2 run bioplan_safety monitor_bench --json bench/monitor.json
 
 clean:
 	rm -rf $(WS)/build $(WS)/install $(WS)/log
