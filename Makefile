@@ -11,7 +11,7 @@ bootstrap:
 	@$(WS)/bootstrap.sh
 
 build: bootstrap
-	@$(ENV) && cd $(WS) && colcon --log-base log build --symlink-install --base-paths ../src \
+	@$(ENV) && cd $(WS) && mkdir -p log && colcon --log-base log build --symlink-install --base-paths ../src \
 	    --event-handlers console_direct- console_cohesion- summary+ \
 	    --cmake-args -DBUILD_TESTING=OFF -Wno-dev > log/last_build.txt 2>&1 \
 	  || { tail -60 log/last_build.txt; exit 1; }
