@@ -18,7 +18,7 @@ build: bootstrap
 	@tail -1 $(WS)/log/last_build.txt
 
 test: build
-	@$(ENV) && python -m pytest src $(PYTEST_ARGS)
+	@$(ENV) && python -m pytest $(PYTEST_ARGS)
 
 demo: build
 	@$(ENV) && ros2_ws/.venv/bin/python -m bioplan_executor.main_job
