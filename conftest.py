@@ -49,14 +49,19 @@ def node_process(tmp_path):
 
 @pytest.fixture
 def ros_node():
-    """An rclpy node in the test process, spun by a MultiThreadedExecutor in a background thread."""
+    """An rclpy node in the test process, spun by an executor in a background thread.
+
+    A SingleThreadedExecutor: rclpy 7.1's MultiThreadedExecutor dispatches only ~40 messages/s
+    here (measured against the 1 kHz driver: 39 Hz, against 928 Hz single-threaded), far too few
+    for the 1 kHz robot topics. Test threads block on futures, never the executor.
+    """
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     context = rclpy.context.Context()
     rclpy.init(context=context)
     node = rclpy.create_node(f'test_client_{os.getpid()}_{random.randint(0, 1_000_000)}',
                              context=context)
-    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     thread = threading.Thread(target=executor.spin, daemon=True)
     thread.start()

@@ -2,8 +2,8 @@
 
 Everything an operator GUI on another machine does goes through these calls: the planner's and
 executor's services, the execute action, the monitor's status topic and its stop/reset services.
-Modelled on nav2_simple_commander's BasicNavigator: the class owns one node spun by a
-MultiThreadedExecutor in a background thread, and each method blocks the *calling* thread only.
+Modelled on nav2_simple_commander's BasicNavigator: the class owns one node spun by an
+executor in a background thread, and each method blocks the *calling* thread only.
 Used by the `operator` command line, the main job and the end-to-end tests.
 """
 
@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 
 import rclpy
 from rclpy.action import ActionClient
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import Trigger
 
 from bioplan_msgs.action import ExecutePlan
@@ -65,7 +65,9 @@ class OperatorClient:
         self.node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on_status,
                                       rc.LATCHED_QOS)
         self._execute_client = ActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
-        self._executor = MultiThreadedExecutor(num_threads=2, context=self._context)
+        # Single-threaded: rclpy 7.1's MultiThreadedExecutor dispatches only ~40 messages/s here,
+        # less than the monitor's 50 Hz status. Callers block on futures, never the executor.
+        self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self.node)
         self._spin_thread = threading.Thread(target=self._executor.spin, daemon=True)
         self._spin_thread.start()

@@ -172,7 +172,8 @@ def test_publishes_state_and_jacobian_at_rate(node_process, ros_node, panda):
     probe.wait_ready()
     probe.states.clear()
     probe.jacobians.clear()
-    assert wait_until(lambda: len(probe.states) >= 1000 and len(probe.jacobians) >= 1000, 30.0)
+    assert wait_until(lambda: len(probe.states) >= 1000 and len(probe.jacobians) >= 1000, 30.0), \
+        f'received {len(probe.states)} states and {len(probe.jacobians)} Jacobians in 30 s'
     states, jacs = list(probe.states), list(probe.jacobians)
     stamps = np.array([stamp_ns(m) for m in states])
     assert np.all(np.diff(stamps) > 0)
