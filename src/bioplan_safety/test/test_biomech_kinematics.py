@@ -193,3 +193,22 @@ def test_biomech_imports_without_rclpy():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
+
+
+def test_warm_limb_ik_does_not_drift_along_the_straight_arm_null_space():
+    # Straight arm: rotation and pronation share the forearm axis. Tracking a noisy grasp pose
+    # with warm starts (the monitor and the mock driver do this at up to 1 kHz) must keep both
+    # joints where they were, not walk them to their range-of-motion bounds.
+    import numpy as np
+    from bioplan_safety.biomech import ArmModel, grasp_pose, limb_ik
+    arm = ArmModel.default('right')
+    rng = np.random.default_rng(3)
+    theta = np.array([np.deg2rad(60.0), 0.0, 0.0, 0.0, 0.0])
+    target = grasp_pose(arm, theta)
+    estimate = theta.copy()
+    for _ in range(2000):
+        noisy = target.copy()
+        noisy[:3, 3] += rng.normal(0.0, 2e-4, 3)  # 0.2 mm of measurement noise
+        estimate, pos_err, _ = limb_ik(arm, noisy, estimate, max_iter=3)
+        assert pos_err < 2e-3
+    assert abs(estimate[2]) < np.deg2rad(5.0) and abs(estimate[4]) < np.deg2rad(5.0), estimate

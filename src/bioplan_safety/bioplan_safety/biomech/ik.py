@@ -71,7 +71,7 @@ def _rot_error(Rt: np.ndarray, R: list) -> tuple:
 
 def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None, *,
             max_iter: int = 30, tol: float = 1e-10, rot_weight: float = 0.1,
-            damping: float = 1e-9) -> Tuple[np.ndarray, float, float]:
+            damping: float = 1e-4) -> Tuple[np.ndarray, float, float]:
     """Arm configuration whose grasp frame best matches ``wMg_target``.
 
     Parameters
@@ -83,7 +83,11 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
     max_iter : iteration cap (a warm start at 1 kHz converges in 1-3)
     tol : stop when the joint step norm falls below tol [rad]
     rot_weight : metres of position error equivalent to one radian of rotation error
-    damping : Levenberg damping added to J^T W J
+    damping : Levenberg damping added to J^T W J [m^2]. Not tiny on purpose: with the arm
+        straight, shoulder rotation and forearm pronation share one axis, J^T W J is (nearly)
+        singular along rotation = -pronation, and an undamped warm-started solve lets sensor
+        noise walk both joints to their range-of-motion bounds, where the grasp can no longer
+        be tracked (seen: the mock driver dropped the arm at ~60 % of the Fig. 4 lift).
 
     Returns
     -------
@@ -124,7 +128,12 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
         if ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2] + w2 * (
                 eo[0] * eo[0] + eo[1] * eo[1] + eo[2] * eo[2]) < err_tol2:
             break  # exact fit (avoids one more solve when warm-started on target)
-        step = np.linalg.solve(JtW @ J + lam, JtW @ e).tolist()
+        # Levenberg damping that fades with the error: full damping against noise-sized errors
+        # (the straight-arm null space, see `damping`), none left near an exact fit so the last
+        # iterations converge quadratically.
+        err_norm = math.sqrt(ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2]
+                             + w2 * (eo[0] * eo[0] + eo[1] * eo[1] + eo[2] * eo[2]))
+        step = np.linalg.solve(JtW @ J + lam * min(1.0, err_norm / 1e-4), JtW @ e).tolist()
         moved = 0.0
         for i in range(5):
             v = th[i] + step[i]
