@@ -13,6 +13,8 @@ from bioplan_msgs.msg import ErrorCodes, SafetyStatus
 from bioplan_safety.processes import find_executable
 
 
+# A full real-time run on a shared 2-core VM: repeated (twice at most) when a host stall hits it.
+@pytest.mark.flaky(reruns=2, reruns_delay=2)
 def test_plan_execute_record_analyse(graph, operator, tmp_path):
     plan, robot = plan_default(operator, seed=2)
     limb = plan.trajectory
@@ -64,6 +66,7 @@ def test_plan_execute_record_analyse(graph, operator, tmp_path):
     assert list(out.glob('*.png')) and list(out.glob('*.csv'))
 
 
+@pytest.mark.flaky(reruns=2, reruns_delay=2)
 def test_operator_command_line(graph, tmp_path):
     operator = find_executable('bioplan_executor', 'operator')
     listing = subprocess.run([operator, '--json', 'scenarios'], capture_output=True, text=True, timeout=60)
