@@ -59,3 +59,21 @@ def joint_speeds(states) -> np.ndarray:
     """Max |dq| of each FrankaRobotState."""
     return np.array([np.max(np.abs(s.measured_joint_state.velocity)) if len(s.measured_joint_state.velocity)
                      else 0.0 for s in states])
+
+
+def wait_for_launcher(launcher, timeout: float) -> list[str]:
+    """Read a `launch_graph` process's output until it says whether the graph is ready.
+
+    Returns the lines read; fails the test (with them) unless the launcher said 'graph ready'.
+    """
+    lines = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = launcher.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if 'graph ready' in line or 'not ready' in line:
+            break
+    assert any('graph ready' in line for line in lines), ''.join(lines)
+    return lines

@@ -10,9 +10,9 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import time
 
 import pytest
+from e2e_helpers import wait_for_launcher
 from netns import in_namespace, netns_available, netns_env, two_hosts
 
 from bioplan_safety.processes import find_executable
@@ -36,16 +36,7 @@ def test_operator_in_another_namespace_plans_and_executes(tmp_path):
                                     '--log-dir', str(tmp_path / 'logs')]),
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
-            lines = []
-            deadline = time.monotonic() + 150.0
-            while time.monotonic() < deadline:
-                line = launcher.stdout.readline()
-                if not line:
-                    break
-                lines.append(line)
-                if 'graph ready' in line or 'not ready' in line:
-                    break
-            assert any('graph ready' in line for line in lines), ''.join(lines)
+            wait_for_launcher(launcher, 150.0)
 
             # Discovery across the link: the operator sees the planner's scenarios.
             code, out, err = _operator(operator_ns, env, 'scenarios')

@@ -7,7 +7,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from e2e_helpers import joint_speeds, plan_default, read_bag
+from e2e_helpers import joint_speeds, plan_default, read_bag, wait_for_launcher
 
 from bioplan_msgs.msg import ErrorCodes, SafetyStatus
 from bioplan_safety.processes import find_executable
@@ -134,7 +134,6 @@ def test_launch_graph_sigterm_leaves_no_orphans(tmp_path):
     """`launch_graph` starts every node, says ready, and on SIGTERM stops them all cleanly."""
     import os
     import signal
-    import time
 
     import psutil
 
@@ -142,17 +141,8 @@ def test_launch_graph_sigterm_leaves_no_orphans(tmp_path):
     launcher = subprocess.Popen([find_executable('bioplan_executor', 'launch_graph'),
                                  '--log-dir', str(tmp_path / 'logs')], stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True, env=env)
-    lines = []
     try:
-        deadline = time.monotonic() + 120.0
-        while time.monotonic() < deadline:
-            line = launcher.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            if 'graph ready' in line or 'not ready' in line:
-                break
-        assert any('graph ready' in line for line in lines), ''.join(lines)
+        lines = wait_for_launcher(launcher, 120.0)
         children = psutil.Process(launcher.pid).children(recursive=True)
         assert len(children) >= 5
         launcher.send_signal(signal.SIGTERM)
