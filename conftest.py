@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import random
-import threading
 
 import pytest
 
@@ -61,12 +60,11 @@ def ros_node():
     rclpy.init(context=context)
     node = rclpy.create_node(f'test_client_{os.getpid()}_{random.randint(0, 1_000_000)}',
                              context=context)
+    from bioplan_safety.ros_common import BackgroundSpinner
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    spinner = BackgroundSpinner(executor)
     yield node
-    executor.shutdown(timeout_sec=2.0)
+    spinner.stop()
     node.destroy_node()
     rclpy.try_shutdown(context=context)
-    thread.join(timeout=2.0)

@@ -139,5 +139,13 @@ def test_service_and_topic_between_processes(ros_node):
         assert echo.margin == pytest.approx(0.15)
     finally:
         helper.terminate()
-        output = helper.communicate(timeout=10)[0].decode(errors='replace')
+        try:
+            output = helper.communicate(timeout=10)[0].decode(errors='replace')
+        except subprocess.TimeoutExpired:
+            helper.kill()
+            output = helper.communicate()[0].decode(errors='replace')
+            print(output)
+            pytest.fail('the echo node did not exit within 10 s of SIGTERM')
         print(output)
+    # init_node_process: SIGTERM is a clean shutdown, not a kill
+    assert helper.returncode == 0, output

@@ -1,15 +1,15 @@
 """A second process for the interface test: serves GetPlan and echoes SafetyStatus, altered."""
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
 
 from bioplan_msgs.msg import ErrorCodes, SafetyStatus
 from bioplan_msgs.srv import GetPlan
-from bioplan_safety.ros_common import LATCHED_QOS
+from bioplan_safety.ros_common import LATCHED_QOS, init_node_process, spin_until_stopped
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    stop = init_node_process(args)
     node = rclpy.create_node('interface_echo')
 
     def get_plan(request, response):
@@ -28,10 +28,10 @@ def main(args=None):
 
     node.create_service(GetPlan, '/test/get_plan', get_plan)
     node.create_subscription(SafetyStatus, '/test/status', echo, LATCHED_QOS)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_stopped(executor, stop)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -53,7 +53,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import signal
 import sys
 import threading
 import time
@@ -72,7 +71,6 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
 
 from bioplan_msgs.action import ExecutePlan
@@ -785,12 +783,9 @@ class ExecutorNode(Node):
 
 def main(args=None):
     """Entry point (`ros2 run bioplan_executor executor`)."""
-    # Own signal handling: on Ctrl-C / SIGTERM the node must still be able to publish the hold and
-    # stop the recorder, which needs a live context (rclpy's handler would shut it down first).
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # On Ctrl-C / SIGTERM the node must still publish the hold and stop the recorder: the stop
+    # flag leaves the context alive for that.
+    stop = rc.init_node_process(args)
     node = executor = None
     code = 0
     try:
@@ -802,9 +797,7 @@ def main(args=None):
             return code
         executor = MultiThreadedExecutor(num_threads=6)
         executor.add_node(node)
-        # Bounded waits, so that the main thread sees the signal flag within 0.1 s.
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        rc.spin_until_stopped(executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -35,7 +35,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
@@ -547,12 +547,14 @@ def main(args=None) -> int:
     # The control thread must get the GIL back promptly after its sleep: the default 5 ms switch
     # interval would let a busy executor callback delay a 1 ms cycle by up to 5 ms.
     sys.setswitchinterval(0.0002)
-    rclpy.init(args=args)
+    stop = rc.init_node_process(args)
     node = None
     code = 0
     try:
         node = MockFrankaDriver()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        rc.spin_until_stopped(executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ds.DriverSimError as exc:

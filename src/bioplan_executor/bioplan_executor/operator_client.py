@@ -67,20 +67,18 @@ class OperatorClient:
         self._execute_client = ActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
         # Single-threaded: rclpy 7.1's MultiThreadedExecutor dispatches only ~40 messages/s here,
         # less than the monitor's 50 Hz status. Callers block on futures, never the executor.
-        self._executor = SingleThreadedExecutor(context=self._context)
-        self._executor.add_node(self.node)
-        self._spin_thread = threading.Thread(target=self._executor.spin, daemon=True)
-        self._spin_thread.start()
+        executor = SingleThreadedExecutor(context=self._context)
+        executor.add_node(self.node)
+        self._spinner = rc.BackgroundSpinner(executor)
 
     # --- lifecycle ---------------------------------------------------------------------------------
     def close(self) -> None:
         """Stop spinning and release the node (and the private context)."""
-        self._executor.shutdown(timeout_sec=2.0)
+        self._spinner.stop()
         self._execute_client.destroy()
         self.node.destroy_node()
         if self._own_context:
             rclpy.try_shutdown(context=self._context)
-        self._spin_thread.join(timeout=2.0)
 
     def __enter__(self) -> 'OperatorClient':
         return self

@@ -154,10 +154,9 @@ class Graph:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('test_executor_graph', context=self.context)
         self.poll_node = rclpy.create_node('_test_executor_poll', context=self.context)
-        self.spinner = MultiThreadedExecutor(num_threads=4, context=self.context)
-        self.spinner.add_node(self.node)
-        self.thread = threading.Thread(target=self.spinner.spin, daemon=True)
-        self.thread.start()
+        executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        executor.add_node(self.node)
+        self.spinner = rc.BackgroundSpinner(executor)
         self.plans: dict = {}
         self.planner_service = None
         self.serve_plans(True)
@@ -191,7 +190,7 @@ class Graph:
             process.stop(timeout=10.0)
         for name, process in self.processes.items():
             print(f'----- {name} (exit {process.returncode()}) -----\n{process.log_text()[-3000:]}')
-        self.spinner.shutdown(timeout_sec=2.0)
+        self.spinner.stop()
         self.poll_node.destroy_node()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import threading
 import time
 from pathlib import Path
 
@@ -64,9 +63,9 @@ def real_graph(tmp_path_factory):
     rclpy.init(context=context)
     node = rclpy.create_node('test_executor_real_graph', context=context)
     poll = rclpy.create_node('_test_executor_real_poll', context=context)
-    spinner = MultiThreadedExecutor(num_threads=4, context=context)
-    spinner.add_node(node)
-    threading.Thread(target=spinner.spin, daemon=True).start()
+    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    executor.add_node(node)
+    spinner = rc.BackgroundSpinner(executor)
     processes = {}
 
     def start(name, package, executable, *args):
@@ -97,7 +96,7 @@ def real_graph(tmp_path_factory):
             process.stop(timeout=10.0)
         for name, process in processes.items():
             print(f'----- {name} (exit {process.returncode()}) -----\n{process.log_text()[-2500:]}')
-        spinner.shutdown(timeout_sec=2.0)
+        spinner.stop()
         poll.destroy_node()
         node.destroy_node()
         rclpy.try_shutdown(context=context)

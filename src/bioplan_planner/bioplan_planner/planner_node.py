@@ -364,14 +364,14 @@ class PlannerNode(Node):
 
 def main(args=None) -> int:
     limit_blas_threads(1)   # tiny matrices: OpenBLAS threads only spin (see blas_threads)
-    rclpy.init(args=args)
+    stop = rc.init_node_process(args)
     node = None
     code = 0
     try:
         node = PlannerNode()
         executor = MultiThreadedExecutor(num_threads=3)
         executor.add_node(node)
-        executor.spin()
+        rc.spin_until_stopped(executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:

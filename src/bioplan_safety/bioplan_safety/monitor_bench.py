@@ -31,7 +31,6 @@ import math
 import struct
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -424,13 +423,7 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
     node = rclpy.create_node('monitor_bench')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    spin = threading.Event()
-
-    def spinner():
-        while not spin.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    thread = threading.Thread(target=spinner, daemon=True)
-    thread.start()
+    spinner = rc.BackgroundSpinner(executor, period=0.05)
     latencies: List[float] = []
     last_sample = [0]
     diag = {}
@@ -516,8 +509,7 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
         results['recorder_msgs_per_s'] = round(recorded / max(duration, 1e-9), 1)
         results['recorder_dropped'] = max(0, sent - recorded)
     finally:
-        spin.set()
-        thread.join(timeout=2.0)
+        spinner.stop()
         for process in (monitor, recorder):
             process.stop()
         node.destroy_node()

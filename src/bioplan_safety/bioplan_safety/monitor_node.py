@@ -35,7 +35,6 @@ from __future__ import annotations
 import gc
 import math
 import os
-import signal
 import struct
 import sys
 import threading
@@ -458,10 +457,7 @@ def main(args=None) -> None:
     # The sample thread must not wait the default 5 ms for the GIL while the executor thread
     # builds a heartbeat: switch every 0.5 ms.
     sys.setswitchinterval(0.0005)
-    rclpy.init(args=args, signal_handler_options=rclpy.SignalHandlerOptions.NO)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop = rc.init_node_process(args)
     node = SafetyMonitorNode()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
@@ -471,8 +467,7 @@ def main(args=None) -> None:
     gc.collect()
     gc.freeze()
     try:
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
+        rc.spin_until_stopped(executor, stop, period=0.05)
     finally:
         node.reader.stop()
         core = node.core

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import os
 import queue
-import signal
 import threading
 import time
 from pathlib import Path
@@ -478,20 +477,12 @@ def _import_type(type_name: str):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    stop = rc.init_node_process(args)
     node = RecorderNode()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    stop = threading.Event()
-
-    def on_signal(signum, frame):
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     try:
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        rc.spin_until_stopped(executor, stop)
     finally:
         node.shutdown()
         executor.shutdown(timeout_sec=1.0)

@@ -9,11 +9,13 @@ This is the one place for patterns that every node repeats; the science modules 
 from __future__ import annotations
 
 import math
+import signal
 import threading
 import time
 from typing import Any, Iterable, Sequence
 
 import numpy as np
+import rclpy
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3, Wrench
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
@@ -263,6 +265,61 @@ def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
     if future.exception() is not None:
         raise ServiceCallError(f'service {name} failed: {future.exception()}')
     return future.result()
+
+
+# --- node process lifecycle ------------------------------------------------------------------
+def init_node_process(args: Sequence[str] | None = None) -> threading.Event:
+    """``rclpy.init`` for a node process that stops on a flag, not on rclpy's signal handlers.
+
+    SIGINT and SIGTERM only set the returned event; the main thread polls it between bounded
+    ``spin_once`` calls (:func:`spin_until_stopped`) and then shuts its node down with the context
+    still alive. Two reasons: rclpy 7.1 ends ``spin`` on SIGTERM only through a guard condition,
+    and on this 2-core VM that wake-up was lost 2 times in 28 under load (the process never
+    exited); and a node that must publish a hold or close a bag on shutdown needs a live context,
+    which rclpy's handler shuts down first.
+
+    Returns
+    -------
+    threading.Event
+        Set by the first SIGINT or SIGTERM.
+    """
+    rclpy.init(args=args, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    return stop
+
+
+def spin_until_stopped(executor, stop: threading.Event, period: float = 0.1) -> None:
+    """Spin ``executor`` until ``stop`` is set or its context shuts down.
+
+    ``period`` bounds every wait, so the stop flag is seen within that many seconds whatever the
+    executor is waiting for.
+    """
+    while not stop.is_set() and executor.context.ok():
+        executor.spin_once(timeout_sec=period)
+
+
+class BackgroundSpinner:
+    """Spin an executor in a daemon thread until :meth:`stop`; for clients that block on futures.
+
+    ``stop`` sets the flag, waits for the thread to leave ``spin_once`` and only then shuts the
+    executor down: shutting it down under a running callback destroys guard conditions the
+    callback still triggers (rclpy raises InvalidHandle in the spin thread).
+    """
+
+    def __init__(self, executor, period: float = 0.1):
+        self.executor = executor
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=spin_until_stopped, args=(executor, self._stop, period),
+                                        name='ros_spin', daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop spinning (within ``timeout`` seconds) and shut the executor down."""
+        self._stop.set()
+        self._thread.join(timeout=timeout)
+        self.executor.shutdown(timeout_sec=timeout)
 
 
 # --- generic message -> plain data (JSON output of the operator, bag analysis) -----------------------
