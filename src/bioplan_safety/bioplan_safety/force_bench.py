@@ -56,6 +56,13 @@ def run(batch: int = 100_000, scalar: int = 5_000, repeat: int = 3, seed: int = 
     add("solve_measured", "scalar", scalar,
         _best(lambda: [solve_measured(arm, t, wrb[i]) for i, t in enumerate(ths)], repeat))
     add("solve_measured", "batched", batch, _best(lambda: solve_measured_batch(arm, thb, wrb), repeat))
+    # baseline: the same rows without the ground's unknowns (about half of the uniform ROM
+    # samples have the humerus on the ground and take the contact active set above)
+    add("solve_measured/free arm", "scalar", scalar,
+        _best(lambda: [solve_measured(arm, t, wrb[i], ground_support=False)
+                       for i, t in enumerate(ths)], repeat))
+    add("solve_measured/free arm", "batched", batch,
+        _best(lambda: solve_measured_batch(arm, thb, wrb, ground_support=False), repeat))
     add("evaluate_safety/balanced", "scalar", scalar,
         _best(lambda: [evaluate_safety(arm, t, "balanced") for t in ths], repeat))
     add("evaluate_safety/balanced", "batched", batch,

@@ -219,8 +219,10 @@ def test_measured_round_trip_and_residual_growth(model):
     arm = ArmModel.default("left")
     rng = np.random.default_rng(21)
     for th in _random_thetas(arm, 20, seed=22):
+        # "lifted" keeps the humerus off horizontal, not always off the ground: compare like
+        # with like, both without the ground
         rx = solve_reactions(arm, th, model, ground_support=False)
-        ms = solve_measured(arm, th, rx.wrench)
+        ms = solve_measured(arm, th, rx.wrench, ground_support=False)
         assert ms.residual < 1e-9
         assert np.allclose(ms.shoulder_force, rx.shoulder_force, atol=1e-9)
         assert np.allclose(ms.elbow_force, rx.elbow_force, atol=1e-9)
@@ -229,12 +231,12 @@ def test_measured_round_trip_and_residual_growth(model):
         h = arm_points(arm, th)["humerus_axis"]
         G_E = arm.grasp_distance * arm_points(arm, th)["forearm_axis"]
         push = np.concatenate((-5.0 * h, 5.0 * np.cross(G_E, h)))
-        mp = solve_measured(arm, th, rx.wrench + push)
+        mp = solve_measured(arm, th, rx.wrench + push, ground_support=False)
         assert mp.residual < 1e-9
         assert np.allclose(mp.elbow_force, rx.elbow_force + 5.0 * h, atol=1e-9)
         # off-equilibrium perturbation: residual grows with its size
         delta = rng.normal(size=6)
-        r = [solve_measured(arm, th, rx.wrench + eps * delta).residual for eps in (0.5, 1.0, 2.0)]
+        r = [solve_measured(arm, th, rx.wrench + eps * delta, ground_support=False).residual for eps in (0.5, 1.0, 2.0)]
         assert 0.0 < r[0] < r[1] < r[2]
         assert r[2] == pytest.approx(4.0 * r[0], rel=1e-6)  # linear in the perturbation
 
@@ -265,12 +267,14 @@ def test_mirror_symmetry():
 
 def _assert_same(batch, i, scalar):
     one = batch[i]
+    atol = 1e-10
     for k in ("shoulder_force", "elbow_force", "elbow_torque_axis", "wrench", "humerus_axis"):
-        assert np.allclose(getattr(one, k), getattr(scalar, k), rtol=1e-12, atol=1e-10), k
+        assert np.allclose(getattr(one, k), getattr(scalar, k), rtol=1e-12, atol=atol), k
     for k in ("elbow_torque", "residual"):
-        assert getattr(one, k) == pytest.approx(getattr(scalar, k), rel=1e-12, abs=1e-10), k
+        assert getattr(one, k) == pytest.approx(getattr(scalar, k), rel=1e-12, abs=atol), k
     for k in ("well_posed", "rank_deficient", "rank", "ground_supported"):
         assert getattr(one, k) == getattr(scalar, k), k
+    assert np.allclose(one.ground_force, scalar.ground_force, rtol=1e-12, atol=atol)
     assert np.allclose(one.axial_band, scalar.axial_band, rtol=1e-12, atol=1e-9)
     c1, c2 = one.condition, scalar.condition
     assert (math.isinf(c1) and math.isinf(c2)) or c1 == pytest.approx(c2, rel=1e-9)
@@ -366,3 +370,79 @@ def test_safety_margin_definition_and_band():
                             or np.linalg.norm(rb.elbow_force + d * h) > 120.0)
             else:
                 assert not evaluate_safety(arm, th, m, lim, ground_support=False).safe
+
+
+def _resting_thetas(arm):
+    """Resting humerus: the reference poses that lie on the ground, and the forearm lifted off it
+    (elbow bent, pronation varied) with the humerus still down."""
+    poses = [th for th in reference_poses(arm.side).values() if is_ground_supported(arm, th)]
+    for bend in (20.0, 45.0, 90.0):
+        for pron in (-40.0, 0.0, 60.0):
+            poses.append(np.array([0.0, 30.0, 0.0, bend, pron]) * D)
+    assert all(is_ground_supported(arm, th) for th in poses)
+    return poses
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_measured_on_the_ground_recovers_the_ground_rule(side):
+    """A resting humerus: the wrench of the predictions' ground rule, measured, gives back r1 = r2
+    = 0 with zero residual, and the ground carries exactly the weight the robot does not."""
+    arm = ArmModel.default(side)
+    weight = (arm.upper_mass + arm.fore_mass) * arm.gravity
+    lifted = 0
+    for th in _resting_thetas(arm):
+        rx = solve_reactions(arm, th, "min_reaction")
+        ms = solve_measured(arm, th, rx.wrench)
+        assert ms.ground_supported
+        assert ms.residual < 1e-9
+        assert np.allclose(ms.shoulder_force, 0.0, atol=1e-9)
+        assert np.allclose(ms.elbow_force, 0.0, atol=1e-9)
+        assert np.allclose(ms.ground_force[:2], 0.0)
+        # total weight supported: ground + robot
+        assert ms.ground_force[2] + rx.wrench[2] == pytest.approx(weight, abs=1e-9)
+        lifted += rx.wrench[2] > 1.0
+        # without the ground's forces the same wrench charges the shoulder and cannot balance
+        free = solve_measured(arm, th, rx.wrench, ground_support=False)
+        assert free.residual > 5.0 and free.shoulder_force_norm > 20.0
+        assert np.allclose(free.ground_force, 0.0)
+    assert lifted >= 9, "the forearm-lifted cases were not exercised"
+
+
+def test_measured_ground_only_pushes_and_is_continuous():
+    arm = ArmModel.default()
+    weight = (arm.upper_mass + arm.fore_mass) * arm.gravity
+    th = np.array([0.0, 30.0, 0.0, 45.0, 0.0]) * D
+    rx = solve_reactions(arm, th, "min_reaction")
+    # the robot pulls the resting arm up with more than its weight: no ground force can help, the
+    # shoulder holds the arm down (r1 points -z) and the residual says the data is off-model
+    pull = rx.wrench + np.array([0.0, 0.0, 1.5 * weight, 0.0, 0.0, 0.0])
+    mp = solve_measured(arm, th, pull)
+    assert mp.ground_force[2] == pytest.approx(0.0, abs=1e-9)
+    assert mp.shoulder_force[2] < 0.0
+    # small noise on the wrench moves the reactions by the same order, not by the arm's weight
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        noise = rng.normal(scale=0.5, size=6)
+        mn = solve_measured(arm, th, rx.wrench + noise)
+        assert mn.ground_force[2] >= 0.0
+        assert mn.shoulder_force_norm < 4.0 * np.linalg.norm(noise) + 1e-9
+        assert mn.elbow_force_norm < 4.0 * np.linalg.norm(noise) + 1e-9
+
+
+def test_measured_equals_true_reactions_through_lift_off():
+    """Rest on the ground -> raised vertically, as the mock driver's true arm loads the robot:
+    measured mode gives the true reactions in both phases and across the lift-off."""
+    arm = ArmModel.default()
+    poses = reference_poses("right")
+    supported = []
+    for s in np.linspace(0.0, 1.0, 61):
+        th = (1.0 - s) * poses["rest"] + s * poses["raised_vertical"]
+        th[3] = 20.0 * D * math.sin(math.pi * s)  # bend the elbow on the way
+        rx = solve_reactions(arm, th, "min_reaction")
+        ms = solve_measured(arm, th, rx.wrench)
+        supported.append(rx.ground_supported)
+        assert ms.ground_supported == rx.ground_supported
+        assert ms.residual < 1e-9
+        assert np.allclose(ms.shoulder_force, rx.shoulder_force, atol=1e-9)
+        assert np.allclose(ms.elbow_force, rx.elbow_force, atol=1e-9)
+    assert any(supported) and not all(supported)

@@ -67,8 +67,9 @@ ground plane -- the predictions are replaced by the ground-supported state: r1 =
 if the forearm's distal sphere (at W) also rests on the ground the robot wrench is zero, otherwise
 the robot carries the lifted forearm alone (f = -m_b g, t from the forearm's moments, elbow
 unloaded). This is exactly the horizontal-humerus configuration in which every paper rule
-diverges, so the start pose of a supine casualty is safe instead of undefined. Measured mode does
-not apply the rule (the ground's force is not measured; ``ground_supported`` is still reported).
+diverges, so the start pose of a supine casualty is safe instead of undefined. Measured mode
+cannot replace its answer by a rule (the wrench is measured); it adds the ground's forces as
+unknowns instead (below).
 
 Measured mode
 -------------
@@ -77,6 +78,19 @@ squares (moments weighted by 1 / upper_length so every row is in N); r1 is exact
 upper-arm forces and the 9 x 4 remainder has a closed-form solution. ``residual`` is the norm of
 the 12 unweighted equation residuals [N and N*m]: how far the measurement is from passive
 quasi-static equilibrium (muscle tone, dynamics, model error).
+
+On a resting humerus (the geometric test of the ground-support rule) the ground pushes on the arm
+and the 12 equations above cannot balance: the upper arm's weight would be charged to the
+shoulder (about 50 N for Table I's arm, with a 28 N residual). There the ground's vertical forces
+become unknowns too: N_E under the elbow end of the humerus (in the upper-arm moments), N_W under
+the wrist when the forearm's distal sphere also rests (in the forearm forces and moments), N_F
+under the forearm's elbow end (forearm forces only; among equally good fits the one with the
+least elbow reaction), all >= 0 (the ground only pushes; a small active set picks the feasible
+contacts with the least residual), and N_S under the shoulder end, which only enters the upper-arm forces with r1: it
+takes what it can, N_S = max(0, r2_z + m_a g - N_E), the least shoulder reaction. Against the
+predictions' ground rule this recovers r1 = r2 = 0 exactly and ``ground_force`` = the weight the
+robot does not carry (tested). The elbow-end contact is put on the humerus; on the forearm it
+would shift r2 by N_E, an ambiguity no wrench measurement can resolve.
 
 Admissible axial band
 ---------------------
@@ -89,7 +103,7 @@ keeps every limit (also when |t2| exceeds its limit, which d does not change).
 from __future__ import annotations
 
 import math
-from typing import Optional, Sequence, Tuple
+from typing import Sequence, Tuple
 
 import numpy as np
 
@@ -232,15 +246,18 @@ class Reactions:
     ground_supported : bool, the ground-support rule applied (predictions) / holds (measured)
     axial_band : (d_min, d_max) admissible axial push along the humerus [N]
     residual : float, measured mode: norm of the equilibrium residual [N, N*m]; 0 otherwise
+    ground_force : (3,) total force of the ground on the arm [N], measured mode on a resting
+        humerus (module docstring, "Measured mode"); zero otherwise (the predictions' ground rule
+        carries the resting segments without naming the force)
     """
 
     __slots__ = ("model", "shoulder_force", "elbow_force", "elbow_torque", "elbow_torque_axis",
                  "wrench", "well_posed", "rank_deficient", "rank", "ground_supported",
-                 "axial_band", "residual", "humerus_axis", "_condition")
+                 "axial_band", "residual", "humerus_axis", "ground_force", "_condition")
 
     def __init__(self, model, shoulder_force, elbow_force, elbow_torque, elbow_torque_axis,
                  wrench, well_posed, rank_deficient, rank, ground_supported, axial_band,
-                 residual, humerus_axis, condition=None):
+                 residual, humerus_axis, condition=None, ground_force=None):
         self.model = model
         self.shoulder_force = shoulder_force
         self.elbow_force = elbow_force
@@ -254,6 +271,7 @@ class Reactions:
         self.axial_band = axial_band
         self.residual = residual
         self.humerus_axis = humerus_axis
+        self.ground_force = np.zeros_like(shoulder_force) if ground_force is None else ground_force
         self._condition = condition
 
     @property
@@ -283,17 +301,19 @@ class ReactionsBatch:
 
     shoulder_force, elbow_force, elbow_torque_axis, humerus_axis (N,3); elbow_torque,
     residual, condition (N,); wrench (N,6); well_posed, rank_deficient, ground_supported (N,)
-    bool; rank (N,) int; axial_band (N,2). ``batch[i]`` gives the :class:`Reactions` of row i.
+    bool; rank (N,) int; axial_band (N,2); ground_force (N,3). ``batch[i]`` gives the
+    :class:`Reactions` of row i.
     """
 
     __slots__ = Reactions.__slots__
 
     def __init__(self, model, shoulder_force, elbow_force, elbow_torque, elbow_torque_axis,
                  wrench, well_posed, rank_deficient, rank, ground_supported, axial_band,
-                 residual, humerus_axis, condition=None):
+                 residual, humerus_axis, condition=None, ground_force=None):
         Reactions.__init__(self, model, shoulder_force, elbow_force, elbow_torque,
                            elbow_torque_axis, wrench, well_posed, rank_deficient, rank,
-                           ground_supported, axial_band, residual, humerus_axis, condition)
+                           ground_supported, axial_band, residual, humerus_axis, condition,
+                           ground_force)
 
     @property
     def condition(self) -> np.ndarray:
@@ -320,7 +340,8 @@ class ReactionsBatch:
             bool(self.well_posed[i]), bool(self.rank_deficient[i]), int(self.rank[i]),
             bool(self.ground_supported[i]), (float(self.axial_band[i, 0]),
                                              float(self.axial_band[i, 1])),
-            float(self.residual[i]), self.humerus_axis[i].copy(), cond)
+            float(self.residual[i]), self.humerus_axis[i].copy(), cond,
+            self.ground_force[i].copy())
 
 
 # --------------------------------------------------------------------------- scalar core
@@ -467,7 +488,8 @@ def solve_reactions(arm: ArmModel, theta: Sequence[float], model: str = "balance
 
 
 def solve_measured(arm: ArmModel, theta: Sequence[float], wrench: Sequence[float], *,
-                   limits=None, ground_tolerance: float = DEFAULT_GROUND_TOLERANCE) -> Reactions:
+                   limits=None, ground_support: bool = True,
+                   ground_tolerance: float = DEFAULT_GROUND_TOLERANCE) -> Reactions:
     """Reactions from a measured robot wrench on the forearm (least squares, module docstring).
 
     Parameters
@@ -476,10 +498,13 @@ def solve_measured(arm: ArmModel, theta: Sequence[float], wrench: Sequence[float
     wrench : (6,) robot ON the forearm: force [N], torque about the grasp point [N*m], world.
         This is minus the external wrench the robot measures on itself (tau_ext = J^T w_on_robot),
         moved from the flange/TCP to the grasp point.
+    limits : as :func:`solve_reactions`
+    ground_support : on a resting humerus, solve with the ground's forces as unknowns
+    ground_tolerance : resting-contact tolerance [m]
 
     Returns
     -------
-    Reactions with ``model = "measured"`` and ``residual`` set.
+    Reactions with ``model = "measured"``, ``residual`` and ``ground_force`` set.
     """
     th = as_theta(theta)
     w = np.asarray(wrench, dtype=float)
@@ -524,13 +549,164 @@ def solve_measured(arm: ArmModel, theta: Sequence[float], wrench: Sequence[float
           La * (-(hx * r2[1] - hy * r2[0])) - uz * t2)
     e2 = (-m2x + ux * t2, -m2y + uy * t2, -m2z + uz * t2)
     res = math.sqrt(sum(v * v for v in eF) + sum(v * v for v in e1) + sum(v * v for v in e2))
-    supported = (S[2] - ra <= ground_tolerance) and (Ez - ra <= ground_tolerance)
+    supported = ground_support and (S[2] - ra <= ground_tolerance) and (Ez - ra <= ground_tolerance)
+    ground = None
+    if supported:
+        fore_rests = (Ez + Lb * fz) - rb <= ground_tolerance
+        r1, r2, t2, res, ground = _measured_on_ground(c, (hx, hy, hz, fx, fy, fz, ux, uy, uz), w,
+                                                      fore_rests)
     h = (hx, hy, hz)
     band = _axial_band(r1, r2, t2, h, _limits_tuple(limits))
     return Reactions(
         MEASURED, np.array(r1), np.array(r2), t2, np.array((ux, uy, uz)), w.copy(),
-        True, False, 13, bool(supported), band, res, np.array(h),
+        True, False, 13, bool(supported), band, res, np.array(h), ground_force=ground,
     )
+
+
+def _measured_on_ground(c, kin, w: np.ndarray, fore_rests: bool):
+    """Measured mode with the ground's forces as unknowns (module docstring, "Measured mode").
+
+    The scalar twin of :func:`_measured_on_ground_batch` (same rows, same active set; tested
+    equal), for the monitor's 1 kHz path. Returns (r1, r2, t2, residual, ground_force).
+    """
+    Wa, Wb, La, Lb, ca, cbL, dg = c[:7]
+    hx, hy, hz, fx, fy, fz, ux, uy, uz = kin
+    f0, f1, f2, t0, t1, t2w = (float(v) for v in w)
+    qx, qy, qz = dg * f0, dg * f1, dg * f2 - cbL * Wb
+    k = Lb / La
+    # columns: r2x r2y r2z tau N_E N_W (h x ez = (hy, -hx, 0), fhat x ez = (fy, -fx, 0))
+    A = np.array((
+        (1.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        (0.0, 1.0, 0.0, 0.0, 0.0, 0.0),
+        (0.0, 0.0, 1.0, 0.0, 0.0, 1.0),
+        (0.0, hz, -hy, -ux, hy, 0.0),
+        (-hz, 0.0, hx, -uy, -hx, 0.0),
+        (hy, -hx, 0.0, -uz, 0.0, 0.0),
+        (0.0, 0.0, 0.0, ux, 0.0, k * fy),
+        (0.0, 0.0, 0.0, uy, 0.0, -k * fx),
+        (0.0, 0.0, 0.0, uz, 0.0, 0.0),
+    ))
+    # -ca h x (0, 0, -Wa) = ca Wa (hy, -hx, 0); forearm moments (q x fhat - t) / La
+    b = np.array((-f0, -f1, -f2 + Wb, ca * Wa * hy, -ca * Wa * hx, 0.0,
+                  (qy * fz - qz * fy - t0) / La, (qz * fx - qx * fz - t1) / La,
+                  (qx * fy - qy * fx - t2w) / La))
+    normal = A.T @ A
+    rhs = A.T @ b
+    best = None
+    for active in (((4, 5), (4,), (5,), ()) if fore_rests else ((4,), ())):
+        cols = [0, 1, 2, 3, *active]
+        xs = np.linalg.solve(normal[np.ix_(cols, cols)], rhs[cols])
+        if np.any(xs[4:] < -1e-9):
+            continue
+        x = np.zeros(6)
+        x[cols] = xs
+        e = A @ x - b
+        cost = float(e @ e)
+        if best is None or cost < best[1] - 1e-15:
+            best = (x, cost, e)
+        if len(active) == (2 if fore_rests else 1):
+            break  # every contact pushes: a smaller set never fits better
+    x, _, e = best  # the empty contact set is always feasible
+    res = math.sqrt(float(e[0:3] @ e[0:3]) + La * La * float(e[3:9] @ e[3:9]))
+    r2z, n_elbow, n_fore = _split_elbow_contact(x[2], x[4])
+    n_shoulder = max(0.0, r2z + Wa - n_elbow)
+    r1 = (x[0], x[1], r2z + Wa - n_shoulder - n_elbow)
+    ground = np.array((0.0, 0.0, n_shoulder + n_elbow + n_fore + x[5]))
+    return r1, (x[0], x[1], r2z), float(La * x[3]), res, ground
+
+
+def _split_elbow_contact(r2z, n_elbow):
+    """Share the ground's push under the elbow between the humerus (N_E) and the forearm's elbow
+    end (N_F) so that |r2_z| is least: moving t from N_E to N_F changes r2_z by -t and leaves
+    every equation balanced, so no measurement can tell them apart. Scalars or arrays."""
+    moved = np.clip(r2z, 0.0, n_elbow)
+    return r2z - moved, n_elbow - moved, moved
+
+
+def _ground_system(c, h, fhat, u, w, fore_rests):
+    """Stacked least-squares systems (N, 9, 6), (N, 9) of measured mode on the ground.
+
+    Unknowns x = (r2, t2 / La, N_E, N_W); rows in N: forearm forces, upper-arm moments about
+    S / La, forearm moments about E / La (the rows of the free-arm solution). Rows whose forearm
+    does not rest get no N_W column.
+    """
+    Wa, Wb, La, Lb, ca, cbL, dg = c[:7]
+    n = h.shape[0]
+    ez = np.broadcast_to(np.array((0.0, 0.0, 1.0)), h.shape)
+    f, t = w[:, :3], w[:, 3:]
+    A = np.zeros((n, 9, 6))
+    b = np.zeros((n, 9))
+    A[:, 0:3, 0:3] = np.eye(3)
+    A[:, 2, 5] = fore_rests
+    b[:, 0:3] = -f
+    b[:, 2] += Wb
+    # -h x r2 as a matrix: -skew(h)
+    A[:, 3, 1], A[:, 3, 2] = h[:, 2], -h[:, 1]
+    A[:, 4, 0], A[:, 4, 2] = -h[:, 2], h[:, 0]
+    A[:, 5, 0], A[:, 5, 1] = h[:, 1], -h[:, 0]
+    A[:, 3:6, 3] = -u
+    A[:, 3:6, 4] = _cross(h, ez)
+    b[:, 3:6] = -ca * _cross(h, -Wa * ez)
+    A[:, 6:9, 3] = u
+    A[:, 6:9, 5] = (Lb / La) * _cross(fhat, ez) * np.asarray(fore_rests)[:, None]
+    q = dg * f
+    q[:, 2] -= cbL * Wb
+    b[:, 6:9] = (_cross(q, fhat) - t) / La
+    return A, b
+
+
+def _measured_on_ground_batch(c, h, fhat, u, w, fore_rests):
+    """Stacked measured mode on the ground: (r1, r2, t2, residual, ground_force) arrays.
+
+    Every contact active first: more columns never fit worse, so where all its ground forces are
+    pushes it is the answer (the usual case). Where one would pull, the smaller contact sets are
+    tried and the best feasible fit is kept; the empty set always is feasible.
+    """
+    Wa, La = c[0], c[2]
+    has_wrist = np.asarray(fore_rests, dtype=bool)
+    A, b = _ground_system(c, h, fhat, u, w, has_wrist)
+    normal = np.einsum("nki,nkj->nij", A, A)
+    rhs = np.einsum("nki,nk->ni", A, b)
+    x = _masked_solve(normal, rhs, (4, 5), has_wrist)
+    pulls = np.flatnonzero(np.any(x[:, 4:] < -1e-9, axis=1))
+    if pulls.size:
+        best_x = np.zeros((pulls.size, 6))
+        best_cost = np.full(pulls.size, np.inf)
+        for active in ((4,), (5,), ()):
+            xs = _masked_solve(normal[pulls], rhs[pulls], active, has_wrist[pulls])
+            e = np.einsum("nij,nj->ni", A[pulls], xs) - b[pulls]
+            cost = np.einsum("ij,ij->i", e, e)
+            better = np.all(xs[:, 4:] >= -1e-9, axis=1) & (cost < best_cost - 1e-15)
+            best_x[better], best_cost[better] = xs[better], cost[better]
+        x[pulls] = best_x
+    e = np.einsum("nij,nj->ni", A, x) - b
+    # unweighted residual of the 12 equations: force rows as they are, moment rows times La
+    res = np.sqrt(np.einsum("ij,ij->i", e[:, 0:3], e[:, 0:3])
+                  + La * La * np.einsum("ij,ij->i", e[:, 3:9], e[:, 3:9]))
+    r2 = x[:, 0:3].copy()
+    r2[:, 2], n_elbow, n_fore = _split_elbow_contact(x[:, 2], x[:, 4])
+    n_shoulder = np.maximum(0.0, r2[:, 2] + Wa - n_elbow)  # the least shoulder reaction
+    r1 = r2.copy()
+    r1[:, 2] += Wa - n_shoulder - n_elbow
+    ground = np.zeros_like(r1)
+    ground[:, 2] = n_shoulder + n_elbow + n_fore + x[:, 5]
+    return r1, r2, La * x[:, 3], res, ground
+
+
+def _masked_solve(normal, rhs, active, has_wrist):
+    """Normal equations with the contacts not in ``active`` (and N_W where the forearm does not
+    rest) held at zero."""
+    normal = normal.copy()
+    rhs = rhs.copy()
+    for k in (4, 5):
+        off = np.ones(len(rhs), dtype=bool) if k not in active else (~has_wrist if k == 5 else None)
+        if off is None or not off.any():
+            continue
+        normal[off, k, :] = 0.0
+        normal[off, :, k] = 0.0
+        normal[off, k, k] = 1.0
+        rhs[off, k] = 0.0
+    return np.linalg.solve(normal, rhs[..., None])[..., 0]
 
 
 # --------------------------------------------------------------------------- batched core
@@ -647,7 +823,7 @@ def solve_reactions_batch(arm: ArmModel, thetas, model: str = "balanced", *, lim
                           supported, band, np.zeros(n), h)
 
 
-def solve_measured_batch(arm: ArmModel, thetas, wrenches, *, limits=None,
+def solve_measured_batch(arm: ArmModel, thetas, wrenches, *, limits=None, ground_support: bool = True,
                          ground_tolerance: float = DEFAULT_GROUND_TOLERANCE) -> ReactionsBatch:
     """Vectorised :func:`solve_measured`: thetas (N,5), wrenches (N,6)."""
     th = as_thetas(thetas)
@@ -694,7 +870,16 @@ def solve_measured_batch(arm: ArmModel, thetas, wrenches, *, limits=None,
     Sz = arm.shoulder_position[2]
     Ez = Sz + La * hz
     supported = (Sz - arm.upper_radius <= ground_tolerance) & (Ez - arm.upper_radius <= ground_tolerance)
+    supported &= bool(ground_support)
+    ground = np.zeros_like(r1)
+    if np.any(supported):
+        rows = np.flatnonzero(supported)
+        fore_rests = (Ez[rows] + arm.fore_length * fhat[rows, 2]) - arm.fore_radius <= ground_tolerance
+        (r1[rows], r2[rows], t2[rows], res[rows],
+         ground[rows]) = _measured_on_ground_batch(_consts(arm), h[rows], fhat[rows], u[rows],
+                                                   w[rows], fore_rests)
     band = _axial_band_batch(r1, r2, t2, h, _limits_tuple(limits))
     n = th.shape[0]
     return ReactionsBatch(MEASURED, r1, r2, t2, u, w.copy(), np.ones(n, dtype=bool),
-                          np.zeros(n, dtype=bool), np.full(n, 13), supported, band, res, h)
+                          np.zeros(n, dtype=bool), np.full(n, 13), supported, band, res, h,
+                          ground_force=ground)

@@ -142,7 +142,8 @@ def evaluate_safety(arm: ArmModel, theta: Sequence[float], model: str = "balance
     model : a name of ``FORCE_MODELS``, or ``"measured"`` (then ``wrench`` is required)
     limits : SafetyLimits (paper defaults)
     wrench : (6,) measured robot wrench on the forearm about the grasp point (measured mode)
-    ground_support, ground_tolerance : the ground-support rule (predictions only)
+    ground_support, ground_tolerance : the ground-support rule (predictions), the ground's forces
+        as unknowns (measured)
 
     Returns
     -------
@@ -152,7 +153,8 @@ def evaluate_safety(arm: ArmModel, theta: Sequence[float], model: str = "balance
     if model == MEASURED:
         if wrench is None:
             raise InvalidArgumentError("model 'measured' needs the measured wrench")
-        rx = solve_measured(arm, theta, wrench, limits=limits, ground_tolerance=ground_tolerance)
+        rx = solve_measured(arm, theta, wrench, limits=limits, ground_support=ground_support,
+                            ground_tolerance=ground_tolerance)
     else:
         rx = solve_reactions(arm, theta, model, limits=limits, ground_support=ground_support,
                              ground_tolerance=ground_tolerance)
@@ -191,7 +193,7 @@ def evaluate_safety_batch(arm: ArmModel, thetas, model: str = "balanced",
         if wrenches is None:
             raise InvalidArgumentError("model 'measured' needs the measured wrenches")
         rx = solve_measured_batch(arm, thetas, wrenches, limits=limits,
-                                  ground_tolerance=ground_tolerance)
+                                  ground_support=ground_support, ground_tolerance=ground_tolerance)
     else:
         rx = solve_reactions_batch(arm, thetas, model, limits=limits,
                                    ground_support=ground_support,
