@@ -64,6 +64,25 @@ def test_plan_execute_record_analyse(graph, operator, tmp_path):
     assert summary['measured']['time_over_limit_s'] == 0.0
     assert summary['measured']['min_margin']['value'] > 0.0
     assert list(out.glob('*.png')) and list(out.glob('*.csv'))
+    # Physics through the whole pipeline (driver torques -> monitor's wrench and limb IK ->
+    # measured mode): the measured reactions are the mock arm's true ones, on the ground before
+    # lift-off and in the air, up to sensor noise; and the analysis names that model as the fit.
+    true_model = _true_arm_model(graph.params_file)
+    fit = summary['measured_vs_models'][true_model]
+    for q in ('r1', 'r2'):
+        assert fit[q]['rms'] < 1.5, (q, fit[q])
+        assert fit[q]['p99_abs'] < 3.0, (q, fit[q])
+    others = {m: e['r1']['rms'] + e['r2']['rms'] for m, e in summary['measured_vs_models'].items()}
+    assert min(others, key=others.get) == true_model, others
+
+
+def _true_arm_model(params_file: str) -> str:
+    """The mock driver's "true" distribution model: the launcher's parameters or the default."""
+    import yaml
+    from bioplan_executor.driver_sim import LoadParams
+    with open(params_file) as stream:
+        params = (yaml.safe_load(stream).get('mock_franka_driver') or {}).get('ros__parameters') or {}
+    return params.get('load', {}).get('model') or params.get('load.model') or LoadParams().model
 
 
 @pytest.mark.flaky(reruns=2, reruns_delay=2)

@@ -294,6 +294,16 @@ def analyze(bag_path: str | os.PathLike, out_dir: str | os.PathLike, *, max_rate
     return AnalysisResult(summary, rows, files)
 
 
+def _error_stats(diffs) -> Optional[dict]:
+    """rms, 99th percentile of |error|, max |error| and mean of measured - predicted, or None."""
+    diffs = np.asarray(_finite(diffs), dtype=float)
+    if diffs.size == 0:
+        return None
+    return {'rms': float(np.sqrt(np.mean(np.square(diffs)))),
+            'p99_abs': float(np.percentile(np.abs(diffs), 99.0)),
+            'max_abs': float(np.max(np.abs(diffs))), 'mean': float(np.mean(diffs))}
+
+
 def _summarise(bag, rows, statuses, limits, models, n_paired, max_rate, plan_ids) -> dict:
     analysed = [r for r in rows if 'measured_r1' in r]
     dt_cap = 2.0 / max_rate if max_rate > 0 else 0.01
@@ -325,16 +335,18 @@ def _summarise(bag, rows, statuses, limits, models, n_paired, max_rate, plan_ids
         entry['ill_posed_samples'] = sum(1 for r in analysed if not r.get(f'{model}_well_posed', True))
         per_model[model] = entry
     summary['models'] = per_model
-    errors = {}
-    for q in _QUANTITIES:
-        diffs = _finite([r[f'measured_{q}'] - r[f"{r['plan_model']}_{q}"] for r in analysed
-                         if r.get('plan_model') in models and f"{r['plan_model']}_{q}" in r])
-        errors[q] = ({'rms': float(np.sqrt(np.mean(np.square(diffs)))),
-                      'max_abs': float(np.max(np.abs(diffs))), 'mean': float(np.mean(diffs))}
-                     if diffs else None)
+    errors = {q: _error_stats([r[f'measured_{q}'] - r[f"{r['plan_model']}_{q}"] for r in analysed
+                               if r.get('plan_model') in models and f"{r['plan_model']}_{q}" in r])
+              for q in _QUANTITIES}
     summary['measured_vs_predicted'] = {'model': sorted({r['plan_model'] for r in analysed
                                                          if r.get('plan_model')}),
                                         'error': errors}
+    # Which distribution model the measured arm follows (the paper's Fig. 6 question), over the
+    # whole run: on the ground and through lift-off too.
+    summary['measured_vs_models'] = {
+        model: {q: _error_stats([r[f'measured_{q}'] - r[f'{model}_{q}'] for r in analysed
+                                 if f'{model}_{q}' in r]) for q in _QUANTITIES}
+        for model in models}
     states = {}
     for s in statuses:
         states[STATE_NAMES.get(s['state'], str(s['state']))] = states.get(
@@ -515,6 +527,11 @@ def format_summary(summary: dict) -> str:
             parts.append(f"{q} rms {e['rms']:.2f} / max {e['max_abs']:.2f}")
     lines.append(f"measured vs predicted ({', '.join(err['model']) or '-'}): "
                  f"{'; '.join(parts) or '-'}")
+    fits = [(e['r1']['rms'] + e['r2']['rms'], name) for name, e in summary['measured_vs_models'].items()
+            if e['r1'] and e['r2']]
+    if fits:
+        lines.append('measured vs each model, rms r1 + r2 [N]: '
+                     + ', '.join(f'{name} {value:.2f}' for value, name in sorted(fits)))
     mon = summary['monitor']
     if mon['statuses']:
         first = mon['first_latched']

@@ -68,6 +68,13 @@ def test_numbers_equal_the_core_on_a_known_bag(scene, tmp_path):
     assert err['model'] == ['balanced']
     expected = [row['measured_r2'] - row['balanced_r2'] for row in rows]
     assert err['error']['r2']['max_abs'] == pytest.approx(np.max(np.abs(expected)), abs=1e-9)
+    # per model: the same statistics, independently recomputed (which model fits best is the
+    # end-to-end test's question: here 600 N pushes dominate every rms)
+    for model in FORCE_MODELS:
+        d = np.array([row['measured_r1'] - row[f'{model}_r1'] for row in rows])
+        e = s['measured_vs_models'][model]['r1']
+        assert e['rms'] == pytest.approx(np.sqrt(np.mean(d ** 2)), abs=1e-9)
+        assert e['p99_abs'] == pytest.approx(np.percentile(np.abs(d), 99.0), abs=1e-9)
     assert s['monitor']['first_latched'] == {'state': 'STOP', 'reason': 'test stop'}
     assert s['bag']['complete'] and s['plans'] == ['known']
     for key in ('forces_models_png', 'measured_vs_predicted_png'):
