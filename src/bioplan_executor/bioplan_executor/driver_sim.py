@@ -173,7 +173,7 @@ class LoadParams:
         try:
             biomech.check_model(self.model)
         except biomech.UnknownModelError as exc:
-            raise InvalidArgumentError(str(exc), code='UNKNOWN_MODEL') from exc
+            raise InvalidArgumentError(f'model: {exc}', code='UNKNOWN_MODEL') from exc
         if self.side not in ('plan', 'right', 'left'):
             raise InvalidArgumentError(f"side must be 'plan', 'right' or 'left', got {self.side!r}",
                                        code='UNKNOWN_SIDE')

@@ -30,12 +30,11 @@ import sys
 import traceback
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
@@ -547,25 +546,8 @@ def main(args=None) -> int:
     # The control thread must get the GIL back promptly after its sleep: the default 5 ms switch
     # interval would let a busy executor callback delay a 1 ms cycle by up to 5 ms.
     sys.setswitchinterval(0.0002)
-    stop = rc.init_node_process(args)
-    node = None
-    code = 0
-    try:
-        node = MockFrankaDriver()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        rc.spin_until_stopped(executor, stop)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ds.DriverSimError as exc:
-        print(f'mock_franka_driver: {exc}', file=sys.stderr)
-        code = 1
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return rc.run_node('mock_franka_driver', MockFrankaDriver, SingleThreadedExecutor,
+                       (ds.DriverSimError,), args)
 
 
 if __name__ == '__main__':

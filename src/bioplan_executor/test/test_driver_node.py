@@ -487,3 +487,17 @@ def test_cdr_templates_equal_ordinary_serialisation(panda):
     assert rc.stamp_to_ns(j.header.stamp) == stamp + 5 and j.end_effector_frame == 'panda_hand_tcp'
     assert np.array_equal(j.q, s.q)
     assert np.array_equal(np.array(j.zero_jacobian).reshape((6, 7), order='F'), s.J)
+
+
+@pytest.mark.parametrize('param', ['rate_hz:=-5.0', 'load.model:=no_such_model'])
+def test_invalid_parameter_exits_with_a_message(node_process, param):
+    """Out of its descriptor's range (rclpy's check) or refused by the simulator's validation:
+    exit code 1 and one line that names the parameter, not a traceback."""
+    from bioplan_safety.processes import wait_until
+    proc = node_process(*DRIVER, '--ros-args', '-p', param, log_name='bad_driver')
+    assert wait_until(lambda: not proc.alive(), 30.0)
+    assert proc.returncode() == 1
+    log = proc.log_text()
+    assert 'mock_franka_driver: invalid configuration' in log
+    assert param.split(':=')[0].split('.')[-1] in log  # names the parameter
+    assert 'Traceback' not in log

@@ -48,11 +48,10 @@ from collections import OrderedDict
 from dataclasses import dataclass, fields
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
 from bioplan_msgs.msg import ErrorCodes, LimbTrajectory, NamedPose as NamedPoseMsg
@@ -364,25 +363,8 @@ class PlannerNode(Node):
 
 def main(args=None) -> int:
     limit_blas_threads(1)   # tiny matrices: OpenBLAS threads only spin (see blas_threads)
-    stop = rc.init_node_process(args)
-    node = None
-    code = 0
-    try:
-        node = PlannerNode()
-        executor = MultiThreadedExecutor(num_threads=3)
-        executor.add_node(node)
-        rc.spin_until_stopped(executor, stop)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ConfigError as exc:
-        print(f'planner: invalid configuration: {exc}', file=sys.stderr)
-        code = 1
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return rc.run_node('planner', PlannerNode, lambda: MultiThreadedExecutor(num_threads=3),
+                       (ConfigError,), args)
 
 
 if __name__ == '__main__':

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import math
 import signal
+import sys
 import threading
 import time
 from typing import Any, Iterable, Sequence
 
 import numpy as np
 import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3, Wrench
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
@@ -298,6 +301,38 @@ def spin_until_stopped(executor, stop: threading.Event, period: float = 0.1) -> 
     """
     while not stop.is_set() and executor.context.ok():
         executor.spin_once(timeout_sec=period)
+
+
+def run_node(name: str, make_node, make_executor, config_errors: tuple = (),
+             args: Sequence[str] | None = None) -> int:
+    """The body of a node's ``main()``: init, build, spin until SIGINT/SIGTERM, shut down.
+
+    ``make_node()`` builds the node (a parameter outside its descriptor's range or type, or one
+    of ``config_errors`` from the node's own validation, is printed as
+    ``<name>: invalid configuration: ...`` with exit code 1, not a traceback); ``make_executor()`` the
+    executor that spins it. The node's ``shutdown()`` (if it has one) runs before
+    ``destroy_node()``, with the context still alive. Returns the process exit code.
+    """
+    stop = init_node_process(args)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        executor = make_executor()
+        executor.add_node(node)
+        spin_until_stopped(executor, stop)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (InvalidParameterTypeException, InvalidParameterValueException, *config_errors) as exc:
+        print(f'{name}: invalid configuration: {exc}', file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            if hasattr(node, 'shutdown'):
+                node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
 
 
 class BackgroundSpinner:
