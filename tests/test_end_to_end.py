@@ -176,3 +176,25 @@ def test_launch_graph_sigterm_leaves_no_orphans(tmp_path):
     finally:
         if launcher.poll() is None:
             launcher.kill()
+
+
+def test_every_node_parameter_is_described(graph, ros_node):
+    """What `ros2 param describe` shows an operator: every parameter of every node has a
+    description, and every number the monitor and the recorder take has its admissible range."""
+    from rcl_interfaces.msg import ParameterType
+    from rcl_interfaces.srv import DescribeParameters, ListParameters
+    from bioplan_safety.ros_common import call_service
+    builtin = {'use_sim_time', 'start_type_description_service'}
+    numeric = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER)
+    for node in graph.processes:
+        names = call_service(ros_node, ListParameters, f'/{node}/list_parameters',
+                             ListParameters.Request(), timeout=20.0).result.names
+        names = [n for n in names if n not in builtin]
+        assert names, node
+        described = call_service(ros_node, DescribeParameters, f'/{node}/describe_parameters',
+                                 DescribeParameters.Request(names=names), timeout=20.0).descriptors
+        assert [d.description for d in described if not d.description.strip()] == [], node
+        if node in ('safety_monitor', 'recorder'):
+            unbounded = [d.name for d in described if d.type in numeric
+                         and not (d.floating_point_range or d.integer_range)]
+            assert unbounded == [], (node, unbounded)

@@ -43,7 +43,7 @@ peer. The reaction bound is therefore ``timeout + 2 / supervise_rate``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional, Sequence, Tuple
 
 import numpy as np

@@ -63,7 +63,7 @@ from typing import Any, Optional
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.duration import Duration
@@ -187,17 +187,12 @@ _ROBOT_PARAMETERS = {
 }
 
 
-def _descriptor(description: str, value: Any) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=description, read_only=True)
-    if isinstance(value, bool):
-        return descriptor
-    if isinstance(value, int):
-        descriptor.integer_range = [IntegerRange(from_value=1, to_value=1_000_000, step=0)]
-    return descriptor
-
-
-def _positive_range() -> list:
-    return [FloatingPointRange(from_value=0.0, to_value=1e9, step=0.0)]
+def _descriptor(description: str, value: Any, non_negative: bool = False) -> ParameterDescriptor:
+    """Read-only; integers in [1, 1e6], floats >= 0 if ``non_negative`` (the parameter
+    dataclasses validate the rest)."""
+    value_range = ((1, 1_000_000) if isinstance(value, int)
+                   else (0.0, 1e9) if non_negative else None)
+    return rc.parameter_descriptor(description, value, value_range, read_only=True)
 
 
 @dataclass
@@ -274,9 +269,8 @@ class ExecutorNode(Node):
     def _declare_executor_parameters(self) -> ExecutorParams:
         values = {}
         for f in dataclasses.fields(ExecutorParams):
-            descriptor = _descriptor(_EXECUTOR_DESCRIPTIONS[f.name], f.default)
-            if isinstance(f.default, float) and f.name != 'path_tolerance':
-                descriptor.floating_point_range = _positive_range()
+            descriptor = _descriptor(_EXECUTOR_DESCRIPTIONS[f.name], f.default,
+                                     non_negative=f.name != 'path_tolerance')
             values[f.name] = self.declare_parameter(f.name, f.default, descriptor).value
         try:
             return ExecutorParams(**values).validate()

@@ -32,8 +32,7 @@ import traceback
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -101,17 +100,10 @@ PARAM_DOCS = {
 
 def _descriptor(name: str, value, read_only: bool = False, doc=None) -> ParameterDescriptor:
     text, rng = doc if doc is not None else PARAM_DOCS.get(name, ('', None))
-    d = ParameterDescriptor(name=name, description=text, read_only=read_only)
-    if isinstance(rng, tuple) and len(rng) == 2 and not isinstance(value, str):
-        if isinstance(value, bool):
-            pass
-        elif isinstance(value, int):
-            d.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
-        elif isinstance(value, float):
-            d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]),
-                                                         to_value=float(rng[1]), step=0.0)]
-    elif isinstance(rng, tuple):
-        d.additional_constraints = 'one of: ' + ', '.join(rng)
+    choices = isinstance(rng, tuple) and all(isinstance(c, str) for c in rng)
+    d = rc.parameter_descriptor(text, value, None if choices or isinstance(value, str) else rng,
+                                rng if choices else None, read_only)
+    d.name = name
     return d
 
 

@@ -36,7 +36,7 @@ from .fast_clearance import body_clearance_batch
 from .errors import (GoalInvalid, InvalidArgument, NoSolution, StartInvalid, UnknownModel,
                      UnknownPlanner)
 from .mp import PLANNER_CLASSES, MPConfig, available_planners, plan_motion
-from .objective import PathCost, dense_path, lower_bound, path_cost
+from .objective import PathCost, dense_path, lower_bound
 from .optimizer import TOConfig, optimize_path, resample_keeping_vertices
 
 __all__ = ['PlannerConfig', 'SafetyProblem', 'PathStats', 'PlanResult', 'plan_limb_path',

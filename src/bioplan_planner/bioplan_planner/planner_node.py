@@ -48,8 +48,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, fields
 
 import numpy as np
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType)
+from rcl_interfaces.msg import ParameterType
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
@@ -183,14 +182,9 @@ class PlannerNode(Node):
         values = {}
         for f in fields(NodeParams):
             default = f.default
-            desc = ParameterDescriptor(description=_DESCRIPTIONS.get(f.name, ''),
-                                       read_only=True)
-            if f.name in _FLOAT_RANGES:
-                lo, hi = _FLOAT_RANGES[f.name]
-                desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi)]
-            if f.name in _INT_RANGES:
-                lo, hi = _INT_RANGES[f.name]
-                desc.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=1)]
+            desc = rc.parameter_descriptor(_DESCRIPTIONS.get(f.name, ''), default,
+                                           _FLOAT_RANGES.get(f.name) or _INT_RANGES.get(f.name),
+                                           read_only=True)
             desc.type = {str: ParameterType.PARAMETER_STRING,
                          float: ParameterType.PARAMETER_DOUBLE,
                          int: ParameterType.PARAMETER_INTEGER}[type(default)]

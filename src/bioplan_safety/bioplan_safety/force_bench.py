@@ -86,6 +86,14 @@ def run(batch: int = 100_000, scalar: int = 5_000, repeat: int = 3, seed: int = 
     starts = [t + 1e-4 for t in ths[:n_ik]]
     add("limb_ik (warm, 1e-4 rad)", "scalar", n_ik,
         _best(lambda: [limb_ik(arm, T, s) for T, s in zip(targets, starts)], repeat))
+    # The monitor's case: a grasp pose with 0.1 mm of sensor noise, which no arm configuration
+    # fits exactly; the core's default step tolerance against the monitor's (ik_step_tolerance).
+    noisy = [T.copy() for T in targets]
+    for T in noisy:
+        T[:3, 3] += rng.normal(scale=1e-4, size=3)
+    for tol in (1e-10, 1e-6):
+        add(f"limb_ik (noisy, tol {tol:g})", "scalar", n_ik,
+            _best(lambda: [limb_ik(arm, T, s, tol=tol) for T, s in zip(noisy, starts)], repeat))
     meta = dict(batch=batch, scalar=scalar, repeat=repeat, seed=seed,
                 python=sys.version.split()[0], numpy=np.__version__,
                 machine=platform.machine(), processor=platform.processor())

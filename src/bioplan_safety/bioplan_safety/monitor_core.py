@@ -113,6 +113,9 @@ class MonitorParams:
     jacobian_condition_max : above this condition number of J the wrench is not recoverable
     ik_position_tolerance, ik_orientation_tolerance : grasp-to-limb-model residuals [m], [rad]
         above which the grasp is "off the limb" (WARN, reactions not judged)
+    ik_step_tolerance : the warm-started limb IK stops when its joint step is below this [rad];
+        1e-6 rad moves the reactions by ~1e-7 N and saves ~40 % of the IK's time on noisy
+        data (force_bench) compared with the core's default 1e-10
     default_model : prediction model when the limb plan names none (or an unknown one)
     default_side : arm side before a limb plan is known
     torque_sign : sign convention of tau_J (module docstring), +1 or -1
@@ -133,6 +136,7 @@ class MonitorParams:
     jacobian_condition_max: float = 1e3
     ik_position_tolerance: float = 0.02
     ik_orientation_tolerance: float = 0.2
+    ik_step_tolerance: float = 1e-6
     default_model: str = 'balanced'
     default_side: str = 'right'
     torque_sign: float = 1.0
@@ -147,7 +151,7 @@ class MonitorParams:
             raise MonitorError(f'stop_samples must be an integer >= 1, got {self.stop_samples}')
         for name in ('stale_timeout', 'future_tolerance', 'silence_timeout', 'pair_timeout',
                      'q_match_tolerance', 'ik_position_tolerance', 'ik_orientation_tolerance',
-                     'rest_timeout', 'rest_speed'):
+                     'ik_step_tolerance', 'rest_timeout', 'rest_speed'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise MonitorError(f'{name} must be finite and > 0, got {value}')
@@ -199,7 +203,8 @@ class WrenchEstimator:
     """
 
     def __init__(self, panda: PandaModel, wMb: np.ndarray, eMg: np.ndarray,
-                 arm: Optional[ArmModel] = None, torque_sign: float = 1.0) -> None:
+                 arm: Optional[ArmModel] = None, torque_sign: float = 1.0,
+                 ik_step_tolerance: float = 1e-10) -> None:
         self.wMb = np.array(wMb, dtype=float)
         self.eMg = np.array(eMg, dtype=float)
         for name, pose in (('wMb', self.wMb), ('eMg', self.eMg)):
@@ -207,6 +212,7 @@ class WrenchEstimator:
                 raise MonitorError(f'{name} must be a finite 4x4 transform')
         self.arm = arm
         self.torque_sign = float(torque_sign)
+        self.ik_step_tolerance = float(ik_step_tolerance)
         self.wRb = self.wMb[:3, :3]
         self._model = panda.model.copy()
         self._model.gravity.linear = self.wRb.T @ _GRAVITY_WORLD
@@ -242,7 +248,7 @@ class WrenchEstimator:
         m = Measurement(wrench, wMg, condition)
         if self.arm is None:
             return m
-        theta, perr, rerr = limb_ik(self.arm, wMg, self.theta)
+        theta, perr, rerr = limb_ik(self.arm, wMg, self.theta, tol=self.ik_step_tolerance)
         self.theta = theta
         m.theta, m.ik_position_error, m.ik_orientation_error = theta, perr, rerr
         if solve and _finite(wrench):
@@ -349,7 +355,7 @@ class MonitorCore:
             self.estimator = None
             return
         self.estimator = WrenchEstimator(self.panda, self._wMb, self._eMg, self.arm(),
-                                         self.params.torque_sign)
+                                         self.params.torque_sign, self.params.ik_step_tolerance)
         if self.limb_plan is not None and len(self.limb_plan.waypoints):
             self.estimator.theta = self.limb_plan.waypoints[0].copy()
 

@@ -50,6 +50,7 @@ from std_srvs.srv import Trigger
 
 from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
                               SafetyLimits as SafetyLimitsMsg, SafetyStatus, ZeroJacobian)
+from bioplan_safety import biomech
 from bioplan_safety import ros_common as rc
 from bioplan_safety.bag_reader import robot_state_fields, zero_jacobian_fields
 from bioplan_safety.biomech import SafetyLimits
@@ -185,32 +186,53 @@ class SafetyMonitorNode(Node):
         super().__init__('safety_monitor', **kwargs)
         defaults = MonitorParams()
         limits = defaults.limits
-        declared = {
-            'shoulder_force_max': limits.shoulder_force_max,
-            'elbow_force_max': limits.elbow_force_max,
-            'elbow_torque_max': limits.elbow_torque_max,
-            'warn_fraction': limits.warn_fraction,
-            'stop_samples': defaults.stop_samples,
-            'stale_timeout': defaults.stale_timeout,
-            'future_tolerance': defaults.future_tolerance,
-            'silence_timeout': defaults.silence_timeout,
-            'pair_timeout': defaults.pair_timeout,
-            'q_match_tolerance': defaults.q_match_tolerance,
-            'jacobian_condition_max': defaults.jacobian_condition_max,
-            'ik_position_tolerance': defaults.ik_position_tolerance,
-            'ik_orientation_tolerance': defaults.ik_orientation_tolerance,
-            'default_model': defaults.default_model,
-            'default_side': defaults.default_side,
-            'torque_sign': defaults.torque_sign,
-            'status_rate_hz': 50.0,
-            'diagnostics_period': 1.0,
+        d = defaults
+        declared = {  # name: (default, description, range or choices)
+            'shoulder_force_max': (limits.shoulder_force_max, 'limit on |r1| [N]', (1.0, 5000.0)),
+            'elbow_force_max': (limits.elbow_force_max, 'limit on |r2| [N]', (1.0, 5000.0)),
+            'elbow_torque_max': (limits.elbow_torque_max, 'limit on |t2| [N*m]', (0.1, 500.0)),
+            'warn_fraction': (limits.warn_fraction, 'WARN above this fraction of any limit',
+                              (0.01, 1.0)),
+            'stop_samples': (d.stop_samples, 'STOP after this many consecutive over-limit samples',
+                             (1, 10000)),
+            'stale_timeout': (d.stale_timeout, 'a sample older than this on arrival is stale [s]',
+                              (0.001, 60.0)),
+            'future_tolerance': (d.future_tolerance, 'a sample stamped this far ahead of the '
+                                 "monitor's clock is invalid [s]", (0.001, 60.0)),
+            'silence_timeout': (d.silence_timeout, 'no robot data for this long (once flowing) '
+                                'is a FAULT [s]', (0.001, 60.0)),
+            'pair_timeout': (d.pair_timeout, 'states and Jacobians not pairing for this long '
+                             '(stamp time) is a FAULT [s]', (0.001, 60.0)),
+            'q_match_tolerance': (d.q_match_tolerance, 'max |ZeroJacobian.q - state q| of a pair '
+                                  '[rad]', (1e-12, 1.0)),
+            'jacobian_condition_max': (d.jacobian_condition_max, 'above this condition number of '
+                                       'J the wrench is not recoverable (FAULT)', (1.001, 1e12)),
+            'ik_position_tolerance': (d.ik_position_tolerance, 'grasp farther than this from the '
+                                      'limb model: off the limb (WARN) [m]', (1e-6, 1.0)),
+            'ik_orientation_tolerance': (d.ik_orientation_tolerance, 'grasp rotated more than '
+                                         'this from the limb model: off the limb [rad]',
+                                         (1e-6, 3.1416)),
+            'ik_step_tolerance': (d.ik_step_tolerance, 'warm-started limb IK stops below this '
+                                  'joint step [rad]', (1e-12, 1e-3)),
+            'rest_timeout': (d.rest_timeout, 'stale/silence limit while the robot is at rest [s] '
+                             '(a stall of the host there endangers no one)', (0.001, 60.0)),
+            'rest_speed': (d.rest_speed, 'the robot moves while a joint is faster than this, and '
+                           'for rest_timeout after [rad/s]', (1e-6, 10.0)),
+            'default_model': (d.default_model, 'prediction model when the limb plan names none',
+                              tuple(biomech.FORCE_MODELS)),
+            'default_side': (d.default_side, 'arm side before a limb plan is known',
+                             tuple(biomech.SIDES)),
+            'torque_sign': (d.torque_sign, 'tau_J convention: +1 the mock driver '
+                            '(tau_J - g = J^T w_on_robot), -1 link-side torques of a real Panda',
+                            (-1.0, 1.0)),
+            'status_rate_hz': (50.0, 'heartbeat rate of the safety status [Hz]', (1.0, 1000.0)),
+            'diagnostics_period': (1.0, '/diagnostics period [s]', (0.05, 3600.0)),
             # SCHED_FIFO 30 for the sample thread (below the driver's 40): measured here with a
             # 1 kHz publisher, mean sample age 1.6 ms instead of 13 ms on a loaded 2-core VM
-            'realtime_priority': 30,
+            'realtime_priority': (30, 'SCHED_FIFO priority of the sample thread (0: normal '
+                                  'scheduling)', (0, 99)),
         }
-        for name, value in declared.items():
-            self.declare_parameter(name, value)
-        p = {name: self.get_parameter(name).value for name in declared}
+        p = rc.declare_parameters(self, declared)
         try:
             self.params = MonitorParams(
                 limits=SafetyLimits(float(p['shoulder_force_max']), float(p['elbow_force_max']),
@@ -222,6 +244,8 @@ class SafetyMonitorNode(Node):
                 jacobian_condition_max=float(p['jacobian_condition_max']),
                 ik_position_tolerance=float(p['ik_position_tolerance']),
                 ik_orientation_tolerance=float(p['ik_orientation_tolerance']),
+                ik_step_tolerance=float(p['ik_step_tolerance']),
+                rest_timeout=float(p['rest_timeout']), rest_speed=float(p['rest_speed']),
                 default_model=str(p['default_model']), default_side=str(p['default_side']),
                 torque_sign=float(p['torque_sign']))
         except (MonitorError, ValueError) as exc:  # biomech's InvalidArgumentError is a ValueError

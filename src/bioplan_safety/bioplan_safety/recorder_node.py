@@ -100,28 +100,38 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('recorder', **kwargs)
-        self.declare_parameter('bags_dir', '')
-        self.declare_parameter('topics', list(DEFAULT_TOPICS))
-        self.declare_parameter('exclude_topics', [''])
-        self.declare_parameter('discovery_period', 0.5)
-        self.declare_parameter('flush_period', 0.25)
-        self.declare_parameter('chunk_size', 256 * 1024)
-        self.declare_parameter('compression', 'zstd')
-        self.declare_parameter('queue_limit', 200_000)
-        self.declare_parameter('subscription_depth', 2000)
-        self.declare_parameter('match_timeout', 2.0)
-        self.declare_parameter('record_on_start', '')
-        self.declare_parameter('realtime_priority', 20)
-        p = self.get_parameter
-        self.bags_dir = p('bags_dir').value or default_bags_dir()
-        self.patterns: List[str] = [t for t in p('topics').value if t]
-        self.excluded: List[str] = [t for t in p('exclude_topics').value if t]
-        self.flush_period = float(p('flush_period').value)
-        self.chunk_size = int(p('chunk_size').value)
-        self.compression = str(p('compression').value)
-        self.queue_limit = int(p('queue_limit').value)
-        self.depth = int(p('subscription_depth').value)
-        self.match_timeout = float(p('match_timeout').value)
+        v = rc.declare_parameters(self, {  # name: (default, description, range or choices)
+            'bags_dir': ('', "where runs are written ('': $BIOPLAN_ROOT/bags, else ./bags)", None),
+            'topics': (list(DEFAULT_TOPICS), "glob patterns of the recorded topics ('*' within one "
+                       "name level, '**' across levels)", None),
+            'exclude_topics': ([''], 'patterns never recorded', None),
+            'discovery_period': (0.5, 'how often new topics are looked for [s]', (0.01, 60.0)),
+            'flush_period': (0.25, 'a kill -9 loses at most this much (plus one chunk) [s]',
+                             (0.01, 60.0)),
+            'chunk_size': (256 * 1024, 'uncompressed bytes per MCAP chunk', (1024, 1 << 28)),
+            'compression': ('zstd', 'chunk compression', ('zstd', 'lz4', 'none')),
+            'queue_limit': (200_000, 'messages waiting for the disk before new ones are dropped',
+                            (100, 100_000_000)),
+            'subscription_depth': (2000, 'reader queue per topic', (1, 1_000_000)),
+            'match_timeout': (2.0, 'a start waits this long for its subscriptions to match [s]',
+                              (0.0, 60.0)),
+            'record_on_start': ('', "a run id: record at once ('': wait for the start service)",
+                                None),
+            'realtime_priority': (20, 'SCHED_FIFO priority of the recorder threads (0: normal '
+                                  'scheduling)', (0, 99)),
+        })
+        self.bags_dir = v['bags_dir'] or default_bags_dir()
+        self.patterns: List[str] = [t for t in v['topics'] if t]
+        self.excluded: List[str] = [t for t in v['exclude_topics'] if t]
+        self.flush_period = float(v['flush_period'])
+        self.chunk_size = int(v['chunk_size'])
+        self.compression = str(v['compression'])
+        if self.compression not in ('zstd', 'lz4', 'none'):
+            raise SystemExit(f'recorder: invalid parameter: compression must be zstd, lz4 or '
+                             f'none, got {self.compression!r}')
+        self.queue_limit = int(v['queue_limit'])
+        self.depth = int(v['subscription_depth'])
+        self.match_timeout = float(v['match_timeout'])
 
         self.definitions = MessageDefinitionSource()
         self._topics: Dict[str, _Topic] = {}
@@ -143,7 +153,7 @@ class RecorderNode(Node):
         self._thread.start()
         self._reader = threading.Thread(target=self._reader_loop, name='bag_reader', daemon=True)
         self._reader.start()
-        priority = int(p('realtime_priority').value)
+        priority = int(v['realtime_priority'])
         if priority > 0 and not raise_process_threads(priority):
             self.get_logger().warn(f'realtime_priority {priority}: SCHED_FIFO not permitted, '
                                    'recording with normal scheduling')
@@ -153,8 +163,8 @@ class RecorderNode(Node):
         self.create_service(StopRecording, rc.RECORDER_STOP_SERVICE, self._on_stop,
                             callback_group=services)
         self._discover()
-        self.create_timer(float(p('discovery_period').value), self._discover)
-        run_id = p('record_on_start').value
+        self.create_timer(float(v['discovery_period']), self._discover)
+        run_id = v['record_on_start']
         if run_id:
             ok, code, message, *_ = self.start_recording(run_id, [])
             if not ok:

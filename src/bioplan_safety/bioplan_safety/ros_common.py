@@ -21,6 +21,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3, Wrench
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -268,6 +269,49 @@ def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
     if future.exception() is not None:
         raise ServiceCallError(f'service {name} failed: {future.exception()}')
     return future.result()
+
+
+# --- parameters ------------------------------------------------------------------------------
+def parameter_descriptor(description: str, value: Any = None, value_range: tuple | None = None,
+                         choices: Sequence[str] | None = None,
+                         read_only: bool = False) -> ParameterDescriptor:
+    """A ParameterDescriptor with the description and, for ``value``'s type, the range.
+
+    ``value_range`` (lo, hi) becomes a floating-point range for a float ``value`` and an integer
+    range (step 1) for an int; rclpy then refuses values outside it at declaration and at every
+    set. ``choices`` are listed in ``additional_constraints`` (the node validates them).
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if value_range is not None and not isinstance(value, bool):
+        lo, hi = value_range
+        if isinstance(value, int):
+            descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        elif isinstance(value, float):
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                                  to_value=float(hi), step=0.0)]
+    if choices:
+        descriptor.additional_constraints = 'one of: ' + ', '.join(str(c) for c in choices)
+    return descriptor
+
+
+def declare_parameters(node, table: dict) -> dict:
+    """Declare ``{name: (default, description, range_or_choices)}`` on ``node``; return the values.
+
+    A tuple of two numbers is a range, a tuple of strings the choices (see
+    :func:`parameter_descriptor`). A value given outside its range or of the wrong type ends
+    the process with ``<node>: invalid parameter: ...`` (SystemExit, exit code 1).
+    """
+    values = {}
+    for name, (default, description, constraint) in table.items():
+        is_choices = bool(constraint) and all(isinstance(c, str) for c in constraint)
+        descriptor = parameter_descriptor(description, default,
+                                          None if is_choices else constraint,
+                                          constraint if is_choices else None)
+        try:
+            values[name] = node.declare_parameter(name, default, descriptor).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise SystemExit(f'{node.get_name()}: invalid parameter: {exc}') from None
+    return values
 
 
 # --- node process lifecycle ------------------------------------------------------------------

@@ -15,12 +15,16 @@ safety_monitor:
     future_tolerance: 0.05        # a sample stamped this far ahead of the monitor's clock [s]
     silence_timeout: 0.25         # no robot data for this long, once data flowed [s]
     pair_timeout: 0.1             # states and Jacobians stop pairing for this long (stamp time) [s]
+    # At rest a data gap is most often the host stalling: wait this long before FAULT there.
+    rest_timeout: 1.0             # stale/silence limit while the robot is at rest [s]
+    rest_speed: 0.01              # moving while a joint is faster than this (and rest_timeout after) [rad/s]
     q_match_tolerance: 1.0e-06    # |ZeroJacobian.q - state q| of a pair [rad]
     jacobian_condition_max: 1000.0   # above: wrench not recoverable (near a Panda singularity)
     # Grasp vs limb model: beyond these IK residuals the hand is not holding the modelled limb
     # (WARN, reactions not judged).
     ik_position_tolerance: 0.02   # [m]
     ik_orientation_tolerance: 0.2 # [rad]
+    ik_step_tolerance: 1.0e-06    # the warm limb IK stops below this joint step [rad] (~1e-7 N)
     default_model: balanced       # prediction model when the limb plan names none
     default_side: right           # arm side before a limb plan is known
     # tau_J - g(q) = J^T w_on_robot with w_on_robot the human's wrench on the robot (+1, the mock
