@@ -32,7 +32,6 @@ from bioplan_safety.biomech import (
 )
 from bioplan_safety.biomech.forces import DEFAULT_GROUND_TOLERANCE
 
-from .fast_clearance import body_clearance_batch
 from .errors import (GoalInvalid, InvalidArgument, NoSolution, StartInvalid, UnknownModel,
                      UnknownPlanner)
 from .mp import PLANNER_CLASSES, MPConfig, available_planners, plan_motion
@@ -246,14 +245,9 @@ class SafetyProblem:
     def clearance(self, thetas: np.ndarray) -> np.ndarray:
         """Collision clearance [m] (>= 0 exactly when collision-free), (N,).
 
-        Vectorised closed forms (:mod:`.fast_clearance`, equal to the core's) when the model
-        holds only the body; the core's scalar method when it also holds obstacles.
+        The core's :meth:`CollisionModel.clearance_batch` (body pairs vectorised).
         """
-        thetas = np.atleast_2d(thetas)
-        if not self.collision.obstacles:
-            return body_clearance_batch(self.collision, thetas)
-        c = self.collision.clearance
-        return np.array([c(t) for t in thetas])
+        return self.collision.clearance_batch(np.atleast_2d(thetas))
 
     # --- diagnostics -------------------------------------------------------------------------
     def explain(self, theta: np.ndarray) -> Optional[str]:

@@ -171,3 +171,34 @@ def test_batch_equals_scalar():
     for i, t in enumerate(th):
         assert free[i] == cm.is_collision_free(t) == (cm.clearance(t) >= 0.0)
         assert sd[i] == cm.signed_distance(t) and cl[i] == cm.clearance(t)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_clearance_batch_equals_the_scalar_closed_forms(side):
+    """The vectorised body pairs (the optimiser's constraint) against the scalar method, in
+    both regimes, and its sign against the collision verdict."""
+    arm = ArmModel.default(side)
+    cm = CollisionModel(arm)
+    rng = np.random.default_rng(5)
+    X = rng.uniform(arm.lower, arm.upper, size=(1500, 5))
+    exact = np.array([cm.clearance(x) for x in X])
+    fast = cm.clearance_batch(X)
+    assert np.mean(exact < 0) > 0.3 and np.mean(exact > 0) > 0.2   # both regimes covered
+    np.testing.assert_allclose(fast, exact, atol=1e-9, rtol=0)
+    free = np.array([cm.is_collision_free(x) for x in X])
+    assert np.array_equal(fast >= 0, free)
+
+
+def test_clearance_batch_with_an_obstacle_adds_its_pairs():
+    arm = ArmModel.default()
+    cm = CollisionModel(arm)
+    # a box above the shoulder, where a raised arm passes
+    M = np.eye(4)
+    M[:3, 3] = (0.0, -0.25, 0.45)
+    cm.add_obstacle("box", fcl.Box(0.1, 0.1, 0.1), M)
+    rng = np.random.default_rng(6)
+    X = rng.uniform(arm.lower, arm.upper, size=(200, 5))
+    exact = np.array([cm.clearance(x) for x in X])
+    np.testing.assert_allclose(cm.clearance_batch(X), exact, atol=1e-9, rtol=0)
+    body_only = CollisionModel(arm).clearance_batch(X)
+    assert np.any(exact < body_only - 1e-6), "the obstacle never mattered"

@@ -47,7 +47,7 @@ import numpy as np
 
 from .errors import InvalidArgumentError
 from .forces import _consts, _kin
-from .model import ArmModel, CasualtyBody, as_theta, as_thetas
+from .model import ArmModel, CasualtyBody, arm_points_batch, as_theta, as_thetas
 
 __all__ = ["CollisionModel", "ARM_PARTS", "BODY_PARTS", "segment_box_signed_distance"]
 
@@ -154,6 +154,86 @@ def _axis_rotation(axis: np.ndarray) -> np.ndarray:
     x = np.cross(ref, z)
     x /= np.linalg.norm(x)
     return np.column_stack((x, np.cross(z, x), z))
+
+
+def _segment_box_sd_batch(p0: np.ndarray, p1: np.ndarray, center, half) -> np.ndarray:
+    """Exact signed distance of N segments to one axis-aligned box (vectorised).
+
+    Separated: the squared distance along a segment is convex and piecewise quadratic with
+    breakpoints where a coordinate crosses a face plane; each piece is minimised in closed form.
+    Overlapping: minus the penetration depth, the smallest projection overlap over the
+    separating axes (3 face normals, segment x each edge direction). Same method as
+    :func:`segment_box_signed_distance`, tested equal.
+
+    Parameters
+    ----------
+    p0, p1 : ndarray, shape (N, 3)
+    center, half : (3,)
+        Box centre and half extents.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    c = np.asarray(center, float)
+    e = np.asarray(half, float)
+    a = p0 - c
+    v = p1 - p0
+    n = a.shape[0]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        cand = np.concatenate([(e - a) / v, (-e - a) / v], axis=1)          # (N, 6)
+    cand = np.where((cand > 0.0) & (cand < 1.0), cand, np.nan)
+    ts = np.sort(np.concatenate([np.zeros((n, 1)), np.ones((n, 1)), cand], axis=1), axis=1)
+    ta, tb = ts[:, :-1], ts[:, 1:]                                           # (N, 7)
+    piece = np.isfinite(ta) & np.isfinite(tb) & (tb > ta)
+    ta0 = np.where(piece, ta, 0.0)
+    tb0 = np.where(piece, tb, 0.0)
+    tm = 0.5 * (ta0 + tb0)
+    q = a[:, None, :] + tm[..., None] * v[:, None, :]                        # (N, 7, 3)
+    above = q > e
+    below = q < -e
+    w = np.where(above, a[:, None, :] - e, np.where(below, -a[:, None, :] - e, 0.0))
+    g = np.where(above, v[:, None, :], np.where(below, -v[:, None, :], 0.0))
+    A = np.sum(g * g, axis=-1)
+    B = np.sum(2.0 * w * g, axis=-1)
+    C = np.sum(w * w, axis=-1)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        t = np.where(A > 0.0, np.clip(-B / (2.0 * A), ta0, tb0), ta0)
+    val = np.where(piece, (A * t + B) * t + C, np.inf)
+    best = np.min(val, axis=1)
+    out = np.sqrt(np.maximum(best, 0.0))
+    inside = ~(best > 1e-24)
+    if np.any(inside):
+        ai, vi = a[inside], v[inside]
+        zeros = np.zeros(len(ai))
+        axes = [np.tile([1.0, 0.0, 0.0], (len(ai), 1)), np.tile([0.0, 1.0, 0.0], (len(ai), 1)),
+                np.tile([0.0, 0.0, 1.0], (len(ai), 1)),
+                np.stack([zeros, vi[:, 2], -vi[:, 1]], axis=1),
+                np.stack([-vi[:, 2], zeros, vi[:, 0]], axis=1),
+                np.stack([vi[:, 1], -vi[:, 0], zeros], axis=1)]
+        depth = np.full(len(ai), np.inf)
+        for nrm in axes:
+            nn = np.linalg.norm(nrm, axis=1)
+            ok = nn >= 1e-12
+            u = nrm / np.where(ok, nn, 1.0)[:, None]
+            r = np.abs(u) @ e
+            s0 = np.sum(u * ai, axis=1)
+            s1 = s0 + np.sum(u * vi, axis=1)
+            ov = np.minimum(np.maximum(s0, s1) + r, r - np.minimum(s0, s1))
+            depth = np.where(ok, np.minimum(depth, ov), depth)
+        out[inside] = -np.maximum(depth, 0.0)
+    return out
+
+
+def _segment_point_distance_batch(p0: np.ndarray, p1: np.ndarray, c: np.ndarray) -> np.ndarray:
+    v = p1 - p0
+    w = c - p0
+    vv = np.sum(v * v, axis=1)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        t = np.where(vv > 0.0, np.sum(w * v, axis=1) / vv, 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    return np.linalg.norm(w - t[:, None] * v, axis=1)
+
 
 
 @dataclass
@@ -375,8 +455,37 @@ class CollisionModel:
         return np.array([self.signed_distance(t) for t in as_thetas(thetas)])
 
     def clearance_batch(self, thetas) -> np.ndarray:
-        """(N,) float, :meth:`clearance` of each row."""
-        return np.array([self.clearance(t) for t in as_thetas(thetas)])
+        """(N,) float, :meth:`clearance` of each row.
+
+        The body pairs take the same closed forms vectorised over the rows (the trajectory
+        optimiser evaluates ~150 configurations per SLSQP iteration, where the scalar method cost
+        30-160 us each); obstacles, if any, are added row by row through FCL.
+        """
+        th = as_thetas(thetas)
+        best = self._body_clearance_batch(th)
+        if self._obstacles:
+            for i, t in enumerate(th):
+                for (part, name), d in self._obstacle_pairs(t).items():
+                    best[i] = min(best[i], d + self._obstacles[name].tolerance)
+        return best
+
+    def _body_clearance_batch(self, th: np.ndarray) -> np.ndarray:
+        """Minimum over the body pairs of the signed distance, plus the contact tolerance, (N,)."""
+        pts = arm_points_batch(self.arm, th)
+        S, E, W, h = pts["shoulder"], pts["elbow"], pts["wrist"], pts["humerus_axis"]
+        S1 = S + self.shoulder_exclusion * h
+        ra, rb = self.arm.upper_radius, self.arm.fore_radius
+        head_c, head_r = np.array(self._head_c), self._head_r
+        torso_c, torso_e = np.array(self._torso_c), np.array(self._torso_e)
+        pairs = np.stack([
+            np.minimum(S1[:, 2], E[:, 2]) - ra,
+            np.minimum(E[:, 2], W[:, 2]) - rb,
+            _segment_point_distance_batch(S1, E, head_c) - ra - head_r,
+            _segment_point_distance_batch(E, W, head_c) - rb - head_r,
+            _segment_box_sd_batch(S1, E, torso_c, torso_e) - ra,
+            _segment_box_sd_batch(E, W, torso_c, torso_e) - rb,
+        ], axis=1)
+        return np.min(pairs, axis=1) + self.contact_tolerance
 
     # ------------------------------------------------------------------ FCL cross-check
     def fcl_body_distance(self, theta: Sequence[float]) -> Dict[Tuple[str, str], float]:
