@@ -46,17 +46,21 @@ def _by_topic(messages):
     return topics
 
 
-def test_kill_driver_mid_execution_aborts_within_500ms(graph, operator):
-    plan, _ = plan_default(operator, seed=5)
+def _kill_mid_execution(graph, operator, node: str, seed: int):
+    """Plan, execute recorded, kill -9 ``node`` once the robot moves; (result, kill time, bag)."""
+    plan, _ = plan_default(operator, seed=seed)
     thread, box, _ = _execute_in_background(operator, plan.plan_id, record=True)
-    graph.processes['mock_franka_driver'].kill()
+    graph.processes[node].kill()
     t_kill = time.time()
     thread.join(timeout=30.0)
     result = box['outcome'].result
     assert not result.success
-    assert result.error_code == ErrorCodes.DRIVER_STALE, result.message
+    return result, t_kill, _by_topic(read_bag(result.bag_path))
 
-    topics = _by_topic(read_bag(result.bag_path))
+
+def test_kill_driver_mid_execution_aborts_within_500ms(graph, operator):
+    result, t_kill, topics = _kill_mid_execution(graph, operator, 'mock_franka_driver', seed=5)
+    assert result.error_code == ErrorCodes.DRIVER_STALE, result.message
     last_state = topics['/panda/robot_state'][-1][0]
     assert last_state <= t_kill + 0.05
     # The executor's reaction is in the bag: a hold command, and the monitor's FAULT on stale data.
@@ -68,16 +72,8 @@ def test_kill_driver_mid_execution_aborts_within_500ms(graph, operator):
 
 
 def test_kill_monitor_stops_motion_within_500ms(graph, operator):
-    plan, _ = plan_default(operator, seed=6)
-    thread, box, _ = _execute_in_background(operator, plan.plan_id, record=True)
-    graph.processes['safety_monitor'].kill()
-    t_kill = time.time()
-    thread.join(timeout=30.0)
-    result = box['outcome'].result
-    assert not result.success
+    result, t_kill, topics = _kill_mid_execution(graph, operator, 'safety_monitor', seed=6)
     assert result.error_code == ErrorCodes.NO_MONITOR, result.message
-
-    topics = _by_topic(read_bag(result.bag_path))
     states = [(t, s) for t, s in topics['/panda/robot_state'] if t > t_kill + ABORT_WITHIN_S]
     assert states, 'no robot state recorded after the monitor died'
     speeds = joint_speeds([s for _, s in states])
