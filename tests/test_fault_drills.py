@@ -103,6 +103,9 @@ def test_overload_stops_holds_resets_and_runs_again(graph, operator):
     set_parameters(operator.node, 'mock_franka_driver', {'load.axial_push': 0.0})
     refused = operator.execute(plan.plan_id, record=False)
     assert refused.result is None or refused.result.error_code == ErrorCodes.SAFETY_STOP
+    # As an operator would: reset once the monitor (still latched) measures the load back within
+    # the limits. Resetting earlier re-latches on samples from before the push was removed.
+    assert wait_for(lambda: operator.status().margin > 0.0, 10.0), 'the overload did not go away'
     assert operator.reset().success
     assert wait_for(lambda: operator.status().state in (SafetyStatus.OK, SafetyStatus.WARN), 5.0)
     again = operator.execute(plan.plan_id, record=True)

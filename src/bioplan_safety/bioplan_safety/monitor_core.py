@@ -97,6 +97,10 @@ def unpack_jacobian(data: Sequence[float]) -> np.ndarray:
 
 #: How long one stream may wait for the other's first sample (discovery at startup) [s].
 STARTUP_GRACE_S = 1.0
+#: Both streams count as unpaired-and-flowing (a mismatch) only while the smaller buffer of
+#: unpaired samples holds more than 1/_MISMATCH_RATIO of the larger: seen on a loaded VM, 1 state
+#: against 131 Jacobians over 177 ms was lost robot states, not two clocks.
+_MISMATCH_RATIO = 10
 
 
 @dataclass(frozen=True)
@@ -507,11 +511,14 @@ class MonitorCore:
         oldest = min(list(self._states) + list(self._jacobians))
         if newest_ns - oldest <= allowed_ns:
             return False
-        if both_started and not (self._states and self._jacobians):
-            # Only one stream has unpaired samples: the other is late, not mismatched (its reader
-            # is behind, e.g. the larger robot-state messages under load). Lateness is judged by
-            # the staleness limit, like any late data.
-            late = 'robot state' if not self._states else 'zero Jacobian'
+        n_states, n_jacobians = len(self._states), len(self._jacobians)
+        if both_started and min(n_states, n_jacobians) * _MISMATCH_RATIO < max(n_states, n_jacobians):
+            # One stream has (almost) no unpaired samples: it is late or lost some samples, not
+            # mismatched (its reader is behind, e.g. the larger robot-state messages under load,
+            # and a straggler whose partner was lost is no evidence of two clocks). Lateness is
+            # judged by the staleness limit, like any late data. A real mismatch leaves both
+            # streams' samples unpaired at the same rate.
+            late = 'robot state' if n_states < n_jacobians else 'zero Jacobian'
             lag_ns = newest_ns - pairable_from
             limit = self._data_timeout(self.params.stale_timeout)
             if lag_ns <= int(limit * _NS):

@@ -368,3 +368,47 @@ def test_one_late_stream_is_judged_by_staleness_not_as_a_mismatch(scene):
         core.on_jacobian(T0 + k * MS, s.q, s.J, T0 + k * MS)
         core.check_pairs()
     assert core.state == FAULT and 'stale robot state' in core.reason
+
+
+def test_lost_states_with_a_straggler_are_loss_not_a_mismatch(scene):
+    # Seen in CI on a loaded VM, robot at rest: the state reader lost ~180 ms of samples while
+    # the Jacobians kept coming, and one late state arrived whose Jacobian had been lost. One
+    # unpaired state against ~180 unpaired Jacobians is loss (judged by the staleness limit, at
+    # rest rest_timeout), not two clocks. Then pairing resumes.
+    params = MonitorParams()
+    core = make_core(scene)
+    s0 = scene.samples[0]
+    for k in range(20):  # at rest: the same configuration
+        core.on_robot_state(T0 + k * MS, s0.q, s0.tau_J, s0.bMe, T0 + k * MS)
+        core.on_jacobian(T0 + k * MS, s0.q, s0.J, T0 + k * MS)
+        core.check_pairs()
+    assert not core.moving()
+    gap = int(1e3 * params.pair_timeout) + 80
+    straggler = 20 + gap // 4
+    for k in range(20, 20 + gap):
+        if k == straggler:  # a state arrives, its Jacobian is the one that was lost
+            core.on_robot_state(T0 + k * MS, s0.q, s0.tau_J, s0.bMe, T0 + k * MS)
+        else:
+            core.on_jacobian(T0 + k * MS, s0.q, s0.J, T0 + k * MS)
+        core.check_pairs()
+    assert core.state == OK, core.reason
+    for k in range(20 + gap, 60 + gap):
+        core.on_robot_state(T0 + k * MS, s0.q, s0.tau_J, s0.bMe, T0 + k * MS)
+        core.on_jacobian(T0 + k * MS, s0.q, s0.J, T0 + k * MS)
+        core.check_pairs()
+    assert core.state == OK, core.reason
+
+
+def test_two_flowing_streams_that_never_pair_are_a_mismatch(scene):
+    # Both readers deliver at 1 kHz but the stamps are 0.5 ms apart (two clocks): FAULT once
+    # pair_timeout of stamp time has passed without a pair.
+    params = MonitorParams()
+    core = make_core(scene)
+    for k in range(10):
+        feed(core, scene.samples[k], k)
+    for k in range(10, 10 + int(1e3 * params.pair_timeout) + 30):
+        s = scene.samples[k]
+        core.on_robot_state(T0 + k * MS, s.q, s.tau_J, s.bMe, T0 + k * MS)
+        core.on_jacobian(T0 + k * MS + MS // 2, s.q, s.J, T0 + k * MS)
+        core.check_pairs()
+    assert core.state == FAULT and 'same stamp' in core.reason, core.reason

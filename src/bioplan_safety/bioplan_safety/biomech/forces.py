@@ -514,6 +514,16 @@ def solve_measured(arm: ArmModel, theta: Sequence[float], wrench: Sequence[float
     Wa, Wb, La, Lb, ca, cbL, dg, S, ra, rb, sg = c
     hx, hy, hz, fx, fy, fz, ux, uy, uz, s4 = _kin(c, th)
     Ez = S[2] + La * hz
+    h = (hx, hy, hz)
+    supported = ground_support and (S[2] - ra <= ground_tolerance) and (Ez - ra <= ground_tolerance)
+    if supported:
+        fore_rests = (Ez + Lb * fz) - rb <= ground_tolerance
+        r1, r2, t2, res, ground = _measured_on_ground(c, (hx, hy, hz, fx, fy, fz, ux, uy, uz), w,
+                                                      fore_rests)
+        band = _axial_band(r1, r2, t2, h, _limits_tuple(limits))
+        return Reactions(MEASURED, np.array(r1), np.array(r2), t2, np.array((ux, uy, uz)),
+                         w.copy(), True, False, 13, True, band, res, np.array(h),
+                         ground_force=ground)
     f0, f1, f2, t0, t1, t2w = (float(v) for v in w)
     # forearm force rows:  r2 = -f - m_b g
     bx, by, bz = -f0, -f1, -f2 + Wb
@@ -549,17 +559,10 @@ def solve_measured(arm: ArmModel, theta: Sequence[float], wrench: Sequence[float
           La * (-(hx * r2[1] - hy * r2[0])) - uz * t2)
     e2 = (-m2x + ux * t2, -m2y + uy * t2, -m2z + uz * t2)
     res = math.sqrt(sum(v * v for v in eF) + sum(v * v for v in e1) + sum(v * v for v in e2))
-    supported = ground_support and (S[2] - ra <= ground_tolerance) and (Ez - ra <= ground_tolerance)
-    ground = None
-    if supported:
-        fore_rests = (Ez + Lb * fz) - rb <= ground_tolerance
-        r1, r2, t2, res, ground = _measured_on_ground(c, (hx, hy, hz, fx, fy, fz, ux, uy, uz), w,
-                                                      fore_rests)
-    h = (hx, hy, hz)
     band = _axial_band(r1, r2, t2, h, _limits_tuple(limits))
     return Reactions(
         MEASURED, np.array(r1), np.array(r2), t2, np.array((ux, uy, uz)), w.copy(),
-        True, False, 13, bool(supported), band, res, np.array(h), ground_force=ground,
+        True, False, 13, False, band, res, np.array(h),
     )
 
 
@@ -594,9 +597,14 @@ def _measured_on_ground(c, kin, w: np.ndarray, fore_rests: bool):
     rhs = A.T @ b
     best = None
     for active in (((4, 5), (4,), (5,), ()) if fore_rests else ((4,), ())):
-        cols = [0, 1, 2, 3, *active]
-        xs = np.linalg.solve(normal[np.ix_(cols, cols)], rhs[cols])
-        if np.any(xs[4:] < -1e-9):
+        if active == (5,):
+            cols = [0, 1, 2, 3, 5]
+            xs = np.linalg.solve(normal[np.ix_(cols, cols)], rhs[cols])
+        else:  # the others are leading blocks: slices, not fancy indexing (the hot path)
+            n = 4 + len(active)
+            cols = slice(0, n)
+            xs = np.linalg.solve(normal[:n, :n], rhs[:n])
+        if (len(xs) > 4 and xs[4] < -1e-9) or (len(xs) > 5 and xs[5] < -1e-9):
             continue
         x = np.zeros(6)
         x[cols] = xs
@@ -608,11 +616,14 @@ def _measured_on_ground(c, kin, w: np.ndarray, fore_rests: bool):
             break  # every contact pushes: a smaller set never fits better
     x, _, e = best  # the empty contact set is always feasible
     res = math.sqrt(float(e[0:3] @ e[0:3]) + La * La * float(e[3:9] @ e[3:9]))
-    r2z, n_elbow, n_fore = _split_elbow_contact(x[2], x[4])
+    r2x, r2y, r2z, tau, n_elbow, n_wrist = x.tolist()
+    n_fore = min(max(r2z, 0.0), n_elbow)  # _split_elbow_contact, in scalars
+    r2z -= n_fore
+    n_elbow -= n_fore
     n_shoulder = max(0.0, r2z + Wa - n_elbow)
-    r1 = (x[0], x[1], r2z + Wa - n_shoulder - n_elbow)
-    ground = np.array((0.0, 0.0, n_shoulder + n_elbow + n_fore + x[5]))
-    return r1, (x[0], x[1], r2z), float(La * x[3]), res, ground
+    r1 = (r2x, r2y, r2z + Wa - n_shoulder - n_elbow)
+    ground = np.array((0.0, 0.0, n_shoulder + n_elbow + n_fore + n_wrist))
+    return r1, (r2x, r2y, r2z), La * tau, res, ground
 
 
 def _split_elbow_contact(r2z, n_elbow):
