@@ -89,7 +89,11 @@ least elbow reaction), all >= 0 (the ground only pushes; a small active set pick
 contacts with the least residual), and N_S under the shoulder end, which only enters the upper-arm forces with r1: it
 takes what it can, N_S = max(0, r2_z + m_a g - N_E), the least shoulder reaction. Against the
 predictions' ground rule this recovers r1 = r2 = 0 exactly and ``ground_force`` = the weight the
-robot does not carry (tested). The elbow-end contact is put on the humerus; on the forearm it
+robot does not carry (tested). What no wrench can observe: N_S enters only with r1, so if the
+humerus in fact hovers within the tolerance (lifted by the robot, not touching), the vertical
+part of r1 is reported low by at most the upper arm's weight (m_a g, 49 N for Table I) -- the same
+blind spot as the predictions' ground rule there; horizontal parts (an axial push along a lying
+humerus) are not affected. The elbow-end contact is put on the humerus; on the forearm it
 would shift r2 by N_E, an ambiguity no wrench measurement can resolve.
 
 Admissible axial band
