@@ -61,7 +61,7 @@ import pinocchio as pin
 
 from bioplan_safety import biomech
 from bioplan_safety.biomech import limb_ik
-from bioplan_safety.errors import BioplanError
+from bioplan_safety.errors import BioplanError, finite_array
 from bioplan_safety.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp
 
 __all__ = [
@@ -116,12 +116,7 @@ class MotionLocked(DriverSimError):
 # Parameters
 # --------------------------------------------------------------------------------------------
 def _finite(name: str, value, shape: Optional[Tuple[int, ...]] = None) -> np.ndarray:
-    a = np.asarray(value, dtype=float)
-    if shape is not None and a.shape != shape:
-        raise InvalidArgumentError(f'{name}: expected shape {shape}, got {a.shape}')
-    if not np.all(np.isfinite(a)):
-        raise InvalidArgumentError(f'{name}: values must be finite')
-    return a
+    return finite_array(name, value, shape, InvalidArgumentError)
 
 
 def _in_range(name: str, value: float, lo: float, hi: float) -> None:

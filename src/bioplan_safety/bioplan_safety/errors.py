@@ -10,9 +10,11 @@ and sets a class-level default ``code``; an instance may override it.
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Tuple, Type
 
-__all__ = ['BioplanError']
+import numpy as np
+
+__all__ = ['BioplanError', 'finite_array']
 
 
 class BioplanError(Exception):
@@ -28,3 +30,18 @@ class BioplanError(Exception):
     @property
     def message(self) -> str:
         return str(self.args[0]) if self.args else ''
+
+
+def finite_array(name: str, value, shape: Optional[Tuple[int, ...]] = None,
+                 error: Type[Exception] = ValueError) -> np.ndarray:
+    """``value`` as a float array, checked: of ``shape`` (if given) and every element finite.
+
+    Raises ``error`` (the caller's typed InvalidArgumentError) naming ``name`` otherwise: the one
+    input check of the cores' public functions and parameter dataclasses.
+    """
+    a = np.asarray(value, dtype=float)
+    if shape is not None and a.shape != shape:
+        raise error(f'{name}: expected shape {shape}, got {a.shape}')
+    if not np.all(np.isfinite(a)):
+        raise error(f'{name}: values must be finite')
+    return a

@@ -46,7 +46,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import pinocchio as pin
 
-from bioplan_safety.errors import BioplanError
+from bioplan_safety.errors import BioplanError, finite_array
 
 __all__ = [
     'RobotCoreError', 'InvalidArgumentError', 'UnreachableError', 'ModelUnavailableError',
@@ -104,13 +104,8 @@ def xyz_rpy_from_pose(T: np.ndarray) -> np.ndarray:
     return np.concatenate([T[:3, 3], pin.rpy.matrixToRpy(T[:3, :3])])
 
 
-def _check_finite(name: str, a: np.ndarray, shape: Optional[Tuple[int, ...]] = None) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
-    if shape is not None and a.shape != shape:
-        raise InvalidArgumentError(f'{name} must have shape {shape}, got {a.shape}')
-    if not np.all(np.isfinite(a)):
-        raise InvalidArgumentError(f'{name} contains NaN or inf')
-    return a
+def _check_finite(name: str, a, shape: Optional[Tuple[int, ...]] = None) -> np.ndarray:
+    return finite_array(name, a, shape, InvalidArgumentError)
 
 
 #: Default lateral tilt of the hand about the forearm axis [rad] (see default_hand_to_grasp).

@@ -13,7 +13,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import rclpy
@@ -128,17 +128,6 @@ def from_pose(msg: Pose) -> np.ndarray:
     matrix[:3, :3] = matrix_from_quaternion([o.x, o.y, o.z, o.w])
     matrix[:3, 3] = [msg.position.x, msg.position.y, msg.position.z]
     return matrix
-
-
-# --- validation of request data -------------------------------------------------------------------
-def finite_vector(values: Iterable[float], length: int | None, what: str) -> np.ndarray:
-    """Array from a message sequence; raises ValueError naming `what` if not finite or wrong length."""
-    array = np.asarray(list(values), dtype=float)
-    if length is not None and array.shape != (length,):
-        raise ValueError(f'{what}: expected {length} values, got {array.size}')
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f'{what}: values must be finite (got {array.tolist()})')
-    return array
 
 
 # --- trajectories -----------------------------------------------------------------------------------

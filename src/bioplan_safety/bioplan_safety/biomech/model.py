@@ -58,10 +58,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Dict, Mapping, Sequence, Tuple
+from typing import Dict, Sequence, Tuple
 
 import numpy as np
 
+from bioplan_safety.errors import finite_array
 from .errors import InvalidArgumentError, UnknownSideError
 
 __all__ = [
@@ -321,12 +322,7 @@ class ArmModel:
 # --------------------------------------------------------------------------- input checks
 def as_theta(theta: Sequence[float]) -> np.ndarray:
     """Validate one configuration: finite (5,) float array."""
-    th = np.asarray(theta, dtype=float)
-    if th.shape != (5,):
-        raise InvalidArgumentError(f"theta must have 5 joint values, got shape {th.shape}")
-    if not np.all(np.isfinite(th)):
-        raise InvalidArgumentError("theta contains NaN or inf")
-    return th
+    return finite_array("theta", theta, (5,), InvalidArgumentError)
 
 
 def as_thetas(thetas: Sequence[Sequence[float]]) -> np.ndarray:
@@ -334,9 +330,7 @@ def as_thetas(thetas: Sequence[Sequence[float]]) -> np.ndarray:
     th = np.asarray(thetas, dtype=float)
     if th.ndim != 2 or th.shape[1] != 5:
         raise InvalidArgumentError(f"thetas must have shape (N, 5), got {th.shape}")
-    if not np.all(np.isfinite(th)):
-        raise InvalidArgumentError("thetas contain NaN or inf")
-    return th
+    return finite_array("thetas", th, None, InvalidArgumentError)
 
 
 # --------------------------------------------------------------------------- kinematics
