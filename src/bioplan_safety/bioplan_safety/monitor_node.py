@@ -233,8 +233,8 @@ class SafetyMonitorNode(Node):
                                   'scheduling)', (0, 99)),
         }
         p = rc.declare_parameters(self, declared)
-        try:
-            self.params = MonitorParams(
+        # MonitorError and biomech's errors from the dataclasses: run_node reports them
+        self.params = MonitorParams(
                 limits=SafetyLimits(float(p['shoulder_force_max']), float(p['elbow_force_max']),
                                     float(p['elbow_torque_max']), float(p['warn_fraction'])),
                 stop_samples=int(p['stop_samples']), stale_timeout=float(p['stale_timeout']),
@@ -248,11 +248,7 @@ class SafetyMonitorNode(Node):
                 rest_timeout=float(p['rest_timeout']), rest_speed=float(p['rest_speed']),
                 default_model=str(p['default_model']), default_side=str(p['default_side']),
                 torque_sign=float(p['torque_sign']))
-        except (MonitorError, ValueError) as exc:  # biomech's InvalidArgumentError is a ValueError
-            raise SystemExit(f'safety_monitor: invalid parameter: {exc}') from exc
-        rate = float(p['status_rate_hz'])
-        if not (math.isfinite(rate) and 1.0 <= rate <= 1000.0):
-            raise SystemExit(f'safety_monitor: status_rate_hz must be in [1, 1000], got {rate}')
+        rate = float(p['status_rate_hz'])  # [1, 1000] by its descriptor
 
         self.core = MonitorCore(self.params, load_panda())
         lim = self.params.limits
@@ -296,6 +292,41 @@ class SafetyMonitorNode(Node):
             f'safety monitor ready: limits {lim.shoulder_force_max:g} N / {lim.elbow_force_max:g} N '
             f'/ {lim.elbow_torque_max:g} N*m, warn at {lim.warn_fraction:.0%}, STOP after '
             f'{self.params.stop_samples} sample(s), heartbeat {rate:g} Hz')
+        # Everything loaded so far (numpy, Pinocchio, rclpy, the Panda model) lives for the whole
+        # run: move it out of the collector's sight, so that a full collection triggered by the
+        # per-sample garbage scans only new objects instead of stalling the sample thread for
+        # tens of ms.
+        gc.collect()
+        gc.freeze()
+
+    def shutdown(self) -> None:
+        """Stop the sample thread and log what it did (run_node calls this on SIGINT/SIGTERM)."""
+        self.reader.stop()
+        s = self._stats()
+        self.get_logger().info(
+            f"processed {s['samples_processed']} samples ({s['robot_states_received']} states, "
+            f"{s['jacobians_received']} Jacobians); callback mean {s['callback_mean_us']:.0f} us, "
+            f"max {s['callback_max_us']:.0f} us; sample age mean {s['sample_age_mean_ms']:.1f} ms, "
+            f"max {s['sample_age_max_ms']:.1f} ms, {s['samples_older_than_10ms']} older than 10 ms")
+
+    def destroy_node(self) -> None:
+        self.sample_node.destroy_node()
+        super().destroy_node()
+
+    def _stats(self) -> dict:
+        """Counters and timing of the sample path (diagnostics and the shutdown log)."""
+        core = self.core
+        count = self._proc_count
+        return {
+            'robot_states_received': core.states_received,
+            'jacobians_received': core.jacobians_received,
+            'samples_processed': core.samples_processed,
+            'callback_mean_us': 1e6 * self._proc_total / count if count else 0.0,
+            'callback_max_us': 1e6 * self._proc_max,
+            'sample_age_mean_ms': 1e3 * self._lag_total / max(1, count),
+            'sample_age_max_ms': 1e3 * self._lag_max,
+            'samples_older_than_10ms': self._late,
+        }
 
     def _now_ns(self) -> int:
         return self._clock.now().nanoseconds
@@ -438,18 +469,10 @@ class SafetyMonitorNode(Node):
         status.level = DiagnosticStatus.ERROR if core.state >= 2 else (
             DiagnosticStatus.WARN if core.state == 1 else DiagnosticStatus.OK)
         status.message = f'{STATE_NAMES[core.state]} {core.reason}'.strip()
-        mean_us = 1e6 * self._proc_total / self._proc_count if self._proc_count else 0.0
-        values = {
-            'state': STATE_NAMES[core.state], 'latched': core.latched,
-            'robot_states_received': core.states_received,
-            'jacobians_received': core.jacobians_received,
-            'samples_processed': core.samples_processed,
-            'callback_mean_us': round(mean_us, 1), 'callback_max_us': round(1e6 * self._proc_max, 1),
-            'sample_age_mean_ms': round(1e3 * self._lag_total / max(1, self._proc_count), 2),
-            'sample_age_max_ms': round(1e3 * self._lag_max, 2),
-            'samples_older_than_10ms': self._late,
-            'plan_id': core.plan_id,
-        }
+        values = {'state': STATE_NAMES[core.state], 'latched': core.latched,
+                  **{k: round(v, 2) if isinstance(v, float) else v
+                     for k, v in self._stats().items()},
+                  'plan_id': core.plan_id}
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self._clock.now().to_msg()
@@ -477,36 +500,13 @@ class SafetyMonitorNode(Node):
         return response
 
 
-def main(args=None) -> None:
+def main(args=None) -> int:
     # The sample thread must not wait the default 5 ms for the GIL while the executor thread
     # builds a heartbeat: switch every 0.5 ms.
     sys.setswitchinterval(0.0005)
-    stop = rc.init_node_process(args)
-    node = SafetyMonitorNode()
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    # Everything loaded so far (numpy, Pinocchio, rclpy, the Panda model) lives for the whole run:
-    # move it out of the collector's sight, so that a full collection triggered by the per-sample
-    # garbage scans only new objects instead of stalling the sample thread for tens of ms.
-    gc.collect()
-    gc.freeze()
-    try:
-        rc.spin_until_stopped(executor, stop, period=0.05)
-    finally:
-        node.reader.stop()
-        core = node.core
-        mean_us = 1e6 * node._proc_total / node._proc_count if node._proc_count else 0.0
-        node.get_logger().info(
-            f'processed {core.samples_processed} samples ({core.states_received} states, '
-            f'{core.jacobians_received} Jacobians); callback mean {mean_us:.0f} us, max '
-            f'{1e6 * node._proc_max:.0f} us; sample age mean '
-            f'{1e3 * node._lag_total / max(1, node._proc_count):.1f} ms, max '
-            f'{1e3 * node._lag_max:.1f} ms, {node._late} older than 10 ms')
-        executor.shutdown(timeout_sec=1.0)
-        node.sample_node.destroy_node()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return rc.run_node('safety_monitor', SafetyMonitorNode, SingleThreadedExecutor, args=args,
+                       period=0.05)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

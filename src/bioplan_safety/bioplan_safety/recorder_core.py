@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence
 
+from bioplan_safety.errors import BioplanError
+
 __all__ = [
     'RecorderError', 'InvalidRunIdError', 'BagExistsError', 'RecorderIOError',
     'MessageDefinitionSource', 'qos_profiles_yaml', 'parse_qos_profiles_yaml', 'qos_profile_dict',
@@ -60,15 +62,10 @@ DEFAULT_TOPICS: tuple[str, ...] = ('/bioplan/*', '/panda/*', '/panda_arm_control
 INFINITE_DURATION = {'sec': 9223372036, 'nsec': 854775807}  # RMW_DURATION_INFINITE
 
 
-class RecorderError(Exception):
+class RecorderError(BioplanError):
     """Base of the recorder errors; ``code`` names a bioplan_msgs/ErrorCodes constant."""
 
     code = 'RECORDER_FAILED'
-
-    def __init__(self, message: str, code: Optional[str] = None) -> None:
-        super().__init__(message)
-        if code is not None:
-            self.code = code
 
 
 class InvalidRunIdError(RecorderError, ValueError):

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import os
 import queue
+import sys
 import threading
 import time
 from pathlib import Path
@@ -127,8 +128,8 @@ class RecorderNode(Node):
         self.chunk_size = int(v['chunk_size'])
         self.compression = str(v['compression'])
         if self.compression not in ('zstd', 'lz4', 'none'):
-            raise SystemExit(f'recorder: invalid parameter: compression must be zstd, lz4 or '
-                             f'none, got {self.compression!r}')
+            raise RecorderError(f'compression must be zstd, lz4 or none, got '
+                                f'{self.compression!r}', 'INVALID_ARGUMENT')
         self.queue_limit = int(v['queue_limit'])
         self.depth = int(v['subscription_depth'])
         self.match_timeout = float(v['match_timeout'])
@@ -479,6 +480,10 @@ class RecorderNode(Node):
         self._queue.put(('quit',))
         self._thread.join(timeout=10.0)
 
+    def destroy_node(self) -> None:
+        self.sub_node.destroy_node()
+        super().destroy_node()
+
 
 def _import_type(type_name: str):
     package, namespace, name = type_name.split('/')
@@ -486,20 +491,9 @@ def _import_type(type_name: str):
     return getattr(module, name)
 
 
-def main(args=None) -> None:
-    stop = rc.init_node_process(args)
-    node = RecorderNode()
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        rc.spin_until_stopped(executor, stop)
-    finally:
-        node.shutdown()
-        executor.shutdown(timeout_sec=1.0)
-        node.sub_node.destroy_node()
-        node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return rc.run_node('recorder', RecorderNode, SingleThreadedExecutor, args=args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -25,6 +25,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from bioplan_safety.errors import BioplanError
 from bioplan_safety.transforms import matrix_from_quaternion, quaternion_from_matrix
 
 WORLD_FRAME = 'world'
@@ -287,8 +288,9 @@ def declare_parameters(node, table: dict) -> dict:
     """Declare ``{name: (default, description, range_or_choices)}`` on ``node``; return the values.
 
     A tuple of two numbers is a range, a tuple of strings the choices (see
-    :func:`parameter_descriptor`). A value given outside its range or of the wrong type ends
-    the process with ``<node>: invalid parameter: ...`` (SystemExit, exit code 1).
+    :func:`parameter_descriptor`). A value given outside its range or of the wrong type raises
+    rclpy's InvalidParameterValueException / InvalidParameterTypeException, which
+    :func:`run_node` reports in one line.
     """
     values = {}
     for name, (default, description, constraint) in table.items():
@@ -296,10 +298,7 @@ def declare_parameters(node, table: dict) -> dict:
         descriptor = parameter_descriptor(description, default,
                                           None if is_choices else constraint,
                                           constraint if is_choices else None)
-        try:
-            values[name] = node.declare_parameter(name, default, descriptor).value
-        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-            raise SystemExit(f'{node.get_name()}: invalid parameter: {exc}') from None
+        values[name] = node.declare_parameter(name, default, descriptor).value
     return values
 
 
@@ -336,33 +335,36 @@ def spin_until_stopped(executor, stop: threading.Event, period: float = 0.1) -> 
         executor.spin_once(timeout_sec=period)
 
 
-def run_node(name: str, make_node, make_executor, config_errors: tuple = (),
-             args: Sequence[str] | None = None) -> int:
+def run_node(name: str, make_node, make_executor, config_errors: tuple = (BioplanError,),
+             args: Sequence[str] | None = None, period: float = 0.1) -> int:
     """The body of a node's ``main()``: init, build, spin until SIGINT/SIGTERM, shut down.
 
     ``make_node()`` builds the node (a parameter outside its descriptor's range or type, or one
-    of ``config_errors`` from the node's own validation, is printed as
-    ``<name>: invalid configuration: ...`` with exit code 1, not a traceback); ``make_executor()`` the
-    executor that spins it. The node's ``shutdown()`` (if it has one) runs before
-    ``destroy_node()``, with the context still alive. Returns the process exit code.
+    of ``config_errors`` from the node's own validation -- by default any core's typed error --
+    is printed as ``<name>: invalid configuration: ...`` with exit code 1, not a traceback);
+    ``make_executor()`` the executor that spins it, ``period`` bounding each wait. The node's
+    ``shutdown()`` (if it has one) runs first on the way out, with the context still alive, then
+    the executor's, then ``destroy_node()``. Returns the process exit code.
     """
     stop = init_node_process(args)
-    node = None
+    node = executor = None
     code = 0
     try:
         node = make_node()
         executor = make_executor()
         executor.add_node(node)
-        spin_until_stopped(executor, stop)
+        spin_until_stopped(executor, stop, period)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (InvalidParameterTypeException, InvalidParameterValueException, *config_errors) as exc:
         print(f'{name}: invalid configuration: {exc}', file=sys.stderr)
         code = 1
     finally:
+        if node is not None and hasattr(node, 'shutdown'):
+            node.shutdown()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         if node is not None:
-            if hasattr(node, 'shutdown'):
-                node.shutdown()
             node.destroy_node()
         rclpy.try_shutdown()
     return code
