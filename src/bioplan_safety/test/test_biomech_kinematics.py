@@ -212,3 +212,31 @@ def test_warm_limb_ik_does_not_drift_along_the_straight_arm_null_space():
         estimate, pos_err, _ = limb_ik(arm, noisy, estimate, max_iter=3)
         assert pos_err < 2e-3
     assert abs(estimate[2]) < np.deg2rad(5.0) and abs(estimate[4]) < np.deg2rad(5.0), estimate
+
+
+def test_warm_limb_ik_stops_when_the_grasp_no_longer_moves(monkeypatch):
+    # Near-straight arm, a noisy grasp target (no exact fit, as on measured data): the fit
+    # converges in a few iterations, after which the damped steps only creep along
+    # rotation = -pronation, more than tol per step while the grasp does not move. The solver
+    # must stop there, not run to max_iter (it did: 30 iterations on 20 % of the monitor's
+    # samples), and fit as well as the long run.
+    import bioplan_safety.biomech.ik as ik_module
+    arm = ArmModel.default('right')
+    rng = np.random.default_rng(1)
+    evaluations = []
+    real_fk = ik_module._fk
+    monkeypatch.setattr(ik_module, '_fk', lambda *a: evaluations.append(1) or real_fk(*a))
+    for _ in range(20):
+        start = np.array([rng.uniform(0.0, 1.5), rng.uniform(-0.2, 0.2), rng.uniform(-0.5, 0.5),
+                          abs(rng.normal(0.0, 2e-3)), 0.0])
+        start[4] = -start[2]
+        target = grasp_pose(arm, start + rng.normal(0.0, 1e-3, 5) * np.array([1, 1, 0, 1, 0]))
+        target[:3, 3] += rng.normal(0.0, 2e-4, 3)  # measurement noise: no exact fit
+        evaluations.clear()
+        _, pos_err, rot_err = limb_ik(arm, target, start, tol=1e-6)
+        short_run = len(evaluations)
+        evaluations.clear()
+        _, pos_long, rot_long = limb_ik(arm, target, start, tol=0.0, max_iter=30)
+        assert len(evaluations) == 31           # tol 0: the long run really is max_iter
+        assert short_run <= 6, short_run        # 1 per iteration + the final evaluation
+        assert pos_err <= pos_long + 1e-8 and rot_err <= rot_long + 1e-5

@@ -20,6 +20,9 @@ from .model import ArmModel, _fk_scalar as _fk, as_theta, reference_poses
 
 __all__ = ["limb_ik", "grasp_frame_and_jacobian"]
 
+#: Lever arm [m] that turns the joint-step tolerance into a grasp-motion tolerance (limb_ik).
+_POSE_STEP_SCALE = 0.1
+
 
 def _jac(g, axes, S, E) -> list:
     """6x5 geometric Jacobian [n_i x (g - o_i); n_i] as nested lists."""
@@ -81,7 +84,9 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
     theta0 : (5,) warm start (e.g. the previous solution); None tries every reference pose as a
         seed and keeps the best fit (slow path, for a cold start)
     max_iter : iteration cap (a warm start at 1 kHz converges in 1-3)
-    tol : stop when the joint step norm falls below tol [rad]
+    tol : stop when the largest joint step falls below tol [rad], or when the step moves the
+        grasp by less than 0.1 m * tol (weighted like the error: the null space of a straight
+        arm, where joints can move without moving the grasp)
     rot_weight : metres of position error equivalent to one radian of rotation error
     damping : Levenberg damping added to J^T W J [m^2]. Not tiny on purpose: with the arm
         straight, shoulder rotation and forearm pronation share one axis, J^T W J is (nearly)
@@ -116,6 +121,8 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
     wvec = np.array((1.0, 1.0, 1.0, w2, w2, w2))
     lam = damping * np.eye(5)
     err_tol2 = (1e-3 * tol) ** 2  # [m^2]
+    # A joint step of ``tol`` moves a point 10 cm from its axis by 0.1 * tol [m].
+    pose_tol2 = (_POSE_STEP_SCALE * tol) ** 2
     for it in range(max_iter + 1):
         g, R, axes, S, E = _fk(arm, th)
         ep = (pt[0] - g[0], pt[1] - g[1], pt[2] - g[2])
@@ -133,7 +140,9 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
         # iterations converge quadratically.
         err_norm = math.sqrt(ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2]
                              + w2 * (eo[0] * eo[0] + eo[1] * eo[1] + eo[2] * eo[2]))
-        step = np.linalg.solve(JtW @ J + lam * min(1.0, err_norm / 1e-4), JtW @ e).tolist()
+        step_vec = np.linalg.solve(JtW @ J + lam * min(1.0, err_norm / 1e-4), JtW @ e)
+        pose_step = J @ step_vec
+        step = step_vec.tolist()
         moved = 0.0
         for i in range(5):
             v = th[i] + step[i]
@@ -141,7 +150,13 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
             d = abs(v - th[i])
             moved = d if d > moved else moved
             th[i] = v
-        if moved < tol:
+        # Also stop when the step no longer moves the grasp (weighted, as the error): with the
+        # arm (nearly) straight the damped solve creeps along the rotation = -pronation null
+        # space by more than ``tol`` per iteration while the fit does not change, and would run
+        # to max_iter (seen on 20 % of the monitor's samples of the Fig. 4 lift, 30 iterations
+        # each).
+        pose_moved2 = float(np.dot(wvec, pose_step * pose_step))
+        if moved < tol or pose_moved2 < pose_tol2:
             g, R, axes, S, E = _fk(arm, th)
             ep = (pt[0] - g[0], pt[1] - g[1], pt[2] - g[2])
             eo = _rot_error(Rt, R)
