@@ -94,6 +94,20 @@ def run(batch: int = 100_000, scalar: int = 5_000, repeat: int = 3, seed: int = 
     for tol in (1e-10, 1e-6):
         add(f"limb_ik (noisy, tol {tol:g})", "scalar", n_ik,
             _best(lambda: [limb_ik(arm, T, s, tol=tol) for T, s in zip(noisy, starts)], repeat))
+    # The Fig. 4 lift: arm nearly straight (elbow < 0.3 deg), where rotation and pronation share
+    # an axis. Baseline grasp_tol=0 is the joint-step criterion alone, which creeps along that
+    # null space to max_iter; the default also stops once the grasp no longer moves.
+    straight = np.array(ths[:n_ik])
+    straight[:, 3] = np.abs(rng.normal(scale=2e-3, size=n_ik))
+    straight[:, 4] = -straight[:, 2]
+    straight_noisy = [grasp_pose(arm, t) for t in straight]
+    for T in straight_noisy:
+        T[:3, 3] += rng.normal(scale=1e-4, size=3)
+    straight_starts = [t + 1e-4 for t in straight]
+    for label, grasp_tol in (("joint step only", 0.0), ("default", None)):
+        add(f"limb_ik (straight, noisy, {label})", "scalar", n_ik,
+            _best(lambda: [limb_ik(arm, T, s, tol=1e-6, grasp_tol=grasp_tol)
+                           for T, s in zip(straight_noisy, straight_starts)], repeat))
     meta = dict(batch=batch, scalar=scalar, repeat=repeat, seed=seed,
                 python=sys.version.split()[0], numpy=np.__version__,
                 machine=platform.machine(), processor=platform.processor())
@@ -101,10 +115,10 @@ def run(batch: int = 100_000, scalar: int = 5_000, repeat: int = 3, seed: int = 
 
 
 def format_table(result: dict) -> str:
-    lines = [f"{'benchmark':34s} {'mode':8s} {'n':>8s} {'items/s':>12s} {'us/item':>9s}"]
+    lines = [f"{'benchmark':42s} {'mode':8s} {'n':>8s} {'items/s':>12s} {'us/item':>9s}"]
     lines.append("-" * len(lines[0]))
     for r in result["rows"]:
-        lines.append(f"{r['name']:34s} {r['mode']:8s} {r['n']:8d} {r['per_second']:12,.0f} "
+        lines.append(f"{r['name']:42s} {r['mode']:8s} {r['n']:8d} {r['per_second']:12,.0f} "
                      f"{r['us_per_item']:9.2f}")
     return "\n".join(lines)
 

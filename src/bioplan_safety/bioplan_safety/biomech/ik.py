@@ -74,7 +74,8 @@ def _rot_error(Rt: np.ndarray, R: list) -> tuple:
 
 def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None, *,
             max_iter: int = 30, tol: float = 1e-10, rot_weight: float = 0.1,
-            damping: float = 1e-4) -> Tuple[np.ndarray, float, float]:
+            damping: float = 1e-4, grasp_tol: Optional[float] = None
+            ) -> Tuple[np.ndarray, float, float]:
     """Arm configuration whose grasp frame best matches ``wMg_target``.
 
     Parameters
@@ -84,9 +85,11 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
     theta0 : (5,) warm start (e.g. the previous solution); None tries every reference pose as a
         seed and keeps the best fit (slow path, for a cold start)
     max_iter : iteration cap (a warm start at 1 kHz converges in 1-3)
-    tol : stop when the largest joint step falls below tol [rad], or when the step moves the
-        grasp by less than 0.1 m * tol (weighted like the error: the null space of a straight
-        arm, where joints can move without moving the grasp)
+    tol : stop when the largest joint step falls below tol [rad]
+    grasp_tol : also stop when the step moves the grasp by less than this (position, plus
+        rotation times ``rot_weight``) [m]: in the null space of a (nearly) straight arm the
+        joints can move without moving the grasp. None: 0.1 m * tol, the motion a ``tol`` step
+        gives a point 10 cm from its axis; 0: joint steps only
     rot_weight : metres of position error equivalent to one radian of rotation error
     damping : Levenberg damping added to J^T W J [m^2]. Not tiny on purpose: with the arm
         straight, shoulder rotation and forearm pronation share one axis, J^T W J is (nearly)
@@ -107,7 +110,7 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
         best = None
         for seed in reference_poses(arm.side).values():
             sol = limb_ik(arm, T, seed, max_iter=max_iter, tol=tol, rot_weight=rot_weight,
-                          damping=damping)
+                          damping=damping, grasp_tol=grasp_tol)
             cost = sol[1] ** 2 + (rot_weight * sol[2]) ** 2
             if best is None or cost < best[0]:
                 best = (cost, sol)
@@ -121,8 +124,7 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
     wvec = np.array((1.0, 1.0, 1.0, w2, w2, w2))
     lam = damping * np.eye(5)
     err_tol2 = (1e-3 * tol) ** 2  # [m^2]
-    # A joint step of ``tol`` moves a point 10 cm from its axis by 0.1 * tol [m].
-    pose_tol2 = (_POSE_STEP_SCALE * tol) ** 2
+    pose_tol2 = (_POSE_STEP_SCALE * tol if grasp_tol is None else float(grasp_tol)) ** 2
     for it in range(max_iter + 1):
         g, R, axes, S, E = _fk(arm, th)
         ep = (pt[0] - g[0], pt[1] - g[1], pt[2] - g[2])
