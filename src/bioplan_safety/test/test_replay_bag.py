@@ -16,7 +16,11 @@ from bioplan_safety.biomech import solve_reactions  # noqa: E402
 from bioplan_safety.monitor_bench import SyntheticScene, write_scene_bag  # noqa: E402
 from bioplan_safety.processes import wait_until  # noqa: E402
 
-N = 150
+# Fewer pairs than the depth of the monitor's 1 kHz reader queues and of the replayed writers'
+# history (100, ROBOT_STATE_QOS): a host stall during the 90 ms replay then delays the samples
+# but cannot overflow a queue (CI once stalled ~300 ms here and 22 of 150 states were dropped, by
+# design, as the oldest of a full queue). Loss under overload is the monitor tests' subject.
+N = 90
 
 
 @pytest.fixture(scope='module')
@@ -50,7 +54,7 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
                           '--wait-subscribers', '10')
     assert wait_until(lambda: replay.returncode() is not None, 60.0)
     assert replay.returncode() == 0, replay.log_text()
-    assert 'replayed 302 messages' in replay.log_text()  # 2 plans + 2 x 150 samples
+    assert f'replayed {2 + 2 * N} messages' in replay.log_text()  # 2 plans + N pairs
     # Every sample reached the live monitor and paired (same restamped stamp on both topics).
     assert wait_until(lambda: diagnostics.get('samples_processed') == str(N), 10.0), diagnostics
 
