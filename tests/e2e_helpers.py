@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import weakref
 
 import numpy as np
 
@@ -42,7 +43,17 @@ def set_parameters(node, target_node: str, values: dict, timeout: float = 10.0):
         return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
 
     request = SetParameters.Request(parameters=[Parameter(name=k, value=value(v)) for k, v in values.items()])
-    return call_service(node, SetParameters, f'/{target_node}/set_parameters', request, timeout).results
+    # Setting the same values twice is harmless: retry a lost answer (ros_common.call_service).
+    return call_service(node, SetParameters, f'/{target_node}/set_parameters', request, timeout,
+                        client_cache=_clients_of(node), retries=2).results
+
+
+_CLIENTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # node -> {service: client}
+
+
+def _clients_of(node) -> dict:
+    """One client per service and node across calls (a client per call would leak them)."""
+    return _CLIENTS.setdefault(node, {})
 
 
 def wait_for(predicate, timeout: float, period: float = 0.02):

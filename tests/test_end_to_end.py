@@ -188,11 +188,12 @@ def test_every_node_parameter_is_described(graph, ros_node):
     numeric = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER)
     for node in graph.processes:
         names = call_service(ros_node, ListParameters, f'/{node}/list_parameters',
-                             ListParameters.Request(), timeout=20.0).result.names
+                             ListParameters.Request(), timeout=20.0, retries=2).result.names
         names = [n for n in names if n not in builtin]
         assert names, node
         described = call_service(ros_node, DescribeParameters, f'/{node}/describe_parameters',
-                                 DescribeParameters.Request(names=names), timeout=20.0).descriptors
+                                 DescribeParameters.Request(names=names), timeout=20.0,
+                                 retries=2).descriptors
         assert [d.description for d in described if not d.description.strip()] == [], node
         if node in ('safety_monitor', 'recorder'):
             unbounded = [d.name for d in described if d.type in numeric

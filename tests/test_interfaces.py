@@ -113,7 +113,7 @@ def test_service_and_topic_between_processes(ros_node):
     """A second process serves GetPlan and echoes SafetyStatus; this process is the client."""
     from bioplan_msgs.msg import ErrorCodes, SafetyStatus
     from bioplan_msgs.srv import GetPlan
-    from bioplan_safety.ros_common import LATCHED_QOS, call_service
+    from bioplan_safety.ros_common import LATCHED_QOS, ServiceCallError, call_service
 
     helper = subprocess.Popen([sys.executable, str(Path(__file__).parent / 'helpers' / 'echo_node.py')],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -127,6 +127,15 @@ def test_service_and_topic_between_processes(ros_node):
         assert response.error_code == ErrorCodes.UNKNOWN_PLAN
         assert 'plan-42' in response.message
         assert response.trajectory.plan_id == 'plan-42'
+        # An unanswered attempt is sent again (idempotent requests): the first request for a plan
+        # id is answered only after 3 s, a repeated one at once.
+        assert ros_node.create_client(GetPlan, '/test/get_plan_slow_first').wait_for_service(20.0)
+        with pytest.raises(ServiceCallError, match='did not answer within 1.0 s'):
+            call_service(ros_node, GetPlan, '/test/get_plan_slow_first',
+                         GetPlan.Request(plan_id='late'), timeout=1.0)
+        retried = call_service(ros_node, GetPlan, '/test/get_plan_slow_first',
+                               GetPlan.Request(plan_id='again'), timeout=4.0, retries=1)
+        assert retried.message == 'request 3' and retried.trajectory.plan_id == 'again'
 
         status = SafetyStatus(state=SafetyStatus.WARN, reason='near limit', waypoint=7, margin=0.15)
         publisher.publish(status)

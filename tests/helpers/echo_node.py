@@ -1,7 +1,15 @@
-"""A second process for the interface test: serves GetPlan and echoes SafetyStatus, altered."""
+"""A second process for the interface tests: serves GetPlan and echoes SafetyStatus, altered.
+
+``/test/get_plan_slow_first`` answers the first request for a plan id only after 3 s (a lost or
+late answer, for call_service's retries), repeated ones at once; the message counts the requests.
+"""
+
+import threading
+import time
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
 
 from bioplan_msgs.msg import ErrorCodes, SafetyStatus
 from bioplan_msgs.srv import GetPlan
@@ -26,9 +34,25 @@ def main(args=None):
         msg.waypoint += 1
         publisher.publish(msg)
 
+    requests = []
+    lock = threading.Lock()
+
+    def get_plan_slow_first(request, response):
+        with lock:
+            first = request.plan_id not in requests
+            requests.append(request.plan_id)
+            count = len(requests)
+        if first:
+            time.sleep(3.0)
+        response = get_plan(request, response)
+        response.message = f'request {count}'
+        return response
+
     node.create_service(GetPlan, '/test/get_plan', get_plan)
+    node.create_service(GetPlan, '/test/get_plan_slow_first', get_plan_slow_first,
+                        callback_group=ReentrantCallbackGroup())
     node.create_subscription(SafetyStatus, '/test/status', echo, LATCHED_QOS)
-    executor = SingleThreadedExecutor()
+    executor = MultiThreadedExecutor(num_threads=3)
     executor.add_node(node)
     try:
         spin_until_stopped(executor, stop)

@@ -87,10 +87,12 @@ class OperatorClient:
         self.close()
 
     # --- services -------------------------------------------------------------------------------------
-    def _call(self, srv_type, name: str, request, timeout: float):
+    def _call(self, srv_type, name: str, request, timeout: float, idempotent: bool = False):
+        """A service call; an idempotent one is sent again when an attempt goes unanswered
+        (a fresh client's first answer can be lost, see ros_common.call_service)."""
         try:
             return rc.call_service(self.node, srv_type, name, request, timeout=timeout,
-                                   client_cache=self._clients)
+                                   client_cache=self._clients, retries=2 if idempotent else 0)
         except rc.ServiceCallError as exc:
             raise OperatorError(str(exc)) from exc
 
@@ -110,7 +112,8 @@ class OperatorClient:
         return missing
 
     def list_scenarios(self, timeout: float = 10.0) -> ListScenarios.Response:
-        return self._call(ListScenarios, rc.LIST_SCENARIOS_SERVICE, ListScenarios.Request(), timeout)
+        return self._call(ListScenarios, rc.LIST_SCENARIOS_SERVICE, ListScenarios.Request(), timeout,
+                          idempotent=True)
 
     def plan(self, start_pose: str = '', goal_pose: str = '', *,
              start_joints: Sequence[float] = (), goal_joints: Sequence[float] = (),
@@ -127,7 +130,8 @@ class OperatorClient:
         return self._call(PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE, request, timeout)
 
     def get_plan(self, plan_id: str, timeout: float = 10.0) -> GetPlan.Response:
-        return self._call(GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id), timeout)
+        return self._call(GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id), timeout,
+                          idempotent=True)
 
     def plan_robot(self, plan_id: str, *, seed: int = -1, max_samples: int = 0,
                    time_budget: float = 0.0, timeout: float = 120.0) -> PlanRobotMotion.Response:
@@ -138,10 +142,12 @@ class OperatorClient:
 
     def stop(self, timeout: float = 5.0) -> Trigger.Response:
         """Operator stop: the monitor latches STOP, the executor aborts and the driver holds."""
-        return self._call(Trigger, rc.MONITOR_STOP_SERVICE, Trigger.Request(), timeout)
+        return self._call(Trigger, rc.MONITOR_STOP_SERVICE, Trigger.Request(), timeout,
+                          idempotent=True)  # a second stop finds STOP latched: no change
 
     def reset(self, timeout: float = 5.0) -> Trigger.Response:
         """Clear a latched STOP/FAULT in the monitor."""
+        # Never re-sent: a repeated reset could clear a STOP latched after the first one.
         return self._call(Trigger, rc.MONITOR_RESET_SERVICE, Trigger.Request(), timeout)
 
     # --- status ----------------------------------------------------------------------------------------

@@ -229,11 +229,18 @@ class ServiceCallError(RuntimeError):
 
 
 def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
-                 client_cache: dict | None = None):
+                 client_cache: dict | None = None, retries: int = 0):
     """Call a service from a node that is spun by an executor in another thread; return the response.
 
     Blocks the calling thread (never the executor's): waits for the service, sends the request and
     waits on the future. Pass a dict as ``client_cache`` to reuse clients across calls.
+
+    ``retries`` > 0 splits ``timeout`` into that many more attempts and sends the request again
+    when an attempt gets no answer. Use it only for idempotent requests (parameter services,
+    queries). Why: a server running rmw_fastrtps waits only 100 ms to match a new client's
+    response reader before it drops the response (ros2/rmw_fastrtps#390, #467). A client created
+    just before its first call can therefore lose that answer on a loaded machine, even after
+    wait_for_service succeeded. A retried request finds the reader matched.
 
     Raises
     ------
@@ -250,12 +257,18 @@ def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
     deadline = time.monotonic() + timeout
     if not client.wait_for_service(timeout_sec=max(0.0, deadline - time.monotonic())):
         raise ServiceCallError(f'service {name} not available after {timeout:.1f} s')
-    future = client.call_async(request)
-    done = threading.Event()
-    future.add_done_callback(lambda _: done.set())
-    if not done.wait(max(0.0, deadline - time.monotonic())):
+    attempts = 1 + max(0, int(retries))
+    for attempt in range(attempts):
+        future = client.call_async(request)
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        remaining = max(0.0, deadline - time.monotonic())
+        if done.wait(remaining / (attempts - attempt)):
+            break
         client.remove_pending_request(future)
-        raise ServiceCallError(f'service {name} did not answer within {timeout:.1f} s')
+    else:
+        raise ServiceCallError(f'service {name} did not answer within {timeout:.1f} s'
+                               + (f' ({attempts} attempts)' if attempts > 1 else ''))
     if future.exception() is not None:
         raise ServiceCallError(f'service {name} failed: {future.exception()}')
     return future.result()
