@@ -109,8 +109,61 @@ def test_franka_constants_match_libfranka():
             FrankaRobotState.ROBOT_MODE_AUTOMATIC_ERROR_RECOVERY] == list(range(7))
 
 
+class _SlowSend:
+    """An action client handle whose goal request returns 0.2 s after it was sent: the window in
+    which the answer can arrive before the client has registered the request."""
+
+    def __init__(self, handle):
+        self._handle = handle
+
+    def __getattr__(self, name):
+        return getattr(self._handle, name)
+
+    def __enter__(self):
+        return self._handle.__enter__()
+
+    def __exit__(self, *exc):
+        return self._handle.__exit__(*exc)
+
+    def send_goal_request(self, request):
+        sequence_number = self._handle.send_goal_request(request)
+        time.sleep(0.2)
+        return sequence_number
+
+
+def _check_goal_responses_are_never_lost(ros_node):
+    """ros2/rclpy#1123 (ros_common.LockedActionClient), against a server in another process
+    that rejects every goal at once. The fixture's node spins in a background thread."""
+    import threading
+    from rclpy.action import ActionClient
+    from bioplan_msgs.action import ExecutePlan
+    from bioplan_safety.ros_common import LockedActionClient
+
+    def answered(client_type) -> int:
+        client = client_type(ros_node, ExecutePlan, '/test/reject_all')
+        client._client_handle = _SlowSend(client._client_handle)
+        try:
+            assert client.wait_for_server(timeout_sec=20.0)
+            count = 0
+            for i in range(2):
+                future = client.send_goal_async(ExecutePlan.Goal(plan_id=f'goal-{i}'))
+                done = threading.Event()
+                future.add_done_callback(lambda _: done.set())
+                if done.wait(2.0):
+                    assert not future.result().accepted
+                    count += 1
+            return count
+        finally:
+            client.destroy()
+
+    assert answered(LockedActionClient) == 2
+    assert answered(ActionClient) == 0, \
+        "rclpy's ActionClient no longer loses early goal responses: LockedActionClient can go"
+
+
 def test_service_and_topic_between_processes(ros_node):
-    """A second process serves GetPlan and echoes SafetyStatus; this process is the client."""
+    """A second process serves GetPlan (and a slow variant), an action that rejects every goal, and
+    echoes SafetyStatus; this process is the client."""
     from bioplan_msgs.msg import ErrorCodes, SafetyStatus
     from bioplan_msgs.srv import GetPlan
     from bioplan_safety.ros_common import LATCHED_QOS, ServiceCallError, call_service
@@ -136,6 +189,8 @@ def test_service_and_topic_between_processes(ros_node):
         retried = call_service(ros_node, GetPlan, '/test/get_plan_slow_first',
                                GetPlan.Request(plan_id='again'), timeout=4.0, retries=1)
         assert retried.message == 'request 3' and retried.trajectory.plan_id == 'again'
+
+        _check_goal_responses_are_never_lost(ros_node)
 
         status = SafetyStatus(state=SafetyStatus.WARN, reason='near limit', waypoint=7, margin=0.15)
         publisher.publish(status)

@@ -2,15 +2,18 @@
 
 ``/test/get_plan_slow_first`` answers the first request for a plan id only after 3 s (a lost or
 late answer, for call_service's retries), repeated ones at once; the message counts the requests.
+The action ``/test/reject_all`` (ExecutePlan) rejects every goal at once.
 """
 
 import threading
 import time
 
 import rclpy
+from rclpy.action import ActionServer, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 
+from bioplan_msgs.action import ExecutePlan
 from bioplan_msgs.msg import ErrorCodes, SafetyStatus
 from bioplan_msgs.srv import GetPlan
 from bioplan_safety.ros_common import LATCHED_QOS, init_node_process, spin_until_stopped
@@ -52,6 +55,8 @@ def main(args=None):
     node.create_service(GetPlan, '/test/get_plan_slow_first', get_plan_slow_first,
                         callback_group=ReentrantCallbackGroup())
     node.create_subscription(SafetyStatus, '/test/status', echo, LATCHED_QOS)
+    ActionServer(node, ExecutePlan, '/test/reject_all', execute_callback=lambda _: ExecutePlan.Result(),
+                 goal_callback=lambda _: GoalResponse.REJECT)
     executor = MultiThreadedExecutor(num_threads=3)
     executor.add_node(node)
     try:

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import rclpy
-from rclpy.action import ActionClient
 from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import Trigger
 
@@ -64,7 +63,7 @@ class OperatorClient:
         self._status_lock = threading.Lock()
         self.node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on_status,
                                       rc.LATCHED_QOS)
-        self._execute_client = ActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
+        self._execute_client = rc.LockedActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
         # Single-threaded: rclpy 7.1's MultiThreadedExecutor dispatches only ~40 messages/s here,
         # less than the monitor's 50 Hz status. Callers block on futures, never the executor.
         executor = SingleThreadedExecutor(context=self._context)

@@ -24,7 +24,6 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 
 from action_msgs.msg import GoalStatus  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
@@ -168,7 +167,7 @@ class Graph:
         self.latched = {}
         self.state = LatestMessage(self.poll_node, FrankaRobotState, rc.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
         self.plan_client = self.node.create_client(PlanRobotMotion, rc.PLAN_ROBOT_SERVICE)
-        self.action = ActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
+        self.action = rc.LockedActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
         self.processes = {}
         self.panda = PandaModel.load()
 

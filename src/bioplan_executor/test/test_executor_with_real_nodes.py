@@ -19,7 +19,6 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 
 from action_msgs.msg import GoalStatus  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 
 from bioplan_msgs.action import ExecutePlan  # noqa: E402
@@ -86,7 +85,7 @@ def real_graph(tmp_path_factory):
         start('recorder', 'bioplan_safety', 'recorder', '--ros-args', '-p', f'bags_dir:={tmp / "bags"}')
         start('planner', 'bioplan_planner', 'planner')
         start('executor', 'bioplan_executor', 'executor', '--ros-args', *FAST)
-        graph['action'] = ActionClient(node, ExecutePlan, rc.EXECUTE_ACTION)
+        graph['action'] = rc.LockedActionClient(node, ExecutePlan, rc.EXECUTE_ACTION)
         assert graph['action'].wait_for_server(timeout_sec=60.0), 'executor action not up'
         for srv_type, name in ((PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE), (PlanRobotMotion, rc.PLAN_ROBOT_SERVICE)):
             assert node.create_client(srv_type, name).wait_for_service(timeout_sec=60.0), name

@@ -17,6 +17,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import rclpy
+from rclpy.action import ActionClient
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from builtin_interfaces.msg import Duration, Time
@@ -221,6 +222,45 @@ def error_code_value(exc: BaseException) -> int:
     """The ErrorCodes value of a core error (bioplan_safety.errors.BioplanError); INTERNAL_ERROR
     for anything else, which is then a bug."""
     return code_value(getattr(exc, 'code', 'INTERNAL_ERROR'))
+
+
+# --- action client ----------------------------------------------------------------------------------------
+class LockedActionClient(ActionClient):
+    """rclpy's ActionClient with the race of ros2/rclpy#1123 closed.
+
+    In rclpy 7.1.6 (the Jazzy wheels), ``send_goal_async`` sends the request and only then
+    registers its sequence number. An executor spinning in another thread can take the response
+    in between, log "Ignoring unexpected goal response" and leave the future pending forever. Seen
+    in the malformed-request drill under load: a refused goal answers at once. The upstream fix
+    (ros2/rclpy#1308, backported in #1517/#1519) takes one lock around send-and-register and
+    around the response lookup. This class does the same from outside, without copying rclpy's
+    code: the requests run under the lock, and so does the handling of goal, cancel and result
+    responses. Feedback runs outside the lock (it calls user code).
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._request_lock = threading.Lock()
+
+    def send_goal_async(self, *args, **kwargs):
+        with self._request_lock:
+            return super().send_goal_async(*args, **kwargs)
+
+    def _cancel_goal_async(self, goal_handle):
+        with self._request_lock:
+            return super()._cancel_goal_async(goal_handle)
+
+    def _get_result_async(self, goal_handle):
+        with self._request_lock:
+            return super()._get_result_async(goal_handle)
+
+    async def execute(self, taken_data):
+        responses = {k: v for k, v in taken_data.items() if k != 'feedback'}
+        if responses:
+            with self._request_lock:  # no await point on these paths: the lock is never held across one
+                await super().execute(responses)
+        if 'feedback' in taken_data:
+            await super().execute({'feedback': taken_data['feedback']})
 
 
 # --- service calls ------------------------------------------------------------------------------------------
