@@ -214,3 +214,16 @@ def test_invalid_parameter_exits(node_process):
     monitor = start_monitor(node_process, '-p', 'stop_samples:=0')
     assert wait_until(lambda: monitor.returncode() is not None, 30.0)
     assert monitor.returncode() != 0 and 'stop_samples' in monitor.log_text()
+
+
+def test_pose7_matrix_is_the_pose_of_the_normalised_quaternion():
+    from bioplan_safety.monitor_node import pose7_matrix
+    from bioplan_safety.transforms import pose_matrix
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        p = np.concatenate([rng.normal(size=3), rng.normal(size=4) * rng.uniform(0.1, 10.0)])
+        M = pose7_matrix(p)
+        np.testing.assert_allclose(M, pose_matrix(p[:3], p[3:]), atol=1e-12)
+        np.testing.assert_allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-12)
+    for bad in (np.zeros(7), np.r_[0.0, 0.0, 0.0, np.nan, 0.0, 0.0, 1.0], np.zeros(6)):
+        assert np.all(np.isnan(pose7_matrix(bad)))
