@@ -83,6 +83,30 @@ def test_round_trip_through_cdr(label, msg_type):
     assert restored != msg_type() or original == msg_type(), f'{label}: fill left the default'
 
 
+@pytest.mark.parametrize('seed', [1, 9, 95, 996])  # strings of 4-6 characters: every alignment
+def test_fast_cdr_readers_agree_with_rclpy(seed):
+    """The monitor, the analysis and the executor read a few fields straight from the CDR bytes
+    (bag_reader); on messages with every field set they must read what rclpy deserialises."""
+    from bioplan_msgs.msg import FrankaRobotState, ZeroJacobian
+    from bioplan_safety.bag_reader import (measured_joints_fields, robot_state_fields,
+                                           zero_jacobian_fields)
+    state = _fill(FrankaRobotState(), seed=seed)
+    data = serialize_message(state)
+    ns = state.header.stamp.sec * 1_000_000_000 + state.header.stamp.nanosec
+    stamp, q, tau, pose = robot_state_fields(data)
+    js, p = state.measured_joint_state, state.o_t_ee.pose
+    assert stamp == ns and list(q) == list(js.position) and list(tau) == list(js.effort)
+    assert list(pose) == [p.position.x, p.position.y, p.position.z, p.orientation.x,
+                          p.orientation.y, p.orientation.z, p.orientation.w]
+    stamp, names, position, velocity = measured_joints_fields(data)
+    assert stamp == ns and names == tuple(js.name)
+    assert list(position) == list(js.position) and list(velocity) == list(js.velocity)
+    jacobian = _fill(ZeroJacobian(), seed=seed)
+    stamp, q, values = zero_jacobian_fields(serialize_message(jacobian))
+    assert stamp == jacobian.header.stamp.sec * 1_000_000_000 + jacobian.header.stamp.nanosec
+    assert list(q) == list(jacobian.q) and list(values) == list(jacobian.zero_jacobian)
+
+
 def test_every_interface_is_listed():
     # The round trip above enumerates the installed share/ folder; make sure it found the graph's types.
     names = set(_interface_names('msg')) | set(_interface_names('srv')) | set(_interface_names('action'))

@@ -53,13 +53,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 import sys
 import threading
 import time
 import traceback
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import numpy as np
 import rclpy
@@ -77,6 +78,7 @@ from bioplan_msgs.action import ExecutePlan
 from bioplan_msgs.msg import ErrorCodes, FrankaRobotState, LimbTrajectory, RobotPlan, SafetyStatus
 from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecording
 from bioplan_safety import ros_common as rc
+from bioplan_safety.bag_reader import measured_joints_fields
 
 from bioplan_safety.panda import PandaModel, RobotCoreError
 
@@ -103,10 +105,13 @@ class LatestMessage:
         A node that is not added to any executor (its subscription must not be taken by one).
     msg_type, topic, qos :
         As for ``create_subscription``.
+    decode : bytes -> what ``latest()`` returns; default the deserialized message
     """
 
-    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile):
+    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile,
+                 decode: Optional[Callable[[bytes], Any]] = None):
         self._type = msg_type
+        self._decode = decode or (lambda raw: deserialize_message(raw, msg_type))
         self._sub = node.create_subscription(msg_type, topic, lambda _: None, qos, raw=True)
         self._lock = threading.Lock()
         self._raw: Optional[bytes] = None
@@ -126,7 +131,7 @@ class LatestMessage:
                 received = int(info.get('received_timestamp', 0)) or time.time_ns()
                 self._raw, self._received_ns, self._msg = raw, received, None
                 if keep_all:
-                    self._msg = deserialize_message(raw, self._type)
+                    self._msg = self._decode(raw)
                     taken.append(self._msg)
             return taken
 
@@ -136,8 +141,28 @@ class LatestMessage:
             if self._raw is None:
                 return None, math.inf
             if self._msg is None:
-                self._msg = deserialize_message(self._raw, self._type)
+                self._msg = self._decode(self._raw)
             return self._msg, max(0.0, (time.time_ns() - self._received_ns) * 1e-9)
+
+
+class MeasuredJoints(NamedTuple):
+    """What the supervisor reads of a FrankaRobotState: measured_joint_state's names, q, dq."""
+    names: tuple
+    position: np.ndarray
+    velocity: np.ndarray
+
+
+def measured_joints(raw: bytes) -> MeasuredJoints:
+    """FrankaRobotState CDR -> MeasuredJoints: read straight from the bytes (~5 us; rclpy's
+    deserializer takes ~110 us for the whole message, at every supervision tick), any other
+    encapsulation through rclpy."""
+    try:
+        _, names, position, velocity = measured_joints_fields(raw)
+    except (ValueError, struct.error, UnicodeDecodeError):
+        js = deserialize_message(raw, FrankaRobotState).measured_joint_state
+        names, position, velocity = (tuple(js.name), np.asarray(js.position, dtype=float),
+                                     np.asarray(js.velocity, dtype=float))
+    return MeasuredJoints(names, position, velocity)
 
 
 # --- parameters ------------------------------------------------------------------------------------
@@ -241,7 +266,7 @@ class ExecutorNode(Node):
         self._poll_node = Node('_executor_state_poll', context=self.context)
         self._state = LatestMessage(self._poll_node, FrankaRobotState, rc.ROBOT_STATE_TOPIC, QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
-            durability=DurabilityPolicy.VOLATILE))
+            durability=DurabilityPolicy.VOLATILE), decode=measured_joints)
         self._status = LatestMessage(self._poll_node, SafetyStatus, rc.SAFETY_STATUS_TOPIC, QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
@@ -322,11 +347,10 @@ class ExecutorNode(Node):
         state, driver_age = self._state.latest()
         q = dq = None
         if state is not None:
-            js = state.measured_joint_state
             try:
-                q = reorder_joints(js.name, js.position, joint_names)
-                dq = (reorder_joints(js.name, js.velocity, joint_names)
-                      if len(js.velocity) == len(js.position) else np.zeros(len(joint_names)))
+                q = reorder_joints(state.names, state.position, joint_names)
+                dq = (reorder_joints(state.names, state.velocity, joint_names)
+                      if len(state.velocity) == len(state.position) else np.zeros(len(joint_names)))
             except ExecutionError:
                 q = np.full(len(joint_names), math.nan)  # malformed state: treated as bad data
                 dq = np.zeros(len(joint_names))

@@ -26,7 +26,8 @@ from typing import Any, Callable, Dict, Iterator, List, Optional
 import numpy as np
 
 __all__ = ['BagReadError', 'BagMessage', 'BagTopic', 'SalvageReport', 'Bag', 'open_bag',
-           'resolve_bag_path', 'robot_state_fields', 'zero_jacobian_fields', 'header_stamp_ns',
+           'resolve_bag_path', 'robot_state_fields', 'measured_joints_fields',
+           'zero_jacobian_fields', 'header_stamp_ns',
            'with_header_stamp', 'starts_with_header']
 
 
@@ -325,6 +326,34 @@ def robot_state_fields(data: bytes) -> tuple[int, np.ndarray, np.ndarray, np.nda
     pos = _string_end(data, ((pos + 3) & ~3) + 8)          # o_t_ee header
     pose, _ = _doubles(data, pos, 7)
     return sec * _NS + nsec, q, tau, pose
+
+
+def measured_joints_fields(data: bytes) -> tuple[int, tuple, np.ndarray, np.ndarray]:
+    """bioplan_msgs/FrankaRobotState CDR -> (stamp [ns], joint names, position, velocity) of
+    measured_joint_state, for a supervisor that needs only those (reads nothing after them).
+
+    Raises
+    ------
+    ValueError, struct.error, UnicodeDecodeError
+        Not plain little-endian CDR, or truncated.
+    """
+    _check_cdr(data)
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    pos = _string_end(data, 12)                            # header.frame_id
+    pos = _string_end(data, ((pos + 3) & ~3) + 8)          # measured_joint_state header
+    pos = (pos + 3) & ~3
+    count = _U32.unpack_from(data, pos)[0]
+    if count > len(data):
+        raise ValueError('CDR sequence length exceeds the message')
+    pos += 4
+    names = []
+    for _ in range(count):
+        start = (pos + 3) & ~3
+        pos = _string_end(data, pos)
+        names.append(data[start + 4:pos - 1].decode())     # length includes the NUL
+    position, pos = _doubles(data, pos)
+    velocity, _ = _doubles(data, pos)
+    return sec * _NS + nsec, tuple(names), position, velocity
 
 
 def zero_jacobian_fields(data: bytes) -> tuple[int, np.ndarray, np.ndarray]:
