@@ -110,7 +110,6 @@ class LatestMessage:
 
     def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile,
                  decode: Optional[Callable[[bytes], Any]] = None):
-        self._type = msg_type
         self._decode = decode or (lambda raw: deserialize_message(raw, msg_type))
         self._sub = node.create_subscription(msg_type, topic, lambda _: None, qos, raw=True)
         self._lock = threading.Lock()

@@ -55,6 +55,7 @@ from bioplan_safety import ros_common as rc
 from bioplan_safety.bag_reader import robot_state_fields, zero_jacobian_fields
 from bioplan_safety.biomech import SafetyLimits
 from bioplan_safety.recorder_core import raise_process_threads
+from bioplan_safety.transforms import pose_matrix
 from bioplan_safety.monitor_core import (STATE_NAMES, MonitorCore, MonitorError, MonitorParams,
                                          load_panda, unpack_jacobian)
 
@@ -103,18 +104,11 @@ def pose7_matrix(p: np.ndarray) -> np.ndarray:
     """(x y z qx qy qz qw) -> 4x4; NaN where the quaternion is degenerate (so the core faults)."""
     if p.shape != (7,):
         return np.full((4, 4), np.nan)
-    x, y, z, qx, qy, qz, qw = p.tolist()
-    n = qx * qx + qy * qy + qz * qz + qw * qw
+    values = p.tolist()
+    n = sum(v * v for v in values[3:])
     if not math.isfinite(n) or n < 1e-12:
         return np.full((4, 4), np.nan)
-    # transforms.matrix_from_quaternion written out in floats (one array built, ~4 us instead of
-    # ~14 us at 1 kHz); s = 2 / |q|^2 normalises the quaternion.
-    s = 2.0 / n
-    return np.array((
-        (1.0 - s * (qy * qy + qz * qz), s * (qx * qy - qz * qw), s * (qx * qz + qy * qw), x),
-        (s * (qx * qy + qz * qw), 1.0 - s * (qx * qx + qz * qz), s * (qy * qz - qx * qw), y),
-        (s * (qx * qz - qy * qw), s * (qy * qz + qx * qw), 1.0 - s * (qx * qx + qy * qy), z),
-        (0.0, 0.0, 0.0, 1.0)))
+    return pose_matrix(values[:3], values[3:])
 
 
 class SampleReader:
@@ -188,9 +182,8 @@ class SafetyMonitorNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('safety_monitor', **kwargs)
-        defaults = MonitorParams()
-        limits = defaults.limits
-        d = defaults
+        d = MonitorParams()  # the defaults
+        limits = d.limits
         declared = {  # name: (default, description, range or choices)
             'shoulder_force_max': (limits.shoulder_force_max, 'limit on |r1| [N]', (1.0, 5000.0)),
             'elbow_force_max': (limits.elbow_force_max, 'limit on |r2| [N]', (1.0, 5000.0)),
@@ -239,19 +232,19 @@ class SafetyMonitorNode(Node):
         p = rc.declare_parameters(self, declared)
         # MonitorError and biomech's errors from the dataclasses: run_node reports them
         self.params = MonitorParams(
-                limits=SafetyLimits(float(p['shoulder_force_max']), float(p['elbow_force_max']),
-                                    float(p['elbow_torque_max']), float(p['warn_fraction'])),
-                stop_samples=int(p['stop_samples']), stale_timeout=float(p['stale_timeout']),
-                future_tolerance=float(p['future_tolerance']),
-                silence_timeout=float(p['silence_timeout']), pair_timeout=float(p['pair_timeout']),
-                q_match_tolerance=float(p['q_match_tolerance']),
-                jacobian_condition_max=float(p['jacobian_condition_max']),
-                ik_position_tolerance=float(p['ik_position_tolerance']),
-                ik_orientation_tolerance=float(p['ik_orientation_tolerance']),
-                ik_step_tolerance=float(p['ik_step_tolerance']),
-                rest_timeout=float(p['rest_timeout']), rest_speed=float(p['rest_speed']),
-                default_model=str(p['default_model']), default_side=str(p['default_side']),
-                torque_sign=float(p['torque_sign']))
+            limits=SafetyLimits(float(p['shoulder_force_max']), float(p['elbow_force_max']),
+                                float(p['elbow_torque_max']), float(p['warn_fraction'])),
+            stop_samples=int(p['stop_samples']), stale_timeout=float(p['stale_timeout']),
+            future_tolerance=float(p['future_tolerance']),
+            silence_timeout=float(p['silence_timeout']), pair_timeout=float(p['pair_timeout']),
+            q_match_tolerance=float(p['q_match_tolerance']),
+            jacobian_condition_max=float(p['jacobian_condition_max']),
+            ik_position_tolerance=float(p['ik_position_tolerance']),
+            ik_orientation_tolerance=float(p['ik_orientation_tolerance']),
+            ik_step_tolerance=float(p['ik_step_tolerance']),
+            rest_timeout=float(p['rest_timeout']), rest_speed=float(p['rest_speed']),
+            default_model=str(p['default_model']), default_side=str(p['default_side']),
+            torque_sign=float(p['torque_sign']))
         rate = float(p['status_rate_hz'])  # [1, 1000] by its descriptor
 
         self.core = MonitorCore(self.params, load_panda())

@@ -27,7 +27,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from bioplan_safety.errors import BioplanError
-from bioplan_safety.transforms import matrix_from_quaternion, quaternion_from_matrix
+from bioplan_safety.transforms import pose_matrix, quaternion_from_matrix
 
 WORLD_FRAME = 'world'
 BASE_FRAME = 'panda_link0'
@@ -125,11 +125,8 @@ def pose_msg(matrix: np.ndarray) -> Pose:
 
 def from_pose(msg: Pose) -> np.ndarray:
     """geometry_msgs/Pose -> 4x4 transform."""
-    matrix = np.eye(4)
     o = msg.orientation
-    matrix[:3, :3] = matrix_from_quaternion([o.x, o.y, o.z, o.w])
-    matrix[:3, 3] = [msg.position.x, msg.position.y, msg.position.z]
-    return matrix
+    return pose_matrix((msg.position.x, msg.position.y, msg.position.z), (o.x, o.y, o.z, o.w))
 
 
 # --- trajectories -----------------------------------------------------------------------------------

@@ -19,14 +19,24 @@ __all__ = [
 ]
 
 
+def _rotation_rows(qx: float, qy: float, qz: float, qw: float) -> tuple:
+    """Rows of the rotation of the quaternion (x, y, z, w) normalised; NaN rows for a zero or
+    non-finite one. Plain floats: the monitor converts a measured pose at 1 kHz, and this costs a
+    few microseconds where numpy's per-call overhead costs ~10."""
+    n = qx * qx + qy * qy + qz * qz + qw * qw
+    if not (0.0 < n < float('inf')):
+        nan = float('nan')
+        return ((nan,) * 3,) * 3
+    s = 2.0 / n   # normalises the quaternion
+    return ((1.0 - s * (qy * qy + qz * qz), s * (qx * qy - qz * qw), s * (qx * qz + qy * qw)),
+            (s * (qx * qy + qz * qw), 1.0 - s * (qx * qx + qz * qz), s * (qy * qz - qx * qw)),
+            (s * (qx * qz - qy * qw), s * (qy * qz + qx * qw), 1.0 - s * (qx * qx + qy * qy)))
+
+
 def matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3x3) of a quaternion ``(x, y, z, w)``; the quaternion is normalised."""
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    """Rotation matrix (3x3) of a quaternion ``(x, y, z, w)``; the quaternion is normalised
+    (NaN for a zero or non-finite quaternion)."""
+    return np.array(_rotation_rows(*np.asarray(q, dtype=float).tolist()))
 
 
 def quaternion_from_matrix(rotation: np.ndarray) -> np.ndarray:
@@ -57,11 +67,10 @@ def quaternion_from_matrix(rotation: np.ndarray) -> np.ndarray:
 
 
 def pose_matrix(position: np.ndarray, quaternion: np.ndarray) -> np.ndarray:
-    """4x4 transform from a position (3) and a quaternion ``(x, y, z, w)``."""
-    pose = np.eye(4)
-    pose[:3, :3] = matrix_from_quaternion(quaternion)
-    pose[:3, 3] = position
-    return pose
+    """4x4 transform from a position (3) and a quaternion ``(x, y, z, w)`` (normalised)."""
+    x, y, z = np.asarray(position, dtype=float).tolist()
+    r0, r1, r2 = _rotation_rows(*np.asarray(quaternion, dtype=float).tolist())
+    return np.array((r0 + (x,), r1 + (y,), r2 + (z,), (0.0, 0.0, 0.0, 1.0)))
 
 
 def invert(pose: np.ndarray) -> np.ndarray:

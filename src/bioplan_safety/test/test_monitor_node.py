@@ -217,13 +217,17 @@ def test_invalid_parameter_exits(node_process):
 
 
 def test_pose7_matrix_is_the_pose_of_the_normalised_quaternion():
+    from scipy.spatial.transform import Rotation
     from bioplan_safety.monitor_node import pose7_matrix
-    from bioplan_safety.transforms import pose_matrix
+    from bioplan_safety.transforms import matrix_from_quaternion
     rng = np.random.default_rng(5)
     for _ in range(50):
         p = np.concatenate([rng.normal(size=3), rng.normal(size=4) * rng.uniform(0.1, 10.0)])
         M = pose7_matrix(p)
-        np.testing.assert_allclose(M, pose_matrix(p[:3], p[3:]), atol=1e-12)
-        np.testing.assert_allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(M[:3, :3], Rotation.from_quat(p[3:]).as_matrix(), atol=1e-12)
+        np.testing.assert_array_equal(M[:3, 3], p[:3])
+        np.testing.assert_array_equal(M[3], [0.0, 0.0, 0.0, 1.0])
     for bad in (np.zeros(7), np.r_[0.0, 0.0, 0.0, np.nan, 0.0, 0.0, 1.0], np.zeros(6)):
         assert np.all(np.isnan(pose7_matrix(bad)))
+    for bad in ([0.0, 0.0, 0.0, 0.0], [np.inf, 0.0, 0.0, 1.0]):
+        assert np.all(np.isnan(matrix_from_quaternion(bad)))
