@@ -28,7 +28,7 @@ def node_process(tmp_path):
     Every process is stopped at teardown (SIGINT first); its log is tmp_path/<executable>.log and is
     printed when the test fails.
     """
-    from bioplan_safety.processes import NodeProcess
+    from bioplan_safety.ros.processes import NodeProcess
     started = []
 
     def start(package: str, executable: str, *args: str, env: dict | None = None, log_name=None):
@@ -60,7 +60,7 @@ def ros_node():
     rclpy.init(context=context)
     node = rclpy.create_node(f'test_client_{os.getpid()}_{random.randint(0, 1_000_000)}',
                              context=context)
-    from bioplan_safety.ros_common import BackgroundSpinner
+    from bioplan_safety.ros.common import BackgroundSpinner
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spinner = BackgroundSpinner(executor)

@@ -31,7 +31,7 @@ def set_parameters(node, target_node: str, values: dict, timeout: float = 10.0):
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
-    from bioplan_safety.ros_common import call_service
+    from bioplan_safety.ros.common import call_service
 
     def value(v):
         if isinstance(v, bool):
@@ -127,7 +127,7 @@ def check_bag_with_rosbags(bag_path) -> dict:
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    from bioplan_safety.ros_common import message_to_dict
+    from bioplan_safety.ros.common import message_to_dict
 
     path = Path(bag_path)
     counts = {}

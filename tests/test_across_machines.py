@@ -15,7 +15,7 @@ import pytest
 from e2e_helpers import wait_for_launcher
 from netns import in_namespace, netns_available, netns_env, two_hosts
 
-from bioplan_safety.processes import find_executable
+from bioplan_safety.ros.processes import find_executable
 
 pytestmark = [pytest.mark.netns, pytest.mark.flaky(reruns=2, reruns_delay=2),
               pytest.mark.skipif(not netns_available(), reason='needs root and `ip netns`')]

@@ -10,7 +10,7 @@ import pytest
 from e2e_helpers import joint_speeds, plan_default, read_bag, wait_for_launcher
 
 from bioplan_msgs.msg import ErrorCodes, SafetyStatus
-from bioplan_safety.processes import find_executable
+from bioplan_safety.ros.processes import find_executable
 
 
 # A full real-time run on a shared 2-core VM: repeated (twice at most) when a host stall hits it.
@@ -183,7 +183,7 @@ def test_every_node_parameter_is_described(graph, ros_node):
     description, and every number the monitor and the recorder take has its admissible range."""
     from rcl_interfaces.msg import ParameterType
     from rcl_interfaces.srv import DescribeParameters, ListParameters
-    from bioplan_safety.ros_common import call_service
+    from bioplan_safety.ros.common import call_service
     builtin = {'use_sim_time', 'start_type_description_service'}
     numeric = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER)
     for node in graph.processes:

@@ -21,7 +21,7 @@ def _topic_types():
     from visualization_msgs.msg import MarkerArray
 
     from bioplan_msgs.msg import SafetyStatus
-    from bioplan_safety import ros_common as rc
+    from bioplan_safety.ros import common as rc
     return {rc.SAFETY_STATUS_TOPIC: SafetyStatus, rc.SCENE_MARKERS_TOPIC: MarkerArray,
             rc.SCENE_WRENCH_TOPIC: WrenchStamped, rc.SCENE_LIMB_JOINTS_TOPIC: JointState,
             rc.SCENE_ROBOT_JOINTS_TOPIC: JointState}

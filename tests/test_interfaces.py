@@ -88,7 +88,7 @@ def test_fast_cdr_readers_agree_with_rclpy(seed):
     """The monitor, the analysis and the executor read a few fields straight from the CDR bytes
     (bag_reader); on messages with every field set they must read what rclpy deserialises."""
     from bioplan_msgs.msg import FrankaRobotState, ZeroJacobian
-    from bioplan_safety.bag_reader import (measured_joints_fields, robot_state_fields,
+    from bioplan_safety.bags.reader import (measured_joints_fields, robot_state_fields,
                                            zero_jacobian_fields)
     state = _fill(FrankaRobotState(), seed=seed)
     data = serialize_message(state)
@@ -161,7 +161,7 @@ def _check_goal_responses_are_never_lost(ros_node):
     import threading
     from rclpy.action import ActionClient
     from bioplan_msgs.action import ExecutePlan
-    from bioplan_safety.ros_common import LockedActionClient
+    from bioplan_safety.ros.common import LockedActionClient
 
     def answered(client_type) -> int:
         client = client_type(ros_node, ExecutePlan, '/test/reject_all')
@@ -190,7 +190,7 @@ def test_service_and_topic_between_processes(ros_node):
     echoes SafetyStatus; this process is the client."""
     from bioplan_msgs.msg import ErrorCodes, SafetyStatus
     from bioplan_msgs.srv import GetPlan
-    from bioplan_safety.ros_common import LATCHED_QOS, ServiceCallError, call_service
+    from bioplan_safety.ros.common import LATCHED_QOS, ServiceCallError, call_service
 
     helper = subprocess.Popen([sys.executable, str(Path(__file__).parent / 'helpers' / 'echo_node.py')],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)

@@ -9,7 +9,7 @@ import subprocess
 import pytest
 from gui_helpers import TOKEN, free_port, http_status, launch_browser, require_chromium, wait_http
 
-from bioplan_safety.processes import find_executable
+from bioplan_safety.ros.processes import find_executable
 
 pytestmark = pytest.mark.browser
 

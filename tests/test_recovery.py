@@ -19,7 +19,7 @@ from bioplan_msgs.msg import ErrorCodes, SafetyStatus
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from bioplan_safety import ros_common as rc
+from bioplan_safety.ros import common as rc
 
 pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
 

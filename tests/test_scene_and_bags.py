@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from e2e_helpers import check_bag_with_rosbags, plan_default, read_bag
 
-from bioplan_safety import ros_common as rc
+from bioplan_safety.ros import common as rc
 
 SCENE_TOPICS = (rc.SCENE_MARKERS_TOPIC, rc.SCENE_WRENCH_TOPIC, rc.SCENE_LIMB_JOINTS_TOPIC,
                 rc.SCENE_ROBOT_JOINTS_TOPIC)
@@ -36,7 +36,7 @@ def test_main_job_bag_is_canonical_and_holds_the_scene(graph, operator, ros_node
     from sensor_msgs.msg import JointState
 
     from bioplan_safety.biomech import ArmModel, arm_points
-    from bioplan_safety.panda import PandaModel
+    from bioplan_safety.robot.panda import PandaModel
 
     true_limb = []
     truth_sub = ros_node.create_subscription(

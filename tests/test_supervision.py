@@ -16,7 +16,7 @@ import psutil
 import pytest
 from e2e_helpers import plan_default, wait_for
 
-from bioplan_safety.processes import find_executable
+from bioplan_safety.ros.processes import find_executable
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -119,7 +119,7 @@ def test_kill_9_idle_planner_is_restarted_and_the_graph_plans_on(launcher, ros_n
 
 def test_idle_recorder_is_restarted_but_a_recording_one_stops_the_graph(launcher, ros_node):
     from bioplan_msgs.srv import StartRecording
-    from bioplan_safety import ros_common as rc
+    from bioplan_safety.ros import common as rc
     monitor = launcher.node_pid('safety_monitor')
     os.kill(launcher.node_pid('recorder'), signal.SIGKILL)
     assert launcher.wait_for('[launcher] restarted recorder', 30.0), launcher.text()

@@ -23,13 +23,13 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'safety_monitor = bioplan_safety.monitor_node:main',
-            'recorder = bioplan_safety.recorder_node:main',
-            'analyze_bag = bioplan_safety.analyze_bag:main',
-            'replay_bag = bioplan_safety.replay_bag:main',
-            'force_bench = bioplan_safety.force_bench:main',
-            'identify_bench = bioplan_safety.identify_bench:main',
-            'monitor_bench = bioplan_safety.monitor_bench:main',
+            'safety_monitor = bioplan_safety.monitor.node:main',
+            'recorder = bioplan_safety.bags.recorder_node:main',
+            'analyze_bag = bioplan_safety.bags.analyze:main',
+            'replay_bag = bioplan_safety.bags.replay:main',
+            'force_bench = bioplan_safety.bench.force:main',
+            'identify_bench = bioplan_safety.bench.identify:main',
+            'monitor_bench = bioplan_safety.bench.monitor:main',
         ],
     },
 )

@@ -22,7 +22,7 @@ from typing import Callable, Dict, Optional, Sequence
 
 import numpy as np
 
-from bioplan_safety.panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
+from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
 
 from .robot_ik import FAILURE_CAUSES, IKSolver, PathIKResult, tcp_targets_from_grasp_path
 

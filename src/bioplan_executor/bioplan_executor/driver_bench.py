@@ -119,8 +119,8 @@ def _plan_messages(panda, theta):
     """RobotPlan + LimbTrajectory whose hand (at the ready pose) holds the default right arm."""
     from bioplan_msgs.msg import LimbTrajectory, RobotPlan
     from bioplan_safety import biomech
-    from bioplan_safety import ros_common as rc
-    from bioplan_safety.panda import ARM_JOINT_NAMES, default_hand_to_grasp
+    from bioplan_safety.ros import common as rc
+    from bioplan_safety.robot.panda import ARM_JOINT_NAMES, default_hand_to_grasp
     arm = biomech.ArmModel.default('right')
     eMg = default_hand_to_grasp('right')
     q = panda.q_neutral
@@ -194,9 +194,9 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
     from std_srvs.srv import Trigger
 
     from bioplan_msgs.msg import FrankaRobotState, ZeroJacobian
-    from bioplan_safety import ros_common as rc
-    from bioplan_safety.processes import NodeProcess, wait_until
-    from bioplan_safety.panda import ARM_JOINT_NAMES, PandaModel
+    from bioplan_safety.ros import common as rc
+    from bioplan_safety.ros.processes import NodeProcess, wait_until
+    from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel
 
     panda = PandaModel.load()
     period_ns = 1e9 / rate_hz

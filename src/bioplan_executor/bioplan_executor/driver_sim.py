@@ -62,8 +62,8 @@ import pinocchio as pin
 from bioplan_safety import biomech
 from bioplan_safety.biomech import limb_ik
 from bioplan_safety.errors import BioplanError, finite_array
-from bioplan_safety.limb_reference import null_space_reference, null_space_weight
-from bioplan_safety.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp
+from bioplan_safety.biomech.limb_reference import null_space_reference, null_space_weight
+from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp
 
 __all__ = [
     'DriverSimError', 'InvalidArgumentError', 'TrajectoryRejected', 'MotionLocked',
@@ -152,7 +152,7 @@ class LoadParams:
     null_space_weight : with the elbow straight the grasp leaves the split between shoulder
         rotation and pronation free; the passive tissues settle it where their elastic energy is
         least, at the split of ``muscle_rest``: the limb IK's pull towards it [m/rad]
-        (bioplan_safety.limb_reference; 0: none, the damped IK's creep decides)
+        (bioplan_safety.biomech.limb_reference; 0: none, the damped IK's creep decides)
     """
 
     enabled: bool = True

@@ -4,7 +4,7 @@
 :mod:`robot_planner` (base pose + IK + timing): it translates messages and parameters, it does
 not decide anything the cores do not.
 
-Interfaces (names in :mod:`bioplan_safety.ros_common`):
+Interfaces (names in :mod:`bioplan_safety.ros.common`):
 
 - service ``/executor/plan_robot_motion`` (PlanRobotMotion): fetches the limb plan by id from
   ``/planner/get_plan``, runs stage 3, keeps the RobotPlan by plan id and publishes it on
@@ -92,10 +92,10 @@ from bioplan_msgs.srv import (GetPlan, PlanLimbTrajectory, PlanRobotMotion, Star
                               StopRecording)
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
-from bioplan_safety import ros_common as rc
-from bioplan_safety.bag_reader import measured_joints_fields
+from bioplan_safety.ros import common as rc
+from bioplan_safety.bags.reader import measured_joints_fields
 
-from bioplan_safety.panda import PandaModel, RobotCoreError
+from bioplan_safety.robot.panda import PandaModel, RobotCoreError
 
 from .base_sampler import PAPER_SIGMA_DIAG, BaseSamplerParams
 from .executor_core import (SAFETY_FAULT, STALENESS_CODES, ExecutionError, ExecutionSupervisor,
@@ -572,7 +572,7 @@ class ExecutorNode(Node):
 
     def _arm(self, limb: LimbTrajectory):
         """The arm the limb plan was made for (its casualty model), never a default of ours."""
-        from bioplan_safety.casualty import arm_of, spec_from_msg  # science core, ROS-free
+        from bioplan_safety.biomech.casualty import arm_of, spec_from_msg  # science core, ROS-free
         try:
             return arm_of(spec_from_msg(limb.casualty), limb.side or 'right')
         except ValueError as exc:

@@ -97,7 +97,7 @@ def run(chromium: str, idle_seconds: float, screenshot: str | None) -> dict:
     from playwright.sync_api import expect, sync_playwright
 
     from bioplan_executor.launcher import Graph
-    from bioplan_safety.processes import NodeProcess
+    from bioplan_safety.ros.processes import NodeProcess
 
     root = Path(tempfile.mkdtemp(prefix='gui_bench_'))
     os.environ['BIOPLAN_ROOT'] = str(root)

@@ -30,7 +30,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bioplan_safety.processes import NodeProcess, describe_exit
+from bioplan_safety.ros.processes import NodeProcess, describe_exit
 
 # Start order: the robot and its watchdog first, then the recorder, the planner, the executor.
 GRAPH = (
@@ -138,7 +138,7 @@ class Graph:
 
         from bioplan_msgs.msg import FrankaRobotState, SafetyStatus
         from bioplan_msgs.srv import ListScenarios, PlanRobotMotion, StartRecording
-        from bioplan_safety import ros_common as rc
+        from bioplan_safety.ros import common as rc
 
         checks_srv = {'planner': (ListScenarios, rc.LIST_SCENARIOS_SERVICE),
                       'executor': (PlanRobotMotion, rc.PLAN_ROBOT_SERVICE),
@@ -186,7 +186,7 @@ class Graph:
         from rclpy.signals import SignalHandlerOptions
         from std_srvs.srv import Trigger
 
-        from bioplan_safety import ros_common as rc
+        from bioplan_safety.ros import common as rc
         context = rclpy.context.Context()
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node(f'bioplan_launcher_stop_{os.getpid()}', context=context)

@@ -34,10 +34,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from bioplan_safety.processes import find_executable
+    from bioplan_safety.ros.processes import find_executable
 
     from bioplan_executor.operator_client import STATE_NAMES, OperatorClient
-    from bioplan_safety.ros_common import code_name
+    from bioplan_safety.ros.common import code_name
 
     graph = Graph(args.params)
     _step(f'starting the graph ({", ".join(graph.processes)}); logs in {graph.log_dir}')

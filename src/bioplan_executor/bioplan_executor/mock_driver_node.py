@@ -45,8 +45,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
                               SafetyStatus, ZeroJacobian)
-from bioplan_safety import ros_common as rc
-from bioplan_safety.cdr import CdrTemplate
+from bioplan_safety.ros import common as rc
+from bioplan_safety.robot.cdr import CdrTemplate
 from bioplan_safety.biomech import JOINT_NAMES as LIMB_JOINT_NAMES
 
 from bioplan_executor import driver_sim as ds
@@ -123,7 +123,7 @@ def _param_value(value):
 def state_template() -> tuple:
     """(CdrTemplate of FrankaRobotState, offset of robot_mode), names and frames filled in.
 
-    Canonical CDR (bioplan_safety.cdr), checked once here; the per-cycle patches write only
+    Canonical CDR (bioplan_safety.robot.cdr), checked once here; the per-cycle patches write only
     numbers at fixed offsets, so every published sample stays canonical.
     """
     m = FrankaRobotState()
@@ -262,7 +262,7 @@ class MockFrankaDriver(Node):
 
         self._make_messages()
         # Canonical CDR on every topic (ros_common.CanonicalPublisher): the 1 kHz ones publish
-        # their checked templates' bytes, the others are serialised by bioplan_safety.cdr.
+        # their checked templates' bytes, the others are serialised by bioplan_safety.robot.cdr.
         pub = lambda *a: rc.create_publisher(self, *a)  # noqa: E731
         self.state_pub = pub(FrankaRobotState, rc.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
         self.jacobian_pub = pub(ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC, rc.ROBOT_STATE_QOS)

@@ -27,7 +27,7 @@ import os
 import socket
 import sys
 
-from bioplan_safety.ros_common import code_name, from_vector3, message_to_dict
+from bioplan_safety.ros.common import code_name, from_vector3, message_to_dict
 
 from bioplan_executor.operator_client import STATE_NAMES, OperatorClient, OperatorError
 
@@ -116,7 +116,7 @@ def casualty_from_args(args):
     ValueError
         An unreadable or malformed --casualty-json (the planner checks the values' ranges).
     """
-    from bioplan_safety.casualty import CasualtySpec
+    from bioplan_safety.biomech.casualty import CasualtySpec
     values = {}
     if args.casualty_json:
         try:

@@ -23,7 +23,7 @@ from std_srvs.srv import Trigger
 from bioplan_msgs.action import ExecutePlan, Recover
 from bioplan_msgs.msg import SafetyStatus
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory, PlanRobotMotion
-from bioplan_safety import ros_common as rc
+from bioplan_safety.ros import common as rc
 
 STATE_NAMES = {SafetyStatus.OK: 'OK', SafetyStatus.WARN: 'WARN', SafetyStatus.STOP: 'STOP',
                SafetyStatus.FAULT: 'FAULT'}
@@ -128,7 +128,7 @@ class OperatorClient:
              casualty=None, timeout: float = 120.0) -> PlanLimbTrajectory.Response:
         """Plan a limb trajectory (named poses or joint values); see PlanLimbTrajectory.srv.
 
-        ``casualty``: a bioplan_safety.casualty.CasualtySpec (None: the planner's default arm);
+        ``casualty``: a bioplan_safety.biomech.casualty.CasualtySpec (None: the planner's default arm);
         the planner validates it (INVALID_ARGUMENT naming the field).
         """
         request = PlanLimbTrajectory.Request(
@@ -136,7 +136,7 @@ class OperatorClient:
             planner=planner, mp_time_budget=float(mp_time_budget),
             to_time_budget=float(to_time_budget), seed=int(seed))
         if casualty is not None:
-            from bioplan_safety.casualty import fill_msg
+            from bioplan_safety.biomech.casualty import fill_msg
             fill_msg(request.casualty, casualty)
         request.start_joints = [float(v) for v in start_joints]
         request.goal_joints = [float(v) for v in goal_joints]

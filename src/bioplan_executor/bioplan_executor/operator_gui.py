@@ -44,8 +44,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 from visualization_msgs.msg import MarkerArray
 
-from bioplan_safety import ros_common as rc
-from bioplan_safety.processes import find_executable
+from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.processes import find_executable
 
 from bioplan_executor.operator_client import OperatorClient, OperatorError
 from bioplan_executor.operator_gui_core import (NOT_CONNECTED_STYLE, STATE_STYLE, TOKEN_COOKIE,
@@ -830,7 +830,7 @@ def main(argv=None) -> int:
     from rclpy.utilities import remove_ros_args
     argv = remove_ros_args(sys.argv if argv is None else ['operator_gui', *argv])[1:]
     args = build_parser().parse_args(argv)
-    from bioplan_safety.recorder_node import default_bags_dir
+    from bioplan_safety.bags.recorder_node import default_bags_dir
     token = generate_token() if args.generate_token else args.token
     try:
         config = GuiConfig(host=args.host, port=args.port, token=token,

@@ -22,7 +22,7 @@ from typing import Iterable, NamedTuple, Optional, Sequence
 from urllib.parse import parse_qsl, urlencode
 
 from bioplan_safety.errors import BioplanError
-from bioplan_safety.transforms import matrix_from_quaternion
+from bioplan_safety.robot.transforms import matrix_from_quaternion
 
 __all__ = [
     'GuiConfigError', 'GuiConfig', 'is_loopback', 'generate_token', 'TokenGate', 'token_matches',

@@ -39,7 +39,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from bioplan_safety.panda import PandaModel, UnreachableError
+from bioplan_safety.robot.panda import PandaModel, UnreachableError
 
 from .executor_core import SAFETY_FAULT, SAFETY_STOP, ExecutionError
 from .robot_ik import CollisionParams, IKParams, IKSolver, RobotCollisionChecker, pose_errors

@@ -33,7 +33,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from bioplan_safety.panda import PandaModel, RobotCoreError, UnreachableError
+from bioplan_safety.robot.panda import PandaModel, RobotCoreError, UnreachableError
 
 from .robot_planner import RobotPlanner, RobotPlannerParams, interpolate_joint_path
 
@@ -170,7 +170,7 @@ def bench_monitor_lift(weights: Sequence[float] = (0.0, 0.01), seed: int = 1,
     import dataclasses as dc
 
     from bioplan_safety.biomech.model import ArmModel
-    from bioplan_safety.monitor_core import MonitorCore, MonitorParams
+    from bioplan_safety.monitor.core import MonitorCore, MonitorParams
 
     from .driver_sim import DriverParams, DriverSim, TrajectoryCommand
 

@@ -36,7 +36,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 import numpy as np
 import pinocchio as pin
 
-from bioplan_safety.panda import InvalidArgumentError, PandaModel
+from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel
 
 try:  # FCL for the casualty's non-capsule shapes (torso box)
     import fcl

@@ -27,7 +27,7 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 import pinocchio as pin
 
-from bioplan_safety.panda import (DEFAULT_LATERAL_TILT, InvalidArgumentError, PandaModel,
+from bioplan_safety.robot.panda import (DEFAULT_LATERAL_TILT, InvalidArgumentError, PandaModel,
                                   RobotCoreError, UnreachableError, default_hand_to_grasp,
                                   pose_from_xyz_rpy)
 

@@ -24,7 +24,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from bioplan_safety.panda import ARM_JOINT_NAMES, InvalidArgumentError
+from bioplan_safety.robot.panda import ARM_JOINT_NAMES, InvalidArgumentError
 
 __all__ = ['TimingParams', 'TimedTrajectory', 'time_parameterize', 'limited_tangents',
            'hermite_peak_speed', 'check_speed_limits', 'to_joint_trajectory_points',

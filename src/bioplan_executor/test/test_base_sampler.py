@@ -4,7 +4,7 @@ import pytest
 
 from bioplan_executor.base_sampler import (PAPER_SIGMA_DIAG, BaseSamplerParams, BaseSampleStream,
                                            base_mean_facing, base_pose_matrix, sample_base_pose)
-from bioplan_safety.panda import InvalidArgumentError, PandaModel, xyz_rpy_from_pose
+from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel, xyz_rpy_from_pose
 from bioplan_executor.robot_planner import RobotPlanner, interpolate_joint_path
 from bioplan_safety.biomech.model import ArmModel, grasp_pose_batch, reference_poses
 
@@ -95,7 +95,7 @@ def test_budgets_and_rejection_counts(planner):
 
 
 def test_unreachable_error_carries_the_counts(planner):
-    from bioplan_safety.panda import UnreachableError
+    from bioplan_safety.robot.panda import UnreachableError
     far = np.repeat(np.eye(4)[None], 3, axis=0)
     far[:, 0, 3] = 3.0
     with pytest.raises(UnreachableError) as e:

@@ -19,9 +19,9 @@ from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, 
                               RobotPlan, SafetyStatus, ZeroJacobian)
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from bioplan_safety import biomech  # noqa: E402
-from bioplan_safety import ros_common as rc  # noqa: E402
-from bioplan_safety.processes import wait_until  # noqa: E402
-from bioplan_safety.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp  # noqa: E402
+from bioplan_safety.ros import common as rc  # noqa: E402
+from bioplan_safety.ros.processes import wait_until  # noqa: E402
+from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp  # noqa: E402
 
 DRIVER = ('bioplan_executor', 'mock_franka_driver')
 MOVE, IDLE, REFLEX, USER_STOPPED = (FrankaRobotState.ROBOT_MODE_MOVE, FrankaRobotState.ROBOT_MODE_IDLE,
@@ -464,7 +464,7 @@ def test_cdr_templates_equal_ordinary_serialisation(panda):
     raw = mdn.fill_state_template(tmpl, mode_at, s, stamp, 0.5)
     m = deserialize_message(raw, FrankaRobotState)
     # canonical CDR (issue 12): exactly the message, zero padding, as a fresh serialisation
-    from bioplan_safety import cdr
+    from bioplan_safety.robot import cdr
     cdr.check_canonical(raw, FrankaRobotState)
     assert cdr.serialize(m) == raw
     for header in (m.header, m.measured_joint_state.header, m.desired_joint_state.header,
@@ -500,7 +500,7 @@ def test_cdr_templates_equal_ordinary_serialisation(panda):
 def test_invalid_parameter_exits_with_a_message(node_process, param):
     """Out of its descriptor's range (rclpy's check) or refused by the simulator's validation:
     exit code 1 and one line that names the parameter, not a traceback."""
-    from bioplan_safety.processes import wait_until
+    from bioplan_safety.ros.processes import wait_until
     proc = node_process(*DRIVER, '--ros-args', '-p', param, log_name='bad_driver')
     assert wait_until(lambda: not proc.alive(), 30.0)
     assert proc.returncode() == 1

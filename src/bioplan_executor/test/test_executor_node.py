@@ -31,12 +31,12 @@ from bioplan_msgs.action import ExecutePlan  # noqa: E402
 from bioplan_msgs.msg import (ErrorCodes, FrankaRobotState, LimbTrajectory, RobotPlan,  # noqa: E402
                               SafetyStatus)
 from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecording  # noqa: E402
-from bioplan_safety import ros_common as rc  # noqa: E402
+from bioplan_safety.ros import common as rc  # noqa: E402
 from bioplan_safety.biomech.model import JOINT_NAMES, ArmModel, grasp_pose_batch  # noqa: E402
-from bioplan_safety.processes import NodeProcess, wait_until  # noqa: E402
+from bioplan_safety.ros.processes import NodeProcess, wait_until  # noqa: E402
 from bioplan_executor import executor_core  # noqa: E402
 from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E402
-from bioplan_safety.panda import PandaModel  # noqa: E402
+from bioplan_safety.robot.panda import PandaModel  # noqa: E402
 
 # Faster quasi-static limits than the paper's so that a run takes seconds, not minutes. Liveness
 # timeouts doubled: on a shared 2-core machine under a full test load the Python driver can

@@ -24,8 +24,8 @@ from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from bioplan_msgs.action import ExecutePlan  # noqa: E402
 from bioplan_msgs.msg import FrankaRobotState, SafetyStatus  # noqa: E402
 from bioplan_msgs.srv import PlanLimbTrajectory, PlanRobotMotion  # noqa: E402
-from bioplan_safety import ros_common as rc  # noqa: E402
-from bioplan_safety.processes import NodeProcess, wait_until  # noqa: E402
+from bioplan_safety.ros import common as rc  # noqa: E402
+from bioplan_safety.ros.processes import NodeProcess, wait_until  # noqa: E402
 from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E402
 
 # Fast quasi-static limits (a run in seconds) and lenient liveness limits: this test is about
@@ -33,7 +33,7 @@ from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E40
 FAST = ['-p', 'monitor_timeout:=0.6', '-p', 'driver_timeout:=0.6', '-p', 'startup_wait:=1.0',
         '-p', 'robot.max_grasp_speed:=0.15', '-p', 'robot.max_grasp_angular_speed:=0.75',
         '-p', 'robot.joint_speed_fraction:=0.5']
-REAL_MONITOR = importlib.util.find_spec('bioplan_safety.monitor_node') is not None
+REAL_MONITOR = importlib.util.find_spec('bioplan_safety.monitor.node') is not None
 
 
 def _have(module: str) -> bool:
@@ -55,7 +55,7 @@ class FakeMonitor:
 
 @pytest.fixture(scope='module')
 def real_graph(tmp_path_factory):
-    if not _have('bioplan_planner.planner_node') or not _have('bioplan_safety.recorder_node'):
+    if not _have('bioplan_planner.planner_node') or not _have('bioplan_safety.bags.recorder_node'):
         pytest.skip('planner or recorder node not in the workspace yet')
     tmp = tmp_path_factory.mktemp('real_graph')
     context = rclpy.context.Context()

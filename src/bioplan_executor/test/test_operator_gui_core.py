@@ -12,7 +12,7 @@ import pytest
 from bioplan_executor.operator_gui_core import (TOKEN_COOKIE, ForceHistory, GuiConfig, GuiConfigError,
                                                 TokenGate, bag_relative_path, generate_token, is_loopback,
                                                 marker_shapes, safe_bag_file, scene_shapes)
-from bioplan_safety.transforms import matrix_from_quaternion
+from bioplan_safety.robot.transforms import matrix_from_quaternion
 
 TOKEN = 'a-token-of-sixteen-chars'
 

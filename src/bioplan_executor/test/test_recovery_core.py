@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bioplan_safety.biomech.model import ArmModel, grasp_pose_batch
-from bioplan_safety.panda import PandaModel, UnreachableError
+from bioplan_safety.robot.panda import PandaModel, UnreachableError
 from bioplan_executor.executor_core import SAFETY_OK, SAFETY_STOP, ExecutionError
 from bioplan_executor.recovery_core import (HeldContext, RecoveryObservation, RecoveryParams,
                                             RecoveryPlanner, admit, nearest_on_path)

@@ -4,7 +4,7 @@ import pinocchio as pin
 import pytest
 
 from bioplan_executor.base_sampler import base_pose_matrix
-from bioplan_safety.panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
+from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
 from bioplan_executor.robot_ik import (Box, CapsuleSet, CollisionParams, IKParams, IKSolver,
                                        RobotCollisionChecker, pose_errors, segment_distances,
                                        tcp_targets_from_grasp_path)
@@ -174,7 +174,7 @@ def test_collision_rejection_counts_with_a_wall(panda):
     T = np.eye(4)
     T[:3, 3] = (-0.2, -0.45, 0.5)
     scene.boxes.append(Box(T, np.array([1.5, 0.05, 1.0]), 'wall'))
-    from bioplan_safety.panda import UnreachableError
+    from bioplan_safety.robot.panda import UnreachableError
     with pytest.raises(UnreachableError) as e:
         planner.plan(wMg, scene=scene, seed=1, max_samples=5, eMg=planner.hand_to_grasp('right'))
     rej = e.value.result.rejections

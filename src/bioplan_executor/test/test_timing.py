@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from bioplan_safety.panda import InvalidArgumentError, PandaModel
+from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel
 from bioplan_executor.robot_planner import RobotPlanner, interpolate_joint_path
 from bioplan_executor.timing import (TimedTrajectory, TimingParams, check_speed_limits,
                                      hermite_peak_speed, split_time, time_parameterize)

@@ -45,7 +45,7 @@ from typing import Optional
 
 import numpy as np
 
-from bioplan_safety.processes import describe_exit
+from bioplan_safety.ros.processes import describe_exit
 
 __all__ = ['PlanWorker', 'WorkerOutcome', 'WorkerError', 'parse_fault']
 

@@ -4,7 +4,7 @@ Interfaces
 ----------
 - service ``/planner/plan_limb_trajectory`` (bioplan_msgs/PlanLimbTrajectory): start and goal
   as named poses of the scenario file or joint values, side, force model, planner, budgets,
-  seed, the casualty (bioplan_msgs/CasualtyModel, :mod:`bioplan_safety.casualty`; empty = Table
+  seed, the casualty (bioplan_msgs/CasualtyModel, :mod:`bioplan_safety.biomech.casualty`; empty = Table
   I; with an uncertainty the plan is robust over the box); answers the LimbTrajectory (joints,
   grasp poses, predicted forces and margins per waypoint, MP/TO lengths and times, the resolved
   casualty, nominal and worst-case margins) and its plan id. A robust NO_SOLUTION sets
@@ -72,10 +72,10 @@ from rclpy.node import Node
 from bioplan_msgs.msg import ErrorCodes, LimbTrajectory, NamedPose as NamedPoseMsg
 from bioplan_msgs.msg import Scenario as ScenarioMsg
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
-from bioplan_safety import ros_common as rc
+from bioplan_safety.ros import common as rc
 from bioplan_safety.biomech import FORCE_MODELS, SIDES, ArmModel, SafetyLimits
 from bioplan_safety.biomech.errors import InvalidArgumentError
-from bioplan_safety.casualty import CasualtySpec, fill_msg, resolve, spec_from_msg
+from bioplan_safety.biomech.casualty import CasualtySpec, fill_msg, resolve, spec_from_msg
 
 from .blas_threads import limit_blas_threads
 from .errors import InvalidArgument, PlannerCrashed, PlannerError, UnknownPlan, UnknownSide

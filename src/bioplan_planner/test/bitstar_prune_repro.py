@@ -28,7 +28,7 @@ from bioplan_planner.blas_threads import limit_blas_threads
 from bioplan_planner import mp
 from bioplan_planner.limb_planner import SafetyProblem
 from bioplan_safety.biomech import ArmModel
-from bioplan_safety.transforms import quaternion_from_matrix
+from bioplan_safety.robot.transforms import quaternion_from_matrix
 
 #: (start, goal) [rad] that crashed BIT* before the fix: the issue's operator request, and one
 #: found among 40 random valid pairs (random_pairs seed 1, pair 14) by the same mechanism.

@@ -15,8 +15,8 @@ rclpy = pytest.importorskip('rclpy')
 
 from bioplan_msgs.msg import ErrorCodes  # noqa: E402
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory  # noqa: E402
-from bioplan_safety import ros_common as rc  # noqa: E402
-from bioplan_safety.processes import wait_until  # noqa: E402
+from bioplan_safety.ros import common as rc  # noqa: E402
+from bioplan_safety.ros.processes import wait_until  # noqa: E402
 
 PLANNER = ('bioplan_planner', 'planner')
 FAST = ['--ros-args', '-p', 'mp_time_budget:=0.8', '-p', 'to_time_budget:=0.4']

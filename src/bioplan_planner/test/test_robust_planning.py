@@ -11,7 +11,7 @@ from bioplan_planner.objective import dense_path
 from bioplan_planner.scenarios import load_scenarios
 from bioplan_safety.biomech import ArmModel, evaluate_safety_batch
 from bioplan_safety.biomech.identify import box_arms, box_values
-from bioplan_safety.casualty import CasualtySpec, resolve
+from bioplan_safety.biomech.casualty import CasualtySpec, resolve
 
 DEG = math.pi / 180.0
 FAST = dict(mp_time_budget=1.0, to_time_budget=0.4)

@@ -34,7 +34,7 @@ safety_monitor:
     # with a known load).
     torque_sign: 1.0
     # Online identification of the casualty's segment masses from the measured wrench, and the
-    # predictive stop (bioplan_safety.casualty_tracker). At 1 kHz the defaults do one batched
+    # predictive stop (bioplan_safety.monitor.casualty_tracker). At 1 kHz the defaults do one batched
     # least-squares update of 10 samples every 100 ms (the hot path only appends).
     identify: true                # false: no identification, no predictive stop
     identify_decimation: 10       # use every n-th attached sample

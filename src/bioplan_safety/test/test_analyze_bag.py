@@ -8,10 +8,10 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from bioplan_safety.analyze_bag import analyze  # noqa: E402
+from bioplan_safety.bags.analyze import analyze  # noqa: E402
 from bioplan_safety.biomech import FORCE_MODELS, SafetyLimits, evaluate_reactions, solve_reactions  # noqa: E402
-from bioplan_safety.monitor_bench import SyntheticScene, write_scene_bag  # noqa: E402
-from bioplan_safety.processes import find_executable  # noqa: E402
+from bioplan_safety.bench.monitor import SyntheticScene, write_scene_bag  # noqa: E402
+from bioplan_safety.ros.processes import find_executable  # noqa: E402
 
 MS = 1_000_000
 T0 = 1_700_000_000 * 1_000_000_000

@@ -184,7 +184,7 @@ def test_urdf_is_parseable_with_both_prefixes():
 
 def test_biomech_imports_without_rclpy():
     code = ("import sys; sys.modules['rclpy'] = None\n"
-            "import bioplan_safety.biomech as b, bioplan_safety.force_bench\n"
+            "import bioplan_safety.biomech as b, bioplan_safety.bench.force\n"
             "assert 'rclpy' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
             "b.solve_reactions(b.ArmModel.default(), [0.5, 0, 0, 0.3, 0])\n")
     env = dict(os.environ)

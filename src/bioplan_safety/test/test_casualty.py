@@ -7,7 +7,7 @@ import pytest
 
 from bioplan_safety.biomech import ArmModel, arm_points
 from bioplan_safety.biomech.errors import InvalidArgumentError
-from bioplan_safety.casualty import CasualtySpec, arm_of, resolve, validate
+from bioplan_safety.biomech.casualty import CasualtySpec, arm_of, resolve, validate
 
 
 def test_empty_is_the_default_arm_and_resolves_filled():

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bioplan_safety.biomech import ArmModel, SafetyLimits, evaluate_safety_batch, solve_reactions
-from bioplan_safety.casualty_tracker import CasualtyTracker, TrackerParams
+from bioplan_safety.monitor.casualty_tracker import CasualtyTracker, TrackerParams
 
 DEG = math.pi / 180.0
 NS = 1_000_000_000

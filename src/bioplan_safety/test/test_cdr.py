@@ -1,11 +1,11 @@
-"""Canonical CDR (bioplan_safety.cdr) against rclpy and rosbags, and the start-up check."""
+"""Canonical CDR (bioplan_safety.robot.cdr) against rclpy and rosbags, and the start-up check."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from bioplan_safety import cdr
+from bioplan_safety.robot import cdr
 
 
 def _messages():
@@ -34,7 +34,7 @@ def _typestore(store):
     """rosbags' Jazzy store with bioplan's messages (their installed .msg text)."""
     from rosbags.typesys import get_types_from_msg
 
-    from bioplan_safety.recorder_core import MessageDefinitionSource
+    from bioplan_safety.bags.writer import MessageDefinitionSource
     source = MessageDefinitionSource()
     types = {}
     for name in ('FrankaRobotState', 'SafetyStatus', 'ZeroJacobian', 'ReactionForces',

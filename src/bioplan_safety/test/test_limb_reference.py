@@ -1,4 +1,4 @@
-"""The limb IK's null space resolved towards a reference (bioplan_safety.limb_reference)."""
+"""The limb IK's null space resolved towards a reference (bioplan_safety.biomech.limb_reference)."""
 
 import math
 
@@ -8,7 +8,7 @@ import pytest
 from bioplan_safety.biomech import ArmModel, limb_ik
 from bioplan_safety.biomech.ik import grasp_frame_and_jacobian
 from bioplan_safety.biomech.model import grasp_pose
-from bioplan_safety.limb_reference import LimbReference
+from bioplan_safety.biomech.limb_reference import LimbReference
 
 DEG = math.pi / 180.0
 

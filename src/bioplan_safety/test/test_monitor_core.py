@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from bioplan_safety.biomech import FORCE_MODELS, SafetyLimits, solve_measured, solve_reactions
-from bioplan_safety.monitor_bench import SyntheticScene
-from bioplan_safety.monitor_core import (FAULT, OK, STOP, WARN, MonitorCore, MonitorError,
+from bioplan_safety.bench.monitor import SyntheticScene
+from bioplan_safety.monitor.core import (FAULT, OK, STOP, WARN, MonitorCore, MonitorError,
                                          MonitorParams, WrenchEstimator)
 
 MS = 1_000_000
@@ -319,7 +319,7 @@ def test_states_older_than_the_first_jacobian_are_startup_not_mismatch(scene):
 
 
 def test_a_jacobian_stream_that_never_starts_faults_after_the_grace(scene):
-    from bioplan_safety.monitor_core import STARTUP_GRACE_S
+    from bioplan_safety.monitor.core import STARTUP_GRACE_S
     core = make_core(scene)
     n = int(STARTUP_GRACE_S * 1000) + 60
     for k in range(n):
@@ -417,8 +417,8 @@ def test_two_flowing_streams_that_never_pair_are_a_mismatch(scene):
 def test_the_plans_casualty_is_used_and_the_carried_arm_identified(scene):
     """A plan made for a lighter casualty: predictions use its arm; the identification finds the
     arm the robot carries (the scene's Table I arm, 5 + 3 kg) and the status core exposes it."""
-    from bioplan_safety.casualty import CasualtySpec, resolve
-    from bioplan_safety.casualty_tracker import TrackerParams
+    from bioplan_safety.biomech.casualty import CasualtySpec, resolve
+    from bioplan_safety.monitor.casualty_tracker import TrackerParams
     _, light = resolve(CasualtySpec(explicit_segments=True, upper_mass=2.5, fore_mass=1.5))
     core = MonitorCore(MonitorParams(tracker=TrackerParams(decimation=1, batch=20)), scene.panda)
     core.set_robot_plan('p1', scene.wMb, scene.eMg)

@@ -11,10 +11,10 @@ pytest.importorskip('rclpy')
 from bioplan_msgs.msg import SafetyStatus  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from bioplan_safety import ros_common as rc  # noqa: E402
+from bioplan_safety.ros import common as rc  # noqa: E402
 from bioplan_safety.biomech import ArmModel, solve_reactions  # noqa: E402
-from bioplan_safety.monitor_bench import SyntheticScene  # noqa: E402
-from bioplan_safety.processes import wait_until  # noqa: E402
+from bioplan_safety.bench.monitor import SyntheticScene  # noqa: E402
+from bioplan_safety.ros.processes import wait_until  # noqa: E402
 
 MS = 1_000_000
 # This machine is shared: generous data-health timeouts where a test is about something else.
@@ -218,8 +218,8 @@ def test_invalid_parameter_exits(node_process):
 
 def test_pose7_matrix_is_the_pose_of_the_normalised_quaternion():
     from scipy.spatial.transform import Rotation
-    from bioplan_safety.monitor_node import pose7_matrix
-    from bioplan_safety.transforms import matrix_from_quaternion
+    from bioplan_safety.monitor.node import pose7_matrix
+    from bioplan_safety.robot.transforms import matrix_from_quaternion
     rng = np.random.default_rng(5)
     for _ in range(50):
         p = np.concatenate([rng.normal(size=3), rng.normal(size=4) * rng.uniform(0.1, 10.0)])

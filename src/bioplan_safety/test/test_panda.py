@@ -5,7 +5,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from bioplan_safety.panda import (
+from bioplan_safety.robot.panda import (
     ARM_JOINT_NAMES, InvalidArgumentError, ModelUnavailableError, PandaModel,
     default_hand_to_grasp, find_panda_urdf, pack_column_major, pose_from_xyz_rpy,
     unpack_column_major, xyz_rpy_from_pose)

@@ -5,8 +5,8 @@ import os
 import pytest
 import yaml
 
-from bioplan_safety.bag_reader import BagReadError, open_bag, starts_with_header
-from bioplan_safety.recorder_core import (BagExistsError, BagWriter, InvalidRunIdError,
+from bioplan_safety.bags.reader import BagReadError, open_bag, starts_with_header
+from bioplan_safety.bags.writer import (BagExistsError, BagWriter, InvalidRunIdError,
                                           MessageDefinitionSource, RecorderError,
                                           parse_qos_profiles_yaml, qos_profile_dict,
                                           qos_profiles_yaml, topic_matches, validate_run_id)

@@ -11,9 +11,9 @@ from bioplan_msgs.msg import ErrorCodes, FrankaRobotState, LimbTrajectory, Safet
 from bioplan_msgs.srv import StartRecording, StopRecording  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from bioplan_safety import ros_common as rc  # noqa: E402
-from bioplan_safety.bag_reader import open_bag  # noqa: E402
-from bioplan_safety.processes import wait_until  # noqa: E402
+from bioplan_safety.ros import common as rc  # noqa: E402
+from bioplan_safety.bags.reader import open_bag  # noqa: E402
+from bioplan_safety.ros.processes import wait_until  # noqa: E402
 
 
 def start_recorder(node_process, bags, *extra):
@@ -113,7 +113,7 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
         assert offered[0]['durability'] == ('transient_local' if latched else 'volatile')
     # This test's publishers are plain rclpy (rmw leaves padding unwritten and pads the payload
     # to 4 bytes): the recorder still writes every message as canonical CDR.
-    from bioplan_safety import cdr
+    from bioplan_safety.robot import cdr
     types = {rc.ROBOT_STATE_TOPIC: FrankaRobotState, rc.SAFETY_STATUS_TOPIC: SafetyStatus,
              rc.LIMB_PLAN_TOPIC: LimbTrajectory}
     for message in open_bag(stopped.bag_path).messages:
@@ -158,7 +158,7 @@ def test_kill_9_loses_at_most_the_last_second(node_process, ros_node, tmp_path):
     assert all(t <= t_kill for t in recovered)
 
     # The analysis tool salvages the same bag and says so.
-    from bioplan_safety.analyze_bag import analyze
+    from bioplan_safety.bags.analyze import analyze
     result = analyze(tmp_path / 'crash', tmp_path / 'analysis', plots=False)
     assert not result.summary['bag']['complete']
     assert result.summary['bag']['messages'] == len(bag.messages)

@@ -11,10 +11,10 @@ pytest.importorskip('rclpy')
 from bioplan_msgs.msg import SafetyStatus  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
-from bioplan_safety import ros_common as rc  # noqa: E402
+from bioplan_safety.ros import common as rc  # noqa: E402
 from bioplan_safety.biomech import solve_reactions  # noqa: E402
-from bioplan_safety.monitor_bench import SyntheticScene, write_scene_bag  # noqa: E402
-from bioplan_safety.processes import wait_until  # noqa: E402
+from bioplan_safety.bench.monitor import SyntheticScene, write_scene_bag  # noqa: E402
+from bioplan_safety.ros.processes import wait_until  # noqa: E402
 
 # Fewer pairs than the depth of the monitor's 1 kHz reader queues and of the replayed writers'
 # history (100, ROBOT_STATE_QOS): a host stall during the 90 ms replay then delays the samples
@@ -38,7 +38,7 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
     slack and stray padding), which replay_bag sends as canonical CDR."""
     from bioplan_msgs.msg import FrankaRobotState
 
-    from bioplan_safety import cdr
+    from bioplan_safety.robot import cdr
     bag, truth = write_scene_bag(tmp_path, scene, 'replayed', samples=N, period_ns=2_000_000,
                                  legacy_cdr=legacy_cdr)
     monitor = node_process('bioplan_safety', 'safety_monitor', '--ros-args',

@@ -1,14 +1,14 @@
-"""The scene geometry (bioplan_safety.scene) and its messages (scene_msgs): no ROS graph needed."""
+"""The scene geometry (bioplan_safety.monitor.scene) and its messages (scene_msgs): no ROS graph needed."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from bioplan_safety import scene
+from bioplan_safety.monitor import scene
 from bioplan_safety.biomech import JOINT_NAMES, ArmModel, arm_points
-from bioplan_safety.panda import PandaModel
-from bioplan_safety.transforms import pose_matrix
+from bioplan_safety.robot.panda import PandaModel
+from bioplan_safety.robot.transforms import pose_matrix
 
 
 @pytest.fixture(scope='module')
@@ -84,8 +84,8 @@ def test_scene_messages_are_canonical_and_carry_the_state(panda):
     from rclpy.serialization import deserialize_message
     from visualization_msgs.msg import Marker, MarkerArray
 
-    from bioplan_safety import cdr
-    from bioplan_safety.scene_msgs import SceneMessages
+    from bioplan_safety.robot import cdr
+    from bioplan_safety.monitor.scene_msgs import SceneMessages
     arm = ArmModel.default('right')
     path = np.random.default_rng(2).uniform(size=(30, 3))
     geometry = scene.SceneGeometry(panda, arm, _wMb(), path)

@@ -197,7 +197,7 @@ def run_task(task: dict, settings: dict) -> dict:
 
 
 def _robot_side(row: dict, arm, path, seed: int, robot: dict, settings: dict) -> None:
-    from bioplan_safety.panda import RobotCoreError
+    from bioplan_safety.robot.panda import RobotCoreError
     t = time.perf_counter()
     try:
         rr = _robot_planner(settings).plan_limb(arm, path, seed=seed,

@@ -9,7 +9,7 @@ For every default scenario (start -> goal of the planner's scenario file, interp
 space: the Fig. 4 lift is exactly that), every ratio of true to assumed segment masses (both
 segments scaled, Table I assumed) and every joint-torque noise level, the measured wrench of the
 true arm (the mock driver's default distribution, min_reaction) plus noise is fed at 1 kHz
-through the monitor's own :class:`~bioplan_safety.casualty_tracker.CasualtyTracker` (the same
+through the monitor's own :class:`~bioplan_safety.monitor.casualty_tracker.CasualtyTracker` (the same
 decimation and batches). Torque noise becomes wrench noise through ``pinv(J^T)`` of the Panda at
 its neutral configuration (the monitor's wrench recovery), so 0.05 N*m on each joint gives the
 wrench noise the monitor sees; the Panda's own configuration change along the motion is not
@@ -44,7 +44,7 @@ import numpy as np
 
 from bioplan_safety.biomech import (ArmModel, SafetyLimits, evaluate_safety_batch,
                                     solve_reactions_batch)
-from bioplan_safety.casualty_tracker import CasualtyTracker, TrackerParams
+from bioplan_safety.monitor.casualty_tracker import CasualtyTracker, TrackerParams
 
 __all__ = ['run', 'main']
 
@@ -79,7 +79,7 @@ def _motion(start, goal, rate_hz=1000.0):
 def _wrench_noise(sigma: float, n: int, rng) -> np.ndarray:
     if sigma <= 0:
         return np.zeros((n, 6))
-    from bioplan_safety.panda import PandaModel
+    from bioplan_safety.robot.panda import PandaModel
     panda = PandaModel.load()
     J = panda.zero_jacobian(panda.q_neutral, panda.create_data())
     P = np.linalg.pinv(J.T)                            # (6, 7)

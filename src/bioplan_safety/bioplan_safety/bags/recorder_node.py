@@ -18,11 +18,11 @@ machine does not make it drop messages; 0: normal scheduling).
 
 How it records: messages arrive as raw CDR (``raw=True``: no decode, no re-encode) and go, with
 their DDS receive and source timestamps, through a queue to one writer thread that owns the
-:class:`~bioplan_safety.recorder_core.BagWriter`; nothing on the receiving side touches the disk.
+:class:`~bioplan_safety.bags.writer.BagWriter`; nothing on the receiving side touches the disk.
 The subscriptions belong to a second node that no executor spins: one reader thread waits on all
 of them and takes every queued message per wake-up (rclpy's executor costs ~100 us per message,
 several times the rest; at 5,000 msgs/s that decides whether the recorder keeps up).
-The writer thread writes each message as canonical CDR (:class:`~bioplan_safety.cdr.Canonicalizer`,
+The writer thread writes each message as canonical CDR (:class:`~bioplan_safety.robot.cdr.Canonicalizer`,
 ~5 us): the DDS transport pads every payload to a multiple of 4 bytes, and a publisher other than
 bioplan's may leave stray memory in the alignment padding; a bag holds exactly the messages.
 Latched (transient-local) topics stay subscribed between runs and their last message is written
@@ -50,9 +50,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from bioplan_msgs.msg import ErrorCodes
 from bioplan_msgs.srv import StartRecording, StopRecording
-from bioplan_safety import ros_common as rc
-from bioplan_safety.cdr import Canonicalizer
-from bioplan_safety.recorder_core import (DEFAULT_TOPICS, BagWriter, MessageDefinitionSource,
+from bioplan_safety.ros import common as rc
+from bioplan_safety.robot.cdr import Canonicalizer
+from bioplan_safety.bags.writer import (DEFAULT_TOPICS, BagWriter, MessageDefinitionSource,
                                           RecorderError, bag_paths, default_run_id,
                                           qos_profile_dict, qos_profiles_yaml,
                                           raise_process_threads, topic_matches, validate_run_id)

@@ -152,7 +152,7 @@ class SceneGeometry:
         self._static[0, :3] = body.torso_center
         self._static[1, :3] = body.head_center
         # base box: centred under panda_link0, from the ground (approximately, for a level base)
-        from bioplan_safety.transforms import quaternion_from_matrix
+        from bioplan_safety.robot.transforms import quaternion_from_matrix
         centre = self.wMb @ np.array([0.0, 0.0, -0.5 * height, 1.0])
         self._static[-1, :3] = centre[:3]
         self._static[-1, 3:] = quaternion_from_matrix(self.wMb[:3, :3])

@@ -21,7 +21,7 @@ on close, so a bag *directory* opens with `ros2 bag info` too.
 
 Crash safety: chunks are kept small and the writer is flushed (the open chunk closed and written
 to the OS) at least every ``flush_period`` seconds, so a kill -9 loses at most the messages of
-the last period; everything already flushed is salvageable (see :mod:`bioplan_safety.bag_reader`).
+the last period; everything already flushed is salvageable (see :mod:`bioplan_safety.bags.reader`).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Safety monitor core (ROS-free): from the Panda's measurements to a latched OK/WARN/STOP/FAULT.
 
-Frames and conventions (aMb = pose of frame b in frame a, 4x4; see bioplan_safety.transforms)
+Frames and conventions (aMb = pose of frame b in frame a, 4x4; see bioplan_safety.robot.transforms)
 ------------------------------------------------------------------------------------------------
 - ``w`` world (casualty frame, z up, gravity (0, 0, -9.81)), ``b`` robot base (panda_link0),
   ``e`` hand TCP (the frame of ``o_t_ee`` and of the zero Jacobian), ``g`` grasp frame.
@@ -48,9 +48,9 @@ not grow beyond where it was. STOP otherwise (latched, as always); data-health F
 The plan's prediction (LimbTrajectory.force_model at the measured limb configuration) is
 reported alongside, computed only when a status is built (:meth:`MonitorCore.predicted`).
 Every prediction uses the arm the plan was made for (LimbTrajectory.casualty,
-:func:`bioplan_safety.casualty.arm_of`), never a default.
+:func:`bioplan_safety.biomech.casualty.arm_of`), never a default.
 
-The casualty the robot actually carries (:mod:`bioplan_safety.casualty_tracker`): attached
+The casualty the robot actually carries (:mod:`bioplan_safety.monitor.casualty_tracker`): attached
 samples feed an online identification of the two segment masses (decimated and batched, so the
 per-sample cost is an append), and after each update the rest of the plan is checked under the
 plan's force model for the masses' upper confidence bound. A predicted crossing is a WARN naming
@@ -74,12 +74,12 @@ import pinocchio as pin
 from bioplan_safety import biomech
 from bioplan_safety.biomech import (ArmModel, Reactions, SafetyLimits, evaluate_reactions,
                                     limb_ik, solve_measured, solve_reactions)
-from bioplan_safety.casualty import CasualtySpec, arm_of
-from bioplan_safety.casualty_tracker import CasualtyTracker, TrackerParams
+from bioplan_safety.biomech.casualty import CasualtySpec, arm_of
+from bioplan_safety.monitor.casualty_tracker import CasualtyTracker, TrackerParams
 # The one import of the Panda model in the safety package's monitor/analysis code.
 from bioplan_safety.errors import BioplanError
-from bioplan_safety.limb_reference import LimbReference
-from bioplan_safety.panda import PandaModel
+from bioplan_safety.biomech.limb_reference import LimbReference
+from bioplan_safety.robot.panda import PandaModel
 
 __all__ = [
     'OK', 'WARN', 'STOP', 'FAULT', 'STATE_NAMES', 'MonitorError', 'MonitorParams',
@@ -148,7 +148,7 @@ class MonitorParams:
         ``rest_timeout`` after [rad/s]
     tracker : TrackerParams of the identification and the predictive stop
     ik_reference_weight : pull of the limb IK towards the reference configuration
-        (:mod:`bioplan_safety.limb_reference`: the executed plan at the measured grasp, else
+        (:mod:`bioplan_safety.biomech.limb_reference`: the executed plan at the measured grasp, else
         the last well-observed estimate) [m/rad]; it fixes the straight arm's rotation /
         pronation split, which the grasp cannot (0: off)
     recovery_tolerance : during a recovery a quantity over its limit at the recovery's start

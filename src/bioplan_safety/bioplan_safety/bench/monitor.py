@@ -78,8 +78,8 @@ class SyntheticScene:
                  period: float = 4.0, grid_hz: float = 1000.0, side: str = 'right') -> None:
         import pinocchio as pin
         from bioplan_safety.biomech import ArmModel, grasp_pose, solve_reactions
-        from bioplan_safety.monitor_core import load_panda
-        from bioplan_safety.transforms import invert
+        from bioplan_safety.monitor.core import load_panda
+        from bioplan_safety.robot.transforms import invert
         self.arm = ArmModel.default(side=side)
         self.model = model
         self.panda = load_panda()
@@ -156,7 +156,7 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
                     status_at: Optional[int] = None, legacy_cdr: bool = False):
     """Write a rosbag2 MCAP bag of the scene without a running graph (tests, demos).
 
-    Messages are canonical CDR (bioplan_safety.cdr), as the recorder writes them;
+    Messages are canonical CDR (bioplan_safety.robot.cdr), as the recorder writes them;
     ``legacy_cdr`` writes rclpy's ``serialize_message`` buffers instead (bytes past the end,
     stray padding), the bags recorded before issue 12, so old bags stay tested.
 
@@ -169,10 +169,10 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
     from trajectory_msgs.msg import JointTrajectoryPoint
     from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, RobotPlan, SafetyStatus,
                                   ZeroJacobian)
-    from bioplan_safety import cdr
-    from bioplan_safety import ros_common as rc
+    from bioplan_safety.robot import cdr
+    from bioplan_safety.ros import common as rc
     serialize_message = rclpy_serialize if legacy_cdr else cdr.serialize
-    from bioplan_safety.recorder_core import BagWriter, qos_profile_dict, qos_profiles_yaml
+    from bioplan_safety.bags.writer import BagWriter, qos_profile_dict, qos_profiles_yaml
     latched = qos_profiles_yaml([qos_profile_dict(depth=1, durability='transient_local')])
     robot_qos = qos_profiles_yaml([qos_profile_dict(depth=100)])
     writer = BagWriter(bags_dir, run_id, chunk_size=8192)
@@ -258,8 +258,8 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
     from rclpy.serialization import serialize_message
     from bioplan_msgs.msg import FrankaRobotState, LimbTrajectory, RobotPlan, ZeroJacobian
     from trajectory_msgs.msg import JointTrajectoryPoint
-    from bioplan_safety import ros_common as rc
-    from bioplan_safety.panda import ARM_JOINT_NAMES
+    from bioplan_safety.ros import common as rc
+    from bioplan_safety.robot.panda import ARM_JOINT_NAMES
 
     scene = SyntheticScene(model=args.model, amplitude_deg=args.amplitude_deg)
     rclpy.init(args=None)
@@ -320,7 +320,7 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
     if args.realtime_priority > 0:
         # A real robot publishes on time (the mock driver runs at SCHED_FIFO 40). All threads:
         # DDS may hand the sample to its own sending thread.
-        from bioplan_safety.recorder_core import raise_process_threads
+        from bioplan_safety.bags.writer import raise_process_threads
         if not raise_process_threads(args.realtime_priority):
             _event(event='warning', message='SCHED_FIFO not permitted: normal scheduling')
 
@@ -425,9 +425,9 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
     from bioplan_msgs.msg import SafetyStatus
     from bioplan_msgs.srv import StartRecording, StopRecording
-    from bioplan_safety import ros_common as rc
-    from bioplan_safety.bag_reader import open_bag
-    from bioplan_safety.processes import NodeProcess
+    from bioplan_safety.ros import common as rc
+    from bioplan_safety.bags.reader import open_bag
+    from bioplan_safety.ros.processes import NodeProcess
 
     work = Path(args.workdir or tempfile.mkdtemp(prefix='monitor_bench_'))
     work.mkdir(parents=True, exist_ok=True)

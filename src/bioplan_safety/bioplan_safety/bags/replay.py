@@ -18,7 +18,7 @@ them too (the scene's MarkerArray keeps its recorded stamps); ``--topics`` selec
 
 Bags recorded before the recorder wrote canonical CDR carry bytes past each message's end and
 stray memory in the padding; every message is sent as canonical CDR
-(:class:`~bioplan_safety.cdr.Canonicalizer`; a message that is not CDR of its type goes out as
+(:class:`~bioplan_safety.robot.cdr.Canonicalizer`; a message that is not CDR of its type goes out as
 recorded).
 """
 
@@ -31,10 +31,10 @@ import threading
 import time
 from typing import List, Optional
 
-from bioplan_safety.bag_reader import (BagReadError, open_bag, starts_with_header,
+from bioplan_safety.bags.reader import (BagReadError, open_bag, starts_with_header,
                                        with_header_stamp)
-from bioplan_safety.cdr import Canonicalizer
-from bioplan_safety.recorder_core import parse_qos_profiles_yaml, topic_matches
+from bioplan_safety.robot.cdr import Canonicalizer
+from bioplan_safety.bags.writer import parse_qos_profiles_yaml, topic_matches
 
 __all__ = ['main', 'DEFAULT_EXCLUDED']
 

@@ -34,7 +34,7 @@ from typing import Optional
 
 import numpy as np
 
-from .biomech.model import ArmModel, grasp_pose_batch
+from bioplan_safety.biomech.model import ArmModel, grasp_pose_batch
 
 __all__ = ['LimbReference', 'null_space_reference', 'null_space_weight']
 

@@ -26,9 +26,9 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from bioplan_safety import cdr
+from bioplan_safety.robot import cdr
 from bioplan_safety.errors import BioplanError
-from bioplan_safety.transforms import pose_matrix, quaternion_from_matrix
+from bioplan_safety.robot.transforms import pose_matrix, quaternion_from_matrix
 
 WORLD_FRAME = 'world'
 BASE_FRAME = 'panda_link0'
@@ -41,7 +41,7 @@ SAFETY_STATUS_TOPIC = '/bioplan/safety_status'
 LIMB_PLAN_TOPIC = '/bioplan/limb_plan'
 ROBOT_PLAN_TOPIC = '/bioplan/robot_plan'
 OPERATOR_HEARTBEAT_TOPIC = '/bioplan/operator_heartbeat'   # std_msgs/Header, frame_id = operator id
-# The run's 3D scene (safety monitor, bioplan_safety.scene_msgs): the operator GUI's interface.
+# The run's 3D scene (safety monitor, bioplan_safety.monitor.scene_msgs): the operator GUI's interface.
 SCENE_MARKERS_TOPIC = '/bioplan/scene/markers'
 SCENE_WRENCH_TOPIC = '/bioplan/scene/grasp_wrench'
 SCENE_LIMB_JOINTS_TOPIC = '/bioplan/scene/limb_joints'
@@ -467,12 +467,12 @@ class BackgroundSpinner:
 
 # --- publishing canonical CDR ---------------------------------------------------------------------
 class CanonicalPublisher:
-    """A publisher whose every message leaves as canonical CDR (:mod:`bioplan_safety.cdr`).
+    """A publisher whose every message leaves as canonical CDR (:mod:`bioplan_safety.robot.cdr`).
 
     rclpy's typed ``publish`` lets rmw_fastrtps serialise the message, which leaves alignment
     padding unwritten (stray memory on the wire and in the bag) and pads the payload to a
     multiple of 4; so messages are serialised here and published raw. Bytes (a
-    :class:`~bioplan_safety.cdr.CdrTemplate`'s buffer, already checked) are sent as they are.
+    :class:`~bioplan_safety.robot.cdr.CdrTemplate`'s buffer, already checked) are sent as they are.
     """
 
     def __init__(self, node, msg_type, topic: str, qos) -> None:

@@ -1,5 +1,5 @@
 """The monitor's view of the casualty it carries: online mass identification and the predictive
-check of the rest of the plan (ROS-free; :class:`bioplan_safety.monitor_core.MonitorCore` holds
+check of the rest of the plan (ROS-free; :class:`bioplan_safety.monitor.core.MonitorCore` holds
 one per limb plan).
 
 Identification

@@ -11,17 +11,17 @@ Interfaces
   under a robot plan: /bioplan/scene/markers (visualization_msgs/MarkerArray),
   /bioplan/scene/grasp_wrench (geometry_msgs/WrenchStamped), /bioplan/scene/limb_joints and
   /bioplan/scene/robot_joints (sensor_msgs/JointState), all in the world frame and stamped with
-  the robot-state sample they show (:mod:`bioplan_safety.scene`, :mod:`bioplan_safety.scene_msgs`);
+  the robot-state sample they show (:mod:`bioplan_safety.monitor.scene`, :mod:`bioplan_safety.monitor.scene_msgs`);
 - services /safety_monitor/reset and /safety_monitor/stop (std_srvs/Trigger);
   /safety_monitor/start_recovery and /safety_monitor/end_recovery (std_srvs/Trigger): the
   recovery rule of monitor_core (the executor's recovery motions call them).
 
 Every message leaves as canonical CDR (ros_common.CanonicalPublisher).
 
-Parameters: every field of :class:`~bioplan_safety.monitor_core.MonitorParams` under its name,
+Parameters: every field of :class:`~bioplan_safety.monitor.core.MonitorParams` under its name,
 the limits as ``shoulder_force_max``, ``elbow_force_max``, ``elbow_torque_max``,
 ``warn_fraction``, the identification and predictive stop
-(:class:`~bioplan_safety.casualty_tracker.TrackerParams`) as ``identify_decimation``,
+(:class:`~bioplan_safety.monitor.casualty_tracker.TrackerParams`) as ``identify_decimation``,
 ``identify_batch``, ``identify_confidence``, ``identify_max_relative_se``,
 ``identify_min_lever``, ``predictive_stop``, ``predictive_stop_lead``, plus ``status_rate_hz`` (50), ``diagnostics_period`` (1 s) and
 ``realtime_priority`` (30; 0: normal scheduling; 1..99: SCHED_FIFO for every thread of the
@@ -43,7 +43,7 @@ access to the core. A state change is published from the sample thread at once, 
 within the processing time of the offending sample.
 
 The scene is built off the sample path: a timer of the executor thread takes, under the lock,
-only a reference to the latest :class:`~bioplan_safety.monitor_core.Measurement` (its q, tau_J,
+only a reference to the latest :class:`~bioplan_safety.monitor.core.Measurement` (its q, tau_J,
 limb configuration and wrench, immutable once made) and builds and publishes outside it. Its CPU
 time is measured (``scene_cpu_fraction`` in /diagnostics and the shutdown log).
 """
@@ -73,16 +73,16 @@ from visualization_msgs.msg import MarkerArray
 from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
                               SafetyLimits as SafetyLimitsMsg, SafetyStatus, ZeroJacobian)
 from bioplan_safety import biomech
-from bioplan_safety import ros_common as rc
-from bioplan_safety.bag_reader import robot_state_fields, zero_jacobian_fields
+from bioplan_safety.ros import common as rc
+from bioplan_safety.bags.reader import robot_state_fields, zero_jacobian_fields
 from bioplan_safety.biomech import SafetyLimits
-from bioplan_safety.casualty import spec_from_msg
-from bioplan_safety.casualty_tracker import TrackerParams
-from bioplan_safety.recorder_core import raise_process_threads
-from bioplan_safety.scene import SceneGeometry
-from bioplan_safety.scene_msgs import SceneMessages
-from bioplan_safety.transforms import pose_matrix
-from bioplan_safety.monitor_core import (STATE_NAMES, MonitorCore, MonitorError, MonitorParams,
+from bioplan_safety.biomech.casualty import spec_from_msg
+from bioplan_safety.monitor.casualty_tracker import TrackerParams
+from bioplan_safety.bags.writer import raise_process_threads
+from bioplan_safety.monitor.scene import SceneGeometry
+from bioplan_safety.monitor.scene_msgs import SceneMessages
+from bioplan_safety.robot.transforms import pose_matrix
+from bioplan_safety.monitor.core import (STATE_NAMES, MonitorCore, MonitorError, MonitorParams,
                                          load_panda, unpack_jacobian)
 
 _NS = 1_000_000_000
@@ -669,7 +669,7 @@ class SafetyMonitorNode(Node):
 
 
 class _ScenePublisher:
-    """The four scene topics of the monitor (module docstring); geometry in bioplan_safety.scene."""
+    """The four scene topics of the monitor (module docstring); geometry in bioplan_safety.monitor.scene."""
 
     def __init__(self, node: Node, force_scale: float) -> None:
         self.node = node

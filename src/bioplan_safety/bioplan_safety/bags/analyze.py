@@ -2,7 +2,7 @@
 
 Reads a bag (directory or .mcap; a truncated one is salvaged and the report says how much),
 pairs the robot states with their zero Jacobians by stamp, and recomputes for every analysed
-sample exactly what the live monitor computes (:class:`~bioplan_safety.monitor_core.WrenchEstimator`:
+sample exactly what the live monitor computes (:class:`~bioplan_safety.monitor.core.WrenchEstimator`:
 wrench on the human at the grasp, limb configuration by warm-started limb IK, measured-mode
 reactions with their equilibrium residual) plus every force model's prediction at the same
 configuration. The plans in force come from the bag's /bioplan/robot_plan and /bioplan/limb_plan
@@ -34,14 +34,14 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from bioplan_safety.bag_reader import (Bag, BagReadError, open_bag, robot_state_fields,
+from bioplan_safety.bags.reader import (Bag, BagReadError, open_bag, robot_state_fields,
                                        zero_jacobian_fields)
-from bioplan_safety.casualty import arm_of, spec_from_msg
+from bioplan_safety.biomech.casualty import arm_of, spec_from_msg
 from bioplan_safety.biomech import (FORCE_MODELS, ArmModel, SafetyLimits, evaluate_reactions,
                                     solve_reactions)
-from bioplan_safety.monitor_core import (STATE_NAMES, WrenchEstimator, load_panda,
+from bioplan_safety.monitor.core import (STATE_NAMES, WrenchEstimator, load_panda,
                                          unpack_jacobian)
-from bioplan_safety.transforms import pose_matrix
+from bioplan_safety.robot.transforms import pose_matrix
 
 __all__ = ['AnalysisResult', 'analyze', 'main']
 

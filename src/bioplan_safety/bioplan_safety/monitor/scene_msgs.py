@@ -1,9 +1,9 @@
-"""The scene of :mod:`bioplan_safety.scene` as ROS messages, in canonical CDR (no rclpy here).
+"""The scene of :mod:`bioplan_safety.monitor.scene` as ROS messages, in canonical CDR (no rclpy here).
 
 Topics (the interface the operator GUI and the Foxglove layout read; names in ros_common):
 
 - ``/bioplan/scene/markers`` visualization_msgs/MarkerArray, frame ``world``, one Marker per
-  :class:`~bioplan_safety.scene.SceneObject` (namespaces casualty, panda, grasp_path, base; ids
+  :class:`~bioplan_safety.monitor.scene.SceneObject` (namespaces casualty, panda, grasp_path, base; ids
   stable within each), action ADD, lifetime 0, every header stamped with the robot-state sample
   the scene was computed from;
 - ``/bioplan/scene/grasp_wrench`` geometry_msgs/WrenchStamped, frame ``world``: the measured
@@ -13,7 +13,7 @@ Topics (the interface the operator GUI and the Foxglove layout read; names in ro
   limb configuration the monitor reconstructed (5 joints) and the Panda's measured joints
   (position, effort = tau_J).
 
-The MarkerArray is a :class:`~bioplan_safety.cdr.CdrTemplate` built once per plan: each update
+The MarkerArray is a :class:`~bioplan_safety.robot.cdr.CdrTemplate` built once per plan: each update
 writes the poses, arrow points and stamps into the serialized buffer with two numpy fancy-index
 assignments (~30 us for ~50 markers instead of ~3 ms through the message classes).
 """
@@ -29,8 +29,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from bioplan_safety import cdr
-from bioplan_safety.scene import SceneGeometry, SceneState
+from bioplan_safety.robot import cdr
+from bioplan_safety.monitor.scene import SceneGeometry, SceneState
 
 __all__ = ['SceneMessages']
 

@@ -1,0 +1,1 @@
+"""MCAP bags: the writer and recorder node, the reader, the analysis and the replay."""

@@ -1,0 +1,1 @@
+"""Benchmarks of the safety package (each prints figures and writes JSON)."""

@@ -1,0 +1,1 @@
+"""The Panda model (Pinocchio), rigid transforms and the Franka CDR codec."""
