@@ -88,8 +88,8 @@ def test_fast_cdr_readers_agree_with_rclpy(seed):
     """The monitor, the analysis and the executor read a few fields straight from the CDR bytes
     (bag_reader); on messages with every field set they must read what rclpy deserialises."""
     from bioplan_msgs.msg import FrankaRobotState, ZeroJacobian
-    from bioplan_safety.bags.reader import (measured_joints_fields, robot_state_fields,
-                                           zero_jacobian_fields)
+    from bioplan_safety.robot.franka_cdr import (measured_joints_fields, robot_state_fields,
+                                                 zero_jacobian_fields)
     state = _fill(FrankaRobotState(), seed=seed)
     data = serialize_message(state)
     ns = state.header.stamp.sec * 1_000_000_000 + state.header.stamp.nanosec
@@ -156,12 +156,12 @@ class _SlowSend:
 
 
 def _check_goal_responses_are_never_lost(ros_node):
-    """ros2/rclpy#1123 (ros_common.LockedActionClient), against a server in another process
+    """ros2/rclpy#1123 (rclpy_private.LockedActionClient), against a server in another process
     that rejects every goal at once. The fixture's node spins in a background thread."""
     import threading
     from rclpy.action import ActionClient
     from bioplan_msgs.action import ExecutePlan
-    from bioplan_safety.ros.common import LockedActionClient
+    from bioplan_safety.ros.rclpy_private import LockedActionClient
 
     def answered(client_type) -> int:
         client = client_type(ros_node, ExecutePlan, '/test/reject_all')

@@ -51,18 +51,17 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 
 from bioplan_safety.errors import BioplanError
+from bioplan_safety.params import param
+from bioplan_safety.ros.names import SafetyState
 
 from .timing import TimedTrajectory
 
 __all__ = [
-    'SAFETY_OK', 'SAFETY_WARN', 'SAFETY_STOP', 'SAFETY_FAULT', 'STALENESS_CODES', 'ExecutionError', 'ExecutorParams',
+    'STALENESS_CODES', 'ExecutionError', 'ExecutorParams',
     'effective_speed_scale', 'ExecutionTrajectory', 'build_execution_trajectory', 'approach_duration',
     'hold_target',
     'Observation', 'Decision', 'preflight', 'ExecutionSupervisor', 'reorder_joints',
 ]
-
-# bioplan_msgs/SafetyStatus states (the node test checks that they match the message constants).
-SAFETY_OK, SAFETY_WARN, SAFETY_STOP, SAFETY_FAULT = 0, 1, 2, 3
 
 
 class ExecutionError(BioplanError):
@@ -113,27 +112,50 @@ class ExecutorParams:
     # ~110 ms (up to ~280 ms under a full test load); the monitor's 50 Hz heartbeat arrives at
     # ~38 Hz during a run with gaps up to 336 ms (p99 127 ms). Timeout + two ticks + the hold
     # (0.1 s) must stay inside the 500 ms reaction budget: 0.3 + 0.04 + 0.1 s.
-    monitor_timeout: float = 0.3
-    driver_timeout: float = 0.25
-    supervise_rate: float = 50.0
-    feedback_rate: float = 10.0
-    approach_speed_fraction: float = 0.1
-    min_approach_duration: float = 0.5
-    max_approach_distance: float = 0.5
-    hold_duration: float = 0.1
-    path_tolerance: float = 0.2
-    goal_tolerance: float = 0.01
-    rest_velocity: float = 0.05
-    goal_time_tolerance: float = 2.0
-    stop_settle_timeout: float = 1.0
-    startup_wait: float = 2.0
-    start_wait: float = 0.3
-    record_tail: float = 0.5
-    service_timeout: float = 5.0
-    plan_fetch_timeout: float = 10.0
-    max_stored_plans: int = 100
-    deadman_timeout: float = 1.0
-    max_deadman_timeout: float = 10.0
+    monitor_timeout: float = param(0.3,
+        'a safety status older than this [s] means no live monitor (NO_MONITOR)', range=(0.0, 1e9))
+    driver_timeout: float = param(0.25,
+        'a robot state older than this [s] means a stale driver (DRIVER_STALE)', range=(0.0, 1e9))
+    supervise_rate: float = param(50.0, 'supervision ticks per second [Hz]', range=(0.0, 1e9))
+    feedback_rate: float = param(10.0, 'action feedback messages per second [Hz]', range=(0.0, 1e9))
+    approach_speed_fraction: float = param(0.1,
+        'approach to the plan start: peak joint speed as a fraction of the limits', range=(0.0, 1e9))
+    min_approach_duration: float = param(0.5,
+        'shortest approach to the plan start [s]', range=(0.0, 1e9))
+    max_approach_distance: float = param(0.5,
+        'refuse (NOT_READY) if a joint is further than this from the plan start [rad]', range=(0.0, 1e9))
+    hold_duration: float = param(0.1,
+        'time_from_start of the hold point sent on a stop [s]', range=(0.0, 1e9))
+    path_tolerance: float = param(0.2,
+        'largest joint deviation from the commanded trajectory [rad] (<= 0: off)')
+    goal_tolerance: float = param(0.01,
+        'largest joint error at the goal for success [rad]', range=(0.0, 1e9))
+    rest_velocity: float = param(0.05,
+        'joint speed below which the robot is at rest [rad/s]', range=(0.0, 1e9))
+    goal_time_tolerance: float = param(2.0,
+        'time allowed after the nominal end to reach the goal [s]', range=(0.0, 1e9))
+    stop_settle_timeout: float = param(1.0,
+        'after a stop, wait at most this long for the robot to rest [s]', range=(0.0, 1e9))
+    startup_wait: float = param(2.0,
+        'wait this long for a first status / robot state after start-up [s]', range=(0.0, 1e9))
+    start_wait: float = param(0.3,
+        'wait this long for the robot to be at the plan start before approaching it [s]', range=(0.0, 1e9))
+    record_tail: float = param(0.5,
+        'keep recording this long after the end of a run [s]', range=(0.0, 1e9))
+    service_timeout: float = param(5.0,
+        'timeout of recorder calls and plan look-ups [s]', range=(0.0, 1e9))
+    plan_fetch_timeout: float = param(10.0,
+        'timeout of the GetPlan call of the robot-motion service [s]', range=(0.0, 1e9))
+    max_stored_plans: int = param(100,
+        'robot plans kept in memory (least recently used dropped)', range=(1, 1_000_000))
+    deadman_timeout: float = param(1.0,
+        'goals with an operator deadman (timeout 0): hold when its heartbeat is older than '
+        'this [s] (OPERATOR_LOST)', range=(0.0, 1e9))
+    max_deadman_timeout: float = param(10.0,
+        'largest deadman timeout a goal may ask for [s]', range=(0.0, 1e9))
+
+    def __post_init__(self) -> None:
+        self.validate()
 
     def validate(self) -> 'ExecutorParams':
         """Check every value; raise ExecutionError(INVALID_ARGUMENT) naming the first bad one."""
@@ -417,9 +439,9 @@ def _monitor_problem(obs: Observation, params: ExecutorParams) -> Optional[Execu
             else f'last status {obs.monitor_age * 1e3:.0f} ms ago'
         return ExecutionError('NO_MONITOR', f'no live safety monitor ({age}; '
                               f'limit {params.monitor_timeout * 1e3:.0f} ms)')
-    if obs.safety_state == SAFETY_STOP:
+    if obs.safety_state == SafetyState.STOP:
         return ExecutionError('SAFETY_STOP', f'safety monitor STOP: {obs.safety_reason or "(no reason)"}')
-    if obs.safety_state == SAFETY_FAULT:
+    if obs.safety_state == SafetyState.FAULT:
         return ExecutionError('SAFETY_FAULT', f'safety monitor FAULT: {obs.safety_reason or "(no reason)"}')
     return None
 

@@ -62,28 +62,21 @@ RobotPlan.hand_to_grasp = eMg (grasp frame in the hand TCP frame, per arm side).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
-import struct
 import sys
 import threading
 import time
 import traceback
 from collections import OrderedDict
-from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple, Optional
+from typing import Optional
 
 import numpy as np
-import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
-from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory
 
 from bioplan_msgs.action import ExecutePlan, Recover
@@ -93,221 +86,36 @@ from bioplan_msgs.srv import (GetPlan, PlanLimbTrajectory, PlanRobotMotion, Star
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 from bioplan_safety.ros import common as rc
-from bioplan_safety.bags.reader import measured_joints_fields
+from bioplan_safety.errors import BioplanError
+from bioplan_safety.ros.names import SafetyState
 
 from bioplan_safety.robot.panda import PandaModel, RobotCoreError
 
-from .base_sampler import PAPER_SIGMA_DIAG, BaseSamplerParams
-from .executor_core import (SAFETY_FAULT, STALENESS_CODES, ExecutionError, ExecutionSupervisor,
-                            ExecutorParams, Observation, build_execution_trajectory,
-                            effective_speed_scale, hold_target, preflight, reorder_joints)
-from .recovery_core import (HeldContext, RecoveryObservation, RecoveryParams, RecoveryPlanner,
-                            admit)
-from .robot_ik import CollisionParams, IKParams
-from .robot_planner import RobotPlanner, RobotPlannerParams
-from .timing import TimedTrajectory, TimingParams
+from .executor_core import (STALENESS_CODES, ExecutionError, ExecutionSupervisor,
+                            Observation, build_execution_trajectory, effective_speed_scale,
+                            hold_target, preflight, reorder_joints)
+from .recovery_core import (HeldContext, RecoveryPlanner)
+from .robot_planner import RobotPlanner
+from .executor_io import HeartbeatWatch, LatestMessage, StoredPlan, measured_joints
+from .executor_params import (declare_executor_parameters, declare_recovery_parameters,
+                              declare_robot_parameters)
+from .executor_recovery import MODE_NAMES, RecoveryActions
 
-__all__ = ['ExecutorNode', 'LatestMessage', 'main', 'code_value', 'code_name']
+__all__ = ['ExecutorNode', 'main', 'code_value', 'code_name']
 
 code_value, code_name = rc.code_value, rc.code_name
 
 
-# --- latest message on demand -------------------------------------------------------------------
-class LatestMessage:
-    """The latest message(s) of a topic, taken when asked from a subscription no executor spins.
-
-    Parameters
-    ----------
-    node : rclpy Node
-        A node that is not added to any executor (its subscription must not be taken by one).
-    msg_type, topic, qos :
-        As for ``create_subscription``.
-    decode : bytes -> what ``latest()`` returns; default the deserialized message
-    """
-
-    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile,
-                 decode: Optional[Callable[[bytes], Any]] = None):
-        self._decode = decode or (lambda raw: deserialize_message(raw, msg_type))
-        self._sub = node.create_subscription(msg_type, topic, lambda _: None, qos, raw=True)
-        self._lock = threading.Lock()
-        self._raw: Optional[bytes] = None
-        self._msg = None
-        self._received_ns: Optional[int] = None
-
-    def poll(self, keep_all: bool = False) -> list:
-        """Take every pending sample; return them decoded when ``keep_all`` (else decode the last)."""
-        taken = []
-        with self._lock:
-            while True:
-                with self._sub.handle:
-                    item = self._sub.handle.take_message(self._sub.msg_type, True)
-                if item is None:
-                    break
-                raw, info = item
-                received = int(info.get('received_timestamp', 0)) or time.time_ns()
-                self._raw, self._received_ns, self._msg = raw, received, None
-                if keep_all:
-                    self._msg = self._decode(raw)
-                    taken.append(self._msg)
-            return taken
-
-    def latest(self):
-        """(message or None, age [s] or inf) of the latest sample taken so far."""
-        with self._lock:
-            if self._raw is None:
-                return None, math.inf
-            if self._msg is None:
-                self._msg = self._decode(self._raw)
-            return self._msg, max(0.0, (time.time_ns() - self._received_ns) * 1e-9)
-
-
-class HeartbeatWatch:
-    """Age of the latest operator heartbeat (std_msgs/Header) carrying one operator's id.
-
-    Several operators may beat on one topic: only headers whose ``frame_id`` is ``operator_id``
-    count. Polled like :class:`LatestMessage` (no executor callback), at every supervision tick.
-    """
-
-    def __init__(self, node: Node, topic: str, operator_id: str):
-        self._id = operator_id
-        self._latest = LatestMessage(node, Header, topic, rc.HEARTBEAT_QOS)
-        self._node = node
-        self._received: Optional[float] = None   # monotonic time of the latest matching beat
-        self._lock = threading.Lock()
-
-    def age(self) -> float:
-        """Seconds since the latest heartbeat of this operator was received (inf: never)."""
-        with self._lock:
-            for header in self._latest.poll(keep_all=True):
-                if header.frame_id == self._id:
-                    self._received = time.monotonic()
-            return math.inf if self._received is None else time.monotonic() - self._received
-
-    def destroy(self) -> None:
-        self._node.destroy_subscription(self._latest._sub)
-
-
-class MeasuredJoints(NamedTuple):
-    """What the supervisor reads of a FrankaRobotState: measured_joint_state's names, q, dq."""
-    names: tuple
-    position: np.ndarray
-    velocity: np.ndarray
-
-
-def measured_joints(raw: bytes) -> MeasuredJoints:
-    """FrankaRobotState CDR -> MeasuredJoints: read straight from the bytes (~5 us; rclpy's
-    deserializer takes ~110 us for the whole message, at every supervision tick), any other
-    encapsulation through rclpy."""
-    try:
-        _, names, position, velocity = measured_joints_fields(raw)
-    except (ValueError, struct.error, UnicodeDecodeError):
-        js = deserialize_message(raw, FrankaRobotState).measured_joint_state
-        names, position, velocity = (tuple(js.name), np.asarray(js.position, dtype=float),
-                                     np.asarray(js.velocity, dtype=float))
-    return MeasuredJoints(names, position, velocity)
-
-
-# --- parameters ------------------------------------------------------------------------------------
-_EXECUTOR_DESCRIPTIONS = {
-    'monitor_timeout': 'a safety status older than this [s] means no live monitor (NO_MONITOR)',
-    'driver_timeout': 'a robot state older than this [s] means a stale driver (DRIVER_STALE)',
-    'supervise_rate': 'supervision ticks per second [Hz]',
-    'feedback_rate': 'action feedback messages per second [Hz]',
-    'approach_speed_fraction': 'approach to the plan start: peak joint speed as a fraction of the limits',
-    'min_approach_duration': 'shortest approach to the plan start [s]',
-    'max_approach_distance': 'refuse (NOT_READY) if a joint is further than this from the plan start [rad]',
-    'hold_duration': 'time_from_start of the hold point sent on a stop [s]',
-    'path_tolerance': 'largest joint deviation from the commanded trajectory [rad] (<= 0: off)',
-    'goal_tolerance': 'largest joint error at the goal for success [rad]',
-    'rest_velocity': 'joint speed below which the robot is at rest [rad/s]',
-    'goal_time_tolerance': 'time allowed after the nominal end to reach the goal [s]',
-    'stop_settle_timeout': 'after a stop, wait at most this long for the robot to rest [s]',
-    'startup_wait': 'wait this long for a first status / robot state after start-up [s]',
-    'start_wait': 'wait this long for the robot to be at the plan start before approaching it [s]',
-    'record_tail': 'keep recording this long after the end of a run [s]',
-    'service_timeout': 'timeout of recorder calls and plan look-ups [s]',
-    'plan_fetch_timeout': 'timeout of the GetPlan call of the robot-motion service [s]',
-    'max_stored_plans': 'robot plans kept in memory (least recently used dropped)',
-    'deadman_timeout': 'goals with an operator deadman (timeout 0): hold when its heartbeat is '
-                       'older than this [s] (OPERATOR_LOST)',
-    'max_deadman_timeout': 'largest deadman timeout a goal may ask for [s]',
-}
-
-_ROBOT_PARAMETERS = {
-    # name: (default, description)
-    'robot.max_samples': (BaseSamplerParams.max_samples, 'base-pose samples tried at most (request 0)'),
-    'robot.time_budget': (BaseSamplerParams.time_budget, 'stage-3 time budget [s] (request 0)'),
-    'robot.sigma': (list(PAPER_SIGMA_DIAG),
-                    'variances of the base pose over (x, y, z, roll, pitch, yaw) [m^2, rad^2] (paper)'),
-    'robot.standoff': (BaseSamplerParams.standoff, 'horizontal distance from the path centre to the base mean [m]'),
-    'robot.base_height': (BaseSamplerParams.base_height, 'z of panda_link0 in the world [m]'),
-    'robot.yaw_offset': (BaseSamplerParams.yaw_offset, 'added to the facing yaw of the base mean [rad]'),
-    'robot.max_grasp_speed': (TimingParams.max_grasp_speed, 'grasp speed limit (quasi-static) [m/s]'),
-    'robot.max_grasp_angular_speed': (TimingParams.max_grasp_angular_speed, 'grasp angular speed limit [rad/s]'),
-    'robot.joint_speed_fraction': (TimingParams.joint_speed_fraction, 'joint speeds: fraction of the Panda limits'),
-    'robot.check_collisions': (True, 'check the robot against the casualty and the ground'),
-    'robot.max_limb_step': (RobotPlannerParams.max_limb_step, 'densify the limb path to this joint step [rad]'),
-    'robot.lateral_tilt': (RobotPlannerParams.lateral_tilt,
-                           'eMg: roll of the hand about the forearm axis away from the body [rad]'),
-    'robot.grasp_offset': ([0.0, 0.0, 0.0], 'eMg: grasp point in the hand TCP frame [m]'),
-    'robot.other_arm_at_rest': (RobotPlannerParams.other_arm_at_rest,
-                                'keep clear of the other arm lying at rest'),
-    'robot.grasp_consistency_tolerance': (
-        2e-3, 'largest distance [m] between the plan\'s grasp poses and this node\'s arm model'),
-}
-
-
-_RECOVERY_PARAMETERS = {
-    'recovery.path_tolerance': (RecoveryParams.path_tolerance,
-                                'resume/retreat: robot joints to the plan path, largest joint [rad]'),
-    'recovery.limb_tolerance': (RecoveryParams.limb_tolerance,
-                                "resume/retreat: monitor's limb joints to the limb path [rad]"),
-    'recovery.base_tolerance': (RecoveryParams.base_tolerance, 'same base pose within this [m, rad]'),
-    'recovery.release_retreat': (RecoveryParams.release_retreat,
-                                 'release: back the hand away along its approach axis by this [m]'),
-    'recovery.release_lift': (RecoveryParams.release_lift, 'release: then raise it by this [m]'),
-    'recovery.gripper_timeout': (2.0, 'release: wait this long for the driver to report the arm '
-                                 'detached [s]'),
-    'recovery.plan_timeout': (30.0, 'recover: timeout of the limb planning call [s]'),
-}
-
-_MODE_NAMES = {Recover.Goal.RESUME: 'resume', Recover.Goal.RETREAT: 'retreat',
-               Recover.Goal.RECOVER: 'recover', Recover.Goal.RELEASE: 'release'}
-
-
-def _descriptor(description: str, value: Any, non_negative: bool = False) -> ParameterDescriptor:
-    """Read-only; integers in [1, 1e6], floats >= 0 if ``non_negative`` (the parameter
-    dataclasses validate the rest)."""
-    value_range = ((1, 1_000_000) if isinstance(value, int)
-                   else (0.0, 1e9) if non_negative else None)
-    return rc.parameter_descriptor(description, value, value_range, read_only=True)
-
-
-@dataclass
-class RobotSettings:
-    """Stage-3 parameters of the node: the core's params plus the node's own checks."""
-
-    planner: RobotPlannerParams
-    grasp_consistency_tolerance: float
-
-
-@dataclass
-class StoredPlan:
-    limb: LimbTrajectory
-    robot: RobotPlan
-    trajectory: TimedTrajectory
-
-
 # --- the node ------------------------------------------------------------------------------------------
-class ExecutorNode(Node):
+class ExecutorNode(RecoveryActions, Node):
     """The executor (see the module docstring)."""
 
     def __init__(self, **kwargs):
         super().__init__('executor', **kwargs)
-        self.params = self._declare_executor_parameters()
-        self.robot = self._declare_robot_parameters()
+        self.params = declare_executor_parameters(self)
+        self.robot = declare_robot_parameters(self)
         self.recovery_params, self._gripper_timeout, self._recover_plan_timeout = \
-            self._declare_recovery_parameters()
+            declare_recovery_parameters(self)
         self.panda = PandaModel.load()  # eMg per arm side: RobotPlanner.hand_to_grasp
         self._planner = RobotPlanner(self.panda, self.robot.planner)
         rp = self.robot.planner
@@ -372,68 +180,6 @@ class ExecutorNode(Node):
             f'executor ready: monitor timeout {self.params.monitor_timeout * 1e3:.0f} ms, driver '
             f'timeout {self.params.driver_timeout * 1e3:.0f} ms, supervision at '
             f'{self.params.supervise_rate:.0f} Hz')
-
-    # --- parameters ---------------------------------------------------------------------------------
-    def _declare_executor_parameters(self) -> ExecutorParams:
-        values = {}
-        for f in dataclasses.fields(ExecutorParams):
-            descriptor = _descriptor(_EXECUTOR_DESCRIPTIONS[f.name], f.default,
-                                     non_negative=f.name != 'path_tolerance')
-            values[f.name] = self.declare_parameter(f.name, f.default, descriptor).value
-        try:
-            return ExecutorParams(**values).validate()
-        except ExecutionError as exc:
-            raise ValueError(f'invalid executor parameter: {exc}') from exc
-
-    def _declare_recovery_parameters(self):
-        v = {name: float(self.declare_parameter(name, float(default), _descriptor(text, float(default),
-                                                                            non_negative=True)).value)
-             for name, (default, text) in _RECOVERY_PARAMETERS.items()}
-        try:
-            params = RecoveryParams(path_tolerance=v['recovery.path_tolerance'],
-                                    limb_tolerance=v['recovery.limb_tolerance'],
-                                    base_tolerance=v['recovery.base_tolerance'],
-                                    release_retreat=v['recovery.release_retreat'],
-                                    release_lift=v['recovery.release_lift']).validate()
-        except ExecutionError as exc:
-            raise ValueError(f'invalid recovery parameter: {exc}') from exc
-        return params, v['recovery.gripper_timeout'], v['recovery.plan_timeout']
-
-    def _declare_robot_parameters(self) -> RobotSettings:
-        v = {name: self.declare_parameter(name, default, _descriptor(text, default)).value
-             for name, (default, text) in _ROBOT_PARAMETERS.items()}
-        offset = np.asarray(v['robot.grasp_offset'], dtype=float)
-        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
-            raise ValueError('robot.grasp_offset must be 3 finite values [m]')
-        tilt = float(v['robot.lateral_tilt'])
-        if not math.isfinite(tilt):
-            raise ValueError('robot.lateral_tilt must be finite')
-        sampler = BaseSamplerParams(sigma=tuple(float(x) for x in v['robot.sigma']),
-                                    max_samples=int(v['robot.max_samples']),
-                                    time_budget=float(v['robot.time_budget']),
-                                    standoff=float(v['robot.standoff']),
-                                    base_height=float(v['robot.base_height']),
-                                    yaw_offset=float(v['robot.yaw_offset']))
-        timing = TimingParams(max_grasp_speed=float(v['robot.max_grasp_speed']),
-                              max_grasp_angular_speed=float(v['robot.max_grasp_angular_speed']),
-                              joint_speed_fraction=float(v['robot.joint_speed_fraction']))
-        try:
-            sampler.validate()
-            timing.validate()
-        except RobotCoreError as exc:
-            raise ValueError(f'invalid stage-3 parameter (robot.*): {exc}') from exc
-        tolerance = float(v['robot.grasp_consistency_tolerance'])
-        if not (math.isfinite(tolerance) and tolerance > 0):
-            raise ValueError('robot.grasp_consistency_tolerance must be > 0')
-        step = float(v['robot.max_limb_step'])
-        if not (math.isfinite(step) and step > 0):
-            raise ValueError('robot.max_limb_step must be > 0')
-        planner = RobotPlannerParams(ik=IKParams(), sampler=sampler, collision=CollisionParams(),
-                                     timing=timing, check_collisions=bool(v['robot.check_collisions']),
-                                     max_limb_step=step,
-                                     other_arm_at_rest=bool(v['robot.other_arm_at_rest']),
-                                     lateral_tilt=tilt, grasp_offset=tuple(float(x) for x in offset))
-        return RobotSettings(planner, tolerance)
 
     # --- observations -------------------------------------------------------------------------------
     def _observe(self, joint_names, cancel_requested: bool = False) -> tuple[Observation, list]:
@@ -637,7 +383,7 @@ class ExecutorNode(Node):
     def _serve_motion(self, goal_handle, result, what: str, *execute_args):
         """One motion goal (execute or recover): one at a time, every outcome answered."""
         result.min_margin = math.nan
-        result.final_safety_state = SAFETY_FAULT
+        result.final_safety_state = int(SafetyState.FAULT)
         if not self._run_lock.acquire(blocking=False):
             result.error_code, result.message = ErrorCodes.BUSY, f'another {what} is running'
             return self._finish(goal_handle, result, 'BUSY')
@@ -656,7 +402,7 @@ class ExecutorNode(Node):
 
     def _finish(self, goal_handle, result, code: str):
         request = goal_handle.request
-        what = (f'recover[{_MODE_NAMES.get(int(request.mode), request.mode)}]'
+        what = (f'recover[{MODE_NAMES.get(int(request.mode), request.mode)}]'
                 if isinstance(result, Recover.Result) else 'execute')
         text = f'{what}({request.plan_id!r}): {code}: {result.message}'
         # rclpy pins a severity to each logging call site: one call per severity.
@@ -881,188 +627,10 @@ class ExecutorNode(Node):
             feedback.forces = status.measured
             feedback.margin = float(status.margin)
         else:
-            feedback.safety_state = SAFETY_FAULT
+            feedback.safety_state = int(SafetyState.FAULT)
             feedback.safety_reason = 'no safety status'
             feedback.margin = math.nan
         goal_handle.publish_feedback(feedback)
-
-    # --- recovery action ------------------------------------------------------------------------------
-    def _held_context(self, plan_id: str, stored: StoredPlan) -> HeldContext:
-        """recovery_core.HeldContext of a stored plan (the base, the hold and both paths)."""
-        arm = self._arm(stored.limb)
-        names, _, thetas, _ = rc.from_joint_trajectory(stored.limb.trajectory)
-        limb = np.array([reorder_joints(names, row, arm.joint_names) for row in thetas]).reshape(-1, 5)
-        return HeldContext(plan_id=plan_id, side=stored.limb.side or 'right',
-                           wMb=rc.from_pose(stored.robot.base_pose.pose),
-                           eMg=rc.from_pose(stored.robot.hand_to_grasp),
-                           robot_path=np.asarray(stored.trajectory.positions, dtype=float),
-                           limb_path=limb, joint_names=tuple(stored.trajectory.joint_names),
-                           arm=arm)
-
-    def _on_recover(self, goal_handle):
-        return self._serve_motion(goal_handle, Recover.Result(), 'recovery', self._run_recovery,
-                                  Recover.Feedback)
-
-    def _recovery_observation(self, names) -> RecoveryObservation:
-        p = self.params
-        obs = self._observe_after_startup(names)
-        if not (obs.monitor_age <= p.monitor_timeout and obs.driver_age <= p.driver_timeout):
-            time.sleep(p.supervise_period)   # staleness is confirmed over two ticks (executor_core)
-            obs, _ = self._observe(names)
-        status, age = self._status.latest()
-        live = status is not None and age <= self.params.monitor_timeout
-        limb = np.asarray(status.limb_joints, dtype=float) if live and len(status.limb_joints) == 5 else None
-        return RecoveryObservation(
-            monitor_live=live, driver_live=obs.q is not None and obs.driver_age <= self.params.driver_timeout,
-            q=obs.q, dq=obs.dq, safety_state=obs.safety_state, safety_reason=obs.safety_reason,
-            limb_joints=limb, ground_supported=bool(live and status.measured.ground_supported))
-
-    def _trigger(self, name: str, code: str, what: str) -> str:
-        """Call a std_srvs/Trigger service; ExecutionError(code) when it is not there or refuses."""
-        try:
-            timeout = 1.0 if self._shutdown.is_set() else self.params.service_timeout
-            response = rc.call_service(self, Trigger, name, Trigger.Request(),
-                                       timeout=timeout, client_cache=self._client_cache)
-        except rc.ServiceCallError as exc:
-            raise ExecutionError(code, f'{what}: {name} not available ({exc})') from exc
-        if not response.success:
-            raise ExecutionError(code, f'{what}: {response.message}')
-        return response.message
-
-    def _wait_status_clear(self, names, timeout: float = 1.0) -> None:
-        """After the recovery rule cleared a latch: wait for a status that is not STOP/FAULT (the
-        driver accepts a trajectory only after one)."""
-        deadline = time.monotonic() + timeout
-        while True:
-            obs, _ = self._observe(names)
-            if obs.safety_state is not None and obs.safety_state < 2 and obs.monitor_age < 0.1:
-                return
-            if time.monotonic() >= deadline:
-                code = 'SAFETY_STOP' if obs.safety_state == 2 else 'SAFETY_FAULT'
-                raise ExecutionError(code, f'the monitor latched again at once under the recovery rule: '
-                                     f'{obs.safety_reason}')
-            time.sleep(self.params.supervise_period)
-
-    def _run_recovery(self, goal_handle, result, run) -> str:
-        goal = goal_handle.request
-        p = self.params
-        mode = _MODE_NAMES.get(int(goal.mode))
-        if mode is None:
-            raise ExecutionError('INVALID_ARGUMENT', f'unknown recovery mode {goal.mode} (0 resume, '
-                                 '1 retreat, 2 recover, 3 release)')
-        scale = effective_speed_scale(goal.speed_scale)
-        held = self._held
-        names = held.joint_names if held is not None else tuple(self.panda.joint_names)
-        run['names'] = names
-        obs = self._recovery_observation(names)
-        target = None
-        if mode in ('resume', 'retreat') and goal.plan_id and (held is None or goal.plan_id != held.plan_id):
-            target = self._held_context(goal.plan_id, self._lookup(goal.plan_id))
-        where = admit(mode, held, obs, self.recovery_params, target)
-        ctx = target or held
-        q_now = np.asarray(obs.q, dtype=float)
-        stored = None
-        if mode in ('resume', 'retreat'):
-            motion = self._recovery.along_plan(mode, ctx, q_now, where[0])
-            result.plan_id = ctx.plan_id
-            self._held = ctx
-        elif mode == 'recover':
-            if obs.limb_joints is None:
-                raise ExecutionError('NOT_READY', 'the monitor reports no limb configuration: '
-                                     'wait for its status, then ask again')
-            t0 = time.perf_counter()
-            limb = self._plan_recovery_limb(goal, ctx, obs.limb_joints)
-            arm = ctx.arm
-            lnames, _, thetas, _ = rc.from_joint_trajectory(limb.trajectory)
-            thetas = np.array([reorder_joints(lnames, row, arm.joint_names) for row in thetas])
-            motion = self._recovery.recover(ctx, q_now, arm, thetas)
-            motion.planning_time = time.perf_counter() - t0
-            robot = self._recovery_robot_plan(limb.plan_id, ctx, motion)
-            stored = StoredPlan(limb, robot, motion.trajectory)
-            with self._plans_lock:
-                self._plans[limb.plan_id] = stored
-            result.plan_id = limb.plan_id
-        else:
-            arm = ctx.arm
-            motion = self._recovery.release(ctx, q_now, arm, obs.limb_joints if obs.limb_joints is not None
-                                            else ctx.limb_path[0])
-            result.plan_id = ctx.plan_id
-        result.planning_time = float(motion.planning_time)
-        result.waypoint_count = len(motion.trajectory.positions)
-        trajectory = build_execution_trajectory(q_now, motion.trajectory, scale, self.panda.dq_max, p)
-        if goal_handle.is_cancel_requested:
-            raise ExecutionError('CANCELED', 'canceled before the motion started')
-        if mode in ('retreat', 'recover'):
-            # The monitor's recovery rule: clears a latched STOP, caps each force at
-            # max(limit, its value now + tolerance) until end_recovery.
-            self._trigger(rc.MONITOR_START_RECOVERY_SERVICE, 'NO_MONITOR', 'the monitor\'s recovery rule')
-            run['cleanup'].append(lambda: self._end_recovery())
-            self._wait_status_clear(names)
-        if mode == 'release':
-            self._trigger(rc.GRIPPER_OPEN_SERVICE, 'NOT_READY', 'opening the gripper')
-            if not self._wait_detached():
-                raise ExecutionError('NOT_READY', 'the driver did not report the arm detached within '
-                                     f'{self._gripper_timeout:.1f} s after opening the gripper')
-            self._held = None
-        if goal.record:
-            self._start_recording(result)
-            run['recording'] = True
-        if stored is not None:   # the monitor and the driver learn the new path (same base, same hold)
-            self._limb_pub.publish(stored.limb)
-            self._robot_plan_pub.publish(stored.robot)
-            self._held = self._held_context(result.plan_id, stored)
-        obs2 = self._preflight(names, self._observe(names)[0])
-        if float(np.max(np.abs(obs2.q - q_now))) > self.recovery_params.path_tolerance:
-            raise ExecutionError('LIMB_MISMATCH', 'the robot moved while the recovery was planned')
-        trajectory = build_execution_trajectory(obs2.q, motion.trajectory, scale, self.panda.dq_max, p)
-        supervisor = ExecutionSupervisor(trajectory, p)
-        run['supervisor'] = supervisor
-        code, message = self._supervise(goal_handle, trajectory, supervisor, run)
-        result.message = f'{mode}: {message}'
-        return code
-
-    def _end_recovery(self) -> None:
-        try:
-            self._trigger(rc.MONITOR_END_RECOVERY_SERVICE, 'NO_MONITOR', 'ending the recovery rule')
-        except ExecutionError as exc:
-            self.get_logger().warn(f'{exc}')
-
-    def _wait_detached(self) -> bool:
-        deadline = time.monotonic() + self._gripper_timeout
-        while time.monotonic() < deadline:
-            self._grasp.poll()
-            msg, _ = self._grasp.latest()
-            if msg is not None and not msg.data:
-                return True
-            time.sleep(0.02)
-        return False
-
-    def _plan_recovery_limb(self, goal, ctx: HeldContext, limb_joints: np.ndarray) -> LimbTrajectory:
-        """The planner's limb path from the monitor's limb configuration to the goal."""
-        if not goal.goal_pose and len(goal.goal_joints) == 0:
-            raise ExecutionError('INVALID_ARGUMENT', 'recover needs goal_pose or goal_joints')
-        with self._plans_lock:
-            held = self._plans.get(ctx.plan_id)
-        request = PlanLimbTrajectory.Request(goal_pose=goal.goal_pose, side=ctx.side,
-                                             force_model=held.limb.force_model if held else '')
-        if held is not None:   # the same casualty as the plan that brought the arm here
-            request.casualty = held.limb.casualty
-        request.start_joints = [float(v) for v in limb_joints]
-        request.goal_joints = [float(v) for v in goal.goal_joints]
-        try:
-            response = rc.call_service(self, PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE, request,
-                                       timeout=self._recover_plan_timeout, client_cache=self._client_cache)
-        except rc.ServiceCallError as exc:
-            raise ExecutionError('NOT_READY', f'planner not available: {exc}') from exc
-        if not response.success:
-            raise ExecutionError(code_name(response.error_code), f'planner: {response.message}')
-        response.trajectory.plan_id = response.plan_id
-        return response.trajectory
-
-    def _recovery_robot_plan(self, plan_id: str, ctx: HeldContext, motion) -> RobotPlan:
-        msg = self._robot_plan_base(plan_id, ctx.wMb, ctx.eMg, motion.trajectory)
-        msg.planning_time = float(motion.planning_time)
-        return msg
 
     # --- recorder -------------------------------------------------------------------------------------
     def _start_recording(self, result) -> None:
@@ -1106,6 +674,24 @@ class ExecutorNode(Node):
     def execution_active(self) -> bool:
         return self._running.is_set()
 
+    def shutdown(self, grace: float = 5.0) -> None:
+        """Hold, then close: :func:`run_node`'s hook on SIGINT/SIGTERM, with the context alive.
+
+        Goals are refused from now on; the node keeps spinning its executor (for at most
+        ``grace`` seconds) while a running execution holds the robot and closes its recording,
+        then waits for the driver to acknowledge the last hold.
+        """
+        self.request_shutdown()
+        executor = self.executor
+        deadline = time.monotonic() + grace
+        try:
+            while executor is not None and self.execution_active() and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+        except Exception:  # noqa: BLE001 - shutting down whatever happens
+            pass
+        if self.hold_sent_in_shutdown:
+            self.flush_commands()  # a hold published just before the writer is deleted could be lost
+
     def flush_commands(self, timeout: float = 1.0) -> bool:
         """Wait until the driver has acknowledged every command sent (the last hold above all)."""
         return self._trajectory_pub.wait_for_all_acked(Duration(seconds=timeout))
@@ -1117,42 +703,14 @@ class ExecutorNode(Node):
         return super().destroy_node()
 
 
-def main(args=None):
-    """Entry point (`ros2 run bioplan_executor executor`)."""
-    # On Ctrl-C / SIGTERM the node must still publish the hold and stop the recorder: the stop
-    # flag leaves the context alive for that.
-    stop = rc.init_node_process(args)
-    node = executor = None
-    code = 0
-    try:
-        try:
-            node = ExecutorNode()
-        except Exception as exc:  # noqa: BLE001 - bad parameters or no Panda model: say why, exit 1
-            print(f'executor: cannot start: {type(exc).__name__}: {exc}', file=sys.stderr)
-            code = 1
-            return code
-        executor = MultiThreadedExecutor(num_threads=6)
-        executor.add_node(node)
-        rc.spin_until_stopped(executor, stop)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None and executor is not None:
-            node.request_shutdown()
-            deadline = time.monotonic() + 5.0
-            try:  # keep serving while a run holds the robot and closes the recording
-                while node.execution_active() and time.monotonic() < deadline:
-                    executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - shutting down whatever happens
-                pass
-            executor.shutdown(timeout_sec=2.0)
-        if node is not None:
-            if node.hold_sent_in_shutdown:
-                # a hold published just before the writer is deleted could be lost
-                node.flush_commands()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+def main(args=None) -> int:
+    """Entry point (`ros2 run bioplan_executor executor`).
+
+    On Ctrl-C / SIGTERM the node still publishes the hold and stops the recorder
+    (:meth:`ExecutorNode.shutdown`): run_node keeps the context alive for that.
+    """
+    return rc.run_node('executor', ExecutorNode, lambda: MultiThreadedExecutor(num_threads=6),
+                       (BioplanError, ValueError, OSError), args)
 
 
 if __name__ == '__main__':

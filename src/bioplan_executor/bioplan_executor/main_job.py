@@ -36,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
 def run(args) -> int:
     from bioplan_safety.ros.processes import find_executable
 
-    from bioplan_executor.operator_client import STATE_NAMES, OperatorClient
+    from bioplan_executor.operator_client import OperatorClient
+    from bioplan_safety.ros.names import SafetyState
     from bioplan_safety.ros.common import code_name
 
     graph = Graph(args.params)
@@ -94,10 +95,10 @@ def run(args) -> int:
 
             def on_feedback(fb):
                 pct = 100.0 * fb.progress
-                if pct - last['pct'] >= 10.0 or fb.safety_state >= 2:
+                if pct - last['pct'] >= 10.0 or fb.safety_state >= SafetyState.STOP:
                     last['pct'] = pct
                     _step(f'  {pct:5.1f} %  waypoint {fb.waypoint}/{fb.waypoint_count}  safety '
-                          f'{STATE_NAMES.get(fb.safety_state, fb.safety_state)}  margin {fb.margin:.3f}')
+                          f'{SafetyState.name_of(fb.safety_state)}  margin {fb.margin:.3f}')
 
             outcome = client.execute(plan.plan_id, speed_scale=args.speed, record=True,
                                      on_feedback=on_feedback)
@@ -109,7 +110,7 @@ def run(args) -> int:
                                    'message': result.message, 'run_id': result.run_id,
                                    'bag_path': result.bag_path, 'duration_s': result.duration,
                                    'min_margin': result.min_margin,
-                                   'final_safety': STATE_NAMES.get(result.final_safety_state)}
+                                   'final_safety': SafetyState.name_of(result.final_safety_state)}
             _step(f'execution {"succeeded" if result.success else "FAILED"}: {result.message}')
             ok = bool(result.success) and result.final_safety_state in (0, 1)
     finally:

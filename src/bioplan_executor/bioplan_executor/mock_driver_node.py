@@ -46,6 +46,7 @@ from trajectory_msgs.msg import JointTrajectory
 from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
                               SafetyStatus, ZeroJacobian)
 from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.params import parameter_descriptor
 from bioplan_safety.robot.cdr import CdrTemplate
 from bioplan_safety.biomech import JOINT_NAMES as LIMB_JOINT_NAMES
 
@@ -107,7 +108,7 @@ PARAM_DOCS = {
 def _descriptor(name: str, value, read_only: bool = False, doc=None) -> ParameterDescriptor:
     text, rng = doc if doc is not None else PARAM_DOCS.get(name, ('', None))
     choices = isinstance(rng, tuple) and all(isinstance(c, str) for c in rng)
-    d = rc.parameter_descriptor(text, value, None if choices or isinstance(value, str) else rng,
+    d = parameter_descriptor(text, value, None if choices or isinstance(value, str) else rng,
                                 rng if choices else None, read_only)
     d.name = name
     return d

@@ -29,7 +29,8 @@ import sys
 
 from bioplan_safety.ros.common import code_name, from_vector3, message_to_dict
 
-from bioplan_executor.operator_client import STATE_NAMES, OperatorClient, OperatorError
+from bioplan_executor.operator_client import OperatorClient, OperatorError
+from bioplan_safety.ros.names import SafetyState
 
 
 def _joints(text: str | None) -> list[float]:
@@ -224,7 +225,7 @@ def _run(args, client: OperatorClient) -> int:
             if not args.json and (last[0] is None or fb.waypoint != last[0]):
                 last[0] = fb.waypoint
                 print(f'  {100 * fb.progress:5.1f} %  waypoint {fb.waypoint}/{fb.waypoint_count}  '
-                      f'{STATE_NAMES.get(fb.safety_state, fb.safety_state)}  margin {fb.margin:.3f}',
+                      f'{SafetyState.name_of(fb.safety_state)}  margin {fb.margin:.3f}',
                       flush=True)
 
         deadman_id = f'cli-{socket.gethostname()}-{os.getpid()}' if args.deadman else ''
@@ -238,7 +239,7 @@ def _run(args, client: OperatorClient) -> int:
         r = outcome.result
         summary = (f'{"done" if r.success else "failed"}: {r.message}\n  run {r.run_id} bag {r.bag_path}\n'
                    f'  duration {r.duration:.1f} s, min margin {r.min_margin:.3f}, '
-                   f'final safety {STATE_NAMES.get(r.final_safety_state, r.final_safety_state)}')
+                   f'final safety {SafetyState.name_of(r.final_safety_state)}')
         return _print_response(args, r, summary)
     if args.command in ('resume', 'retreat', 'recover', 'release'):
         last = [None]
@@ -247,7 +248,7 @@ def _run(args, client: OperatorClient) -> int:
             if not args.json and (last[0] is None or fb.waypoint != last[0]):
                 last[0] = fb.waypoint
                 print(f'  {100 * fb.progress:5.1f} %  waypoint {fb.waypoint}/{fb.waypoint_count}  '
-                      f'{STATE_NAMES.get(fb.safety_state, fb.safety_state)}  margin {fb.margin:.3f}',
+                      f'{SafetyState.name_of(fb.safety_state)}  margin {fb.margin:.3f}',
                       flush=True)
         common = dict(speed_scale=args.speed, record=not args.no_record,
                       on_feedback=on_motion_feedback, timeout=max(args.timeout, 600.0))
@@ -265,7 +266,7 @@ def _run(args, client: OperatorClient) -> int:
                    f'{r.waypoint_count} waypoints planned in {r.planning_time:.3f} s\n'
                    f'  run {r.run_id} bag {r.bag_path}\n'
                    f'  duration {r.duration:.1f} s, min margin {r.min_margin:.3f}, '
-                   f'final safety {STATE_NAMES.get(r.final_safety_state, r.final_safety_state)}')
+                   f'final safety {SafetyState.name_of(r.final_safety_state)}')
         return _print_response(args, r, summary)
     if args.command == 'status':
         s = client.status(timeout=min(args.timeout, 5.0))
@@ -276,7 +277,7 @@ def _run(args, client: OperatorClient) -> int:
             print(json.dumps(message_to_dict(s), indent=1))
             return 0
         f = s.measured
-        print(f'{STATE_NAMES.get(s.state, s.state)}{" (latched)" if s.latched else ""} {s.reason}\n'
+        print(f'{SafetyState.name_of(s.state)}{" (latched)" if s.latched else ""} {s.reason}\n'
               f'  plan {s.plan_id or "-"} waypoint {s.waypoint} margin {s.margin:.3f}\n'
               f'  shoulder {math.hypot(*from_vector3(f.shoulder_force)):.1f} N, '
               f'elbow {math.hypot(*from_vector3(f.elbow_force)):.1f} N, '

@@ -24,9 +24,8 @@ from bioplan_msgs.action import ExecutePlan, Recover
 from bioplan_msgs.msg import SafetyStatus
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory, PlanRobotMotion
 from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.rclpy_private import LockedActionClient
 
-STATE_NAMES = {SafetyStatus.OK: 'OK', SafetyStatus.WARN: 'WARN', SafetyStatus.STOP: 'STOP',
-               SafetyStatus.FAULT: 'FAULT'}
 
 
 class OperatorError(RuntimeError):
@@ -68,8 +67,8 @@ class OperatorClient:
         self._heartbeat_pub = None
         self.node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on_status,
                                       rc.LATCHED_QOS)
-        self._execute_client = rc.LockedActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
-        self._recover_client = rc.LockedActionClient(self.node, Recover, rc.RECOVER_ACTION)
+        self._execute_client = LockedActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
+        self._recover_client = LockedActionClient(self.node, Recover, rc.RECOVER_ACTION)
         # Single-threaded: rclpy 7.1's MultiThreadedExecutor dispatches only ~40 messages/s here,
         # less than the monitor's 50 Hz status. Callers block on futures, never the executor.
         executor = SingleThreadedExecutor(context=self._context)

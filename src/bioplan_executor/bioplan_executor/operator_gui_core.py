@@ -22,6 +22,7 @@ from typing import Iterable, NamedTuple, Optional, Sequence
 from urllib.parse import parse_qsl, urlencode
 
 from bioplan_safety.errors import BioplanError
+from bioplan_safety.ros.names import SafetyState
 from bioplan_safety.robot.transforms import matrix_from_quaternion
 
 __all__ = [
@@ -35,8 +36,8 @@ _TOKEN_CHARS = frozenset('ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz01
 TOKEN_COOKIE = 'bioplan_gui_token'
 
 # SafetyStatus state -> (name, background colour) of the page's state badge.
-STATE_STYLE = {0: ('OK', '#1b7f3b'), 1: ('WARN', '#b7791f'), 2: ('STOP', '#c62828'),
-               3: ('FAULT', '#6a1b9a')}
+STATE_STYLE = {state: (state.name, colour) for state, colour in zip(
+    SafetyState, ('#1b7f3b', '#b7791f', '#c62828', '#6a1b9a'))}
 NOT_CONNECTED_STYLE = ('NOT CONNECTED', '#546e7a')
 
 

@@ -39,9 +39,12 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from bioplan_safety.robot.panda import PandaModel, UnreachableError
+from bioplan_safety.robot.panda import PandaModel
 
-from .executor_core import SAFETY_FAULT, SAFETY_STOP, ExecutionError
+from bioplan_safety.ros.names import SafetyState
+
+from .errors import UnreachableError
+from .executor_core import ExecutionError
 from .robot_ik import CollisionParams, IKParams, IKSolver, RobotCollisionChecker, pose_errors
 from .robot_planner import CasualtyScene, densify_joint_path
 from .timing import TimedTrajectory, TimingParams, time_parameterize
@@ -185,8 +188,8 @@ def admit(mode: str, ctx: Optional[HeldContext], obs: RecoveryObservation,
             raise ExecutionError('BASE_MOVE_NEEDED', f'plan {target.plan_id} needs another base pose; '
                                  'the base does not move while the arm is held: use recover --to '
                                  'POSE (fixed base), or release the arm first')
-    if mode == 'resume' and obs.safety_state in (SAFETY_STOP, SAFETY_FAULT):   # 7
-        name = 'SAFETY_STOP' if obs.safety_state == SAFETY_STOP else 'SAFETY_FAULT'
+    if mode == 'resume' and obs.safety_state in (SafetyState.STOP, SafetyState.FAULT):   # 7
+        name = 'SAFETY_STOP' if obs.safety_state == SafetyState.STOP else 'SAFETY_FAULT'
         raise ExecutionError(name, f'the monitor is latched ({obs.safety_reason or name}): reset it '
                              'before resuming, or retreat / recover, which run under the recovery rule')
     if mode in ('resume', 'retreat'):                                    # 8

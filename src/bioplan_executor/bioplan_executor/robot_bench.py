@@ -33,7 +33,9 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from bioplan_safety.robot.panda import PandaModel, RobotCoreError, UnreachableError
+from bioplan_safety.robot.panda import PandaModel, RobotCoreError
+
+from .errors import UnreachableError
 
 from .robot_planner import RobotPlanner, RobotPlannerParams, interpolate_joint_path
 

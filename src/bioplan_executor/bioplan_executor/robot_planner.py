@@ -28,9 +28,9 @@ import numpy as np
 import pinocchio as pin
 
 from bioplan_safety.robot.panda import (DEFAULT_LATERAL_TILT, InvalidArgumentError, PandaModel,
-                                  RobotCoreError, UnreachableError, default_hand_to_grasp,
-                                  pose_from_xyz_rpy)
+                                        RobotCoreError, default_hand_to_grasp, pose_from_xyz_rpy)
 
+from .errors import UnreachableError
 from .base_sampler import BaseSamplerParams, base_mean_facing, sample_base_pose
 from .robot_ik import (Box, CapsuleSet, CollisionParams, IKParams, IKSolver, RobotCollisionChecker,
                        pose_errors)

@@ -95,7 +95,7 @@ def test_budgets_and_rejection_counts(planner):
 
 
 def test_unreachable_error_carries_the_counts(planner):
-    from bioplan_safety.robot.panda import UnreachableError
+    from bioplan_executor.errors import UnreachableError
     far = np.repeat(np.eye(4)[None], 3, axis=0)
     far[:, 0, 3] = 3.0
     with pytest.raises(UnreachableError) as e:

@@ -6,8 +6,10 @@ import math
 import numpy as np
 import pytest
 
+from bioplan_safety.ros.names import SafetyState
+
 from bioplan_executor.executor_core import (
-    SAFETY_FAULT, SAFETY_OK, SAFETY_STOP, SAFETY_WARN, ExecutionError, ExecutionSupervisor,
+    ExecutionError, ExecutionSupervisor,
     ExecutorParams, Observation, build_execution_trajectory, effective_speed_scale, hold_target,
     preflight, reorder_joints)
 from bioplan_executor.timing import TimedTrajectory, _hermite, hermite_peak_speed, time_parameterize
@@ -134,7 +136,7 @@ class Sim:
         self.holds = []
 
     def safety(self, t):
-        state = SAFETY_OK
+        state = SafetyState.OK
         for since, s in self.state_at:
             if t >= since:
                 state = s
@@ -204,7 +206,7 @@ def test_driver_death_seen_first_as_monitor_fault_is_reported_as_driver_stale():
     sim = Sim()
     t_dead = 0.5 * sim.traj.duration
     sim.driver_dead_at = sim.t0 + t_dead
-    sim.state_at = [(sim.t0 + t_dead + 0.03, SAFETY_FAULT)]
+    sim.state_at = [(sim.t0 + t_dead + 0.03, SafetyState.FAULT)]
     delay, d = run_until_cause(sim, t_dead)
     assert d.code == 'DRIVER_STALE' and 'FAULT' in d.message
     assert sim.holds[0] - (sim.t0 + t_dead) <= 0.03 + sim.params.supervise_period + 1e-9
@@ -215,7 +217,7 @@ def test_driver_death_seen_first_as_monitor_fault_is_reported_as_driver_stale():
 def test_monitor_fault_with_live_driver_is_safety_fault_after_hold():
     sim = Sim()
     t_fault = 0.3 * sim.traj.duration
-    sim.state_at = [(sim.t0 + t_fault, SAFETY_FAULT)]
+    sim.state_at = [(sim.t0 + t_fault, SafetyState.FAULT)]
     delay, d = run_until_cause(sim, t_fault)
     assert d.code == 'SAFETY_FAULT'
     assert sim.holds[0] - (sim.t0 + t_fault) <= sim.params.supervise_period + 1e-9
@@ -223,10 +225,10 @@ def test_monitor_fault_with_live_driver_is_safety_fault_after_hold():
     assert delay <= sim.params.driver_timeout + 2 * sim.params.supervise_period + 1e-9
 
 
-@pytest.mark.parametrize('state,code', [(SAFETY_STOP, 'SAFETY_STOP')])
+@pytest.mark.parametrize('state,code', [(SafetyState.STOP, 'SAFETY_STOP')])
 def test_safety_stop_aborts_on_the_next_tick(state, code):
     sim = Sim()
-    sim.state_at = [(sim.t0 + 0.5, SAFETY_WARN), (sim.t0 + 1.0, state)]
+    sim.state_at = [(sim.t0 + 0.5, SafetyState.WARN), (sim.t0 + 1.0, state)]
     delay, d = run_until_cause(sim, 1.0)
     assert d.code == code and d.send_hold
     assert 0.0 <= delay <= sim.params.supervise_period + 1e-9
@@ -234,7 +236,7 @@ def test_safety_stop_aborts_on_the_next_tick(state, code):
 
 def test_warn_does_not_stop():
     sim = Sim()
-    sim.state_at = [(sim.t0 + 0.1, SAFETY_WARN)]
+    sim.state_at = [(sim.t0 + 0.1, SafetyState.WARN)]
     _, d = sim.run()
     assert d.success
 
@@ -283,13 +285,13 @@ def test_decision_is_final_and_min_margin_is_the_lowest_seen():
 def test_preflight_refusals():
     params = ExecutorParams()
     q = np.zeros(7)
-    ok = Observation(now=0.0, driver_age=0.001, q=q, dq=q, monitor_age=0.05, safety_state=SAFETY_OK)
+    ok = Observation(now=0.0, driver_age=0.001, q=q, dq=q, monitor_age=0.05, safety_state=SafetyState.OK)
     preflight(ok, params)
     cases = [
         (dict(safety_state=None, monitor_age=math.inf), 'NO_MONITOR'),
         (dict(monitor_age=params.monitor_timeout * 1.5), 'NO_MONITOR'),
-        (dict(safety_state=SAFETY_STOP), 'SAFETY_STOP'),
-        (dict(safety_state=SAFETY_FAULT), 'SAFETY_FAULT'),
+        (dict(safety_state=SafetyState.STOP), 'SAFETY_STOP'),
+        (dict(safety_state=SafetyState.FAULT), 'SAFETY_FAULT'),
         (dict(driver_age=params.driver_timeout * 2), 'DRIVER_STALE'),
         (dict(q=None, driver_age=math.inf), 'DRIVER_STALE'),
         (dict(q=np.full(7, math.nan)), 'SAFETY_FAULT'),
@@ -391,7 +393,7 @@ def test_monitor_stop_wins_over_a_lost_operator_at_the_same_tick():
     """Rule 2 (STOP) comes before rule 5: the code names the monitor's STOP."""
     sim = DeadmanSim(deadman_timeout=0.2)
     sim.lost_at = sim.t0
-    sim.state_at = [(sim.t0 + 0.3, SAFETY_STOP)]
+    sim.state_at = [(sim.t0 + 0.3, SafetyState.STOP)]
     first = sim.sup.step(sim.observe(sim.t0 + 0.28))      # operator stale, not yet confirmed
     assert not first.done
     assert sim.sup.step(sim.observe(sim.t0 + 0.3)).code == 'SAFETY_STOP'
@@ -400,7 +402,7 @@ def test_monitor_stop_wins_over_a_lost_operator_at_the_same_tick():
 def test_deadman_preflight_and_timeout_resolution():
     params = ExecutorParams()
     q = np.zeros(7)
-    ok = Observation(now=0.0, driver_age=0.001, q=q, dq=q, monitor_age=0.05, safety_state=SAFETY_OK,
+    ok = Observation(now=0.0, driver_age=0.001, q=q, dq=q, monitor_age=0.05, safety_state=SafetyState.OK,
                      operator_age=0.05)
     preflight(ok, params, deadman_timeout=1.0)
     for age in (math.inf, 1.5):

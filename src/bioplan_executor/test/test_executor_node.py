@@ -32,10 +32,13 @@ from bioplan_msgs.msg import (ErrorCodes, FrankaRobotState, LimbTrajectory, Robo
                               SafetyStatus)
 from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecording  # noqa: E402
 from bioplan_safety.ros import common as rc  # noqa: E402
+from bioplan_safety.ros.rclpy_private import LockedActionClient  # noqa: E402
+from bioplan_safety.ros.names import SafetyState  # noqa: E402
 from bioplan_safety.biomech.model import JOINT_NAMES, ArmModel, grasp_pose_batch  # noqa: E402
 from bioplan_safety.ros.processes import NodeProcess, wait_until  # noqa: E402
 from bioplan_executor import executor_core  # noqa: E402
-from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E402
+from bioplan_executor.executor_io import LatestMessage  # noqa: E402
+from bioplan_executor.executor_node import code_name  # noqa: E402
 from bioplan_safety.robot.panda import PandaModel  # noqa: E402
 
 # Faster quasi-static limits than the paper's so that a run takes seconds, not minutes. Liveness
@@ -167,7 +170,7 @@ class Graph:
         self.latched = {}
         self.state = LatestMessage(self.poll_node, FrankaRobotState, rc.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
         self.plan_client = self.node.create_client(PlanRobotMotion, rc.PLAN_ROBOT_SERVICE)
-        self.action = rc.LockedActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
+        self.action = LockedActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
         self.processes = {}
         self.panda = PandaModel.load()
 
@@ -304,9 +307,8 @@ def holds_after(graph, t):
 
 # ------------------------------------------------------------------------------------------------------
 def test_state_constants_match_the_message():
-    assert (executor_core.SAFETY_OK, executor_core.SAFETY_WARN, executor_core.SAFETY_STOP,
-            executor_core.SAFETY_FAULT) == (SafetyStatus.OK, SafetyStatus.WARN, SafetyStatus.STOP,
-                                            SafetyStatus.FAULT)
+    assert tuple(SafetyState) == (SafetyStatus.OK, SafetyStatus.WARN, SafetyStatus.STOP,
+                                  SafetyStatus.FAULT)
 
 
 def test_execute_without_a_live_monitor_is_refused(graph):

@@ -25,8 +25,10 @@ from bioplan_msgs.action import ExecutePlan  # noqa: E402
 from bioplan_msgs.msg import FrankaRobotState, SafetyStatus  # noqa: E402
 from bioplan_msgs.srv import PlanLimbTrajectory, PlanRobotMotion  # noqa: E402
 from bioplan_safety.ros import common as rc  # noqa: E402
+from bioplan_safety.ros.rclpy_private import LockedActionClient  # noqa: E402
 from bioplan_safety.ros.processes import NodeProcess, wait_until  # noqa: E402
-from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E402
+from bioplan_executor.executor_io import LatestMessage  # noqa: E402
+from bioplan_executor.executor_node import code_name  # noqa: E402
 
 # Fast quasi-static limits (a run in seconds) and lenient liveness limits: this test is about
 # the executor among real nodes on a shared 2-core machine, not about reaction times.
@@ -85,7 +87,7 @@ def real_graph(tmp_path_factory):
         start('recorder', 'bioplan_safety', 'recorder', '--ros-args', '-p', f'bags_dir:={tmp / "bags"}')
         start('planner', 'bioplan_planner', 'planner')
         start('executor', 'bioplan_executor', 'executor', '--ros-args', *FAST)
-        graph['action'] = rc.LockedActionClient(node, ExecutePlan, rc.EXECUTE_ACTION)
+        graph['action'] = LockedActionClient(node, ExecutePlan, rc.EXECUTE_ACTION)
         assert graph['action'].wait_for_server(timeout_sec=60.0), 'executor action not up'
         for srv_type, name in ((PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE), (PlanRobotMotion, rc.PLAN_ROBOT_SERVICE)):
             assert node.create_client(srv_type, name).wait_for_service(timeout_sec=60.0), name

@@ -6,9 +6,12 @@ import math
 import numpy as np
 import pytest
 
+from bioplan_safety.ros.names import SafetyState
+
 from bioplan_safety.biomech.model import ArmModel, grasp_pose_batch
-from bioplan_safety.robot.panda import PandaModel, UnreachableError
-from bioplan_executor.executor_core import SAFETY_OK, SAFETY_STOP, ExecutionError
+from bioplan_safety.robot.panda import PandaModel
+from bioplan_executor.errors import UnreachableError
+from bioplan_executor.executor_core import ExecutionError
 from bioplan_executor.recovery_core import (HeldContext, RecoveryObservation, RecoveryParams,
                                             RecoveryPlanner, admit, nearest_on_path)
 from bioplan_executor.robot_planner import RobotPlanner, interpolate_joint_path
@@ -30,7 +33,7 @@ def setup():
 def _obs(q, **kw):
     kw.setdefault('limb_joints', None)
     return RecoveryObservation(monitor_live=kw.pop('monitor_live', True), driver_live=True, q=q,
-                               dq=np.zeros(7), safety_state=kw.pop('state', SAFETY_OK), **kw)
+                               dq=np.zeros(7), safety_state=kw.pop('state', SafetyState.OK), **kw)
 
 
 def test_nearest_on_path_is_a_fractional_index():
@@ -62,12 +65,12 @@ def test_admission_rules_each_refuse_with_their_code(setup):
     moved[0, 3] += 0.05
     elsewhere = HeldContext('b', 'right', moved, ctx.eMg, P, ctx.limb_path)
     assert code('resume', _obs(q), plan=elsewhere) == 'BASE_MOVE_NEEDED'
-    assert code('resume', _obs(q, state=SAFETY_STOP)) == 'SAFETY_STOP'
+    assert code('resume', _obs(q, state=SafetyState.STOP)) == 'SAFETY_STOP'
     assert code('retreat', _obs(q + 0.2)) == 'LIMB_MISMATCH'
     assert code('retreat', _obs(q, limb_joints=limb_k + np.array([0, 0, 0.3, 0, -0.3]))) == 'LIMB_MISMATCH'
     assert code('release', _obs(q, ground_supported=False)) == 'NOT_RESTING'
     # and what is admitted
-    s, gap = admit('retreat', ctx, _obs(q, state=SAFETY_STOP, limb_joints=limb_k), params)
+    s, gap = admit('retreat', ctx, _obs(q, state=SafetyState.STOP, limb_joints=limb_k), params)
     assert abs(s - k) < 1e-6 and gap < 1e-9
     assert admit('release', ctx, _obs(P[0], ground_supported=True), params) is None
 

@@ -174,7 +174,7 @@ def test_collision_rejection_counts_with_a_wall(panda):
     T = np.eye(4)
     T[:3, 3] = (-0.2, -0.45, 0.5)
     scene.boxes.append(Box(T, np.array([1.5, 0.05, 1.0]), 'wall'))
-    from bioplan_safety.robot.panda import UnreachableError
+    from bioplan_executor.errors import UnreachableError
     with pytest.raises(UnreachableError) as e:
         planner.plan(wMg, scene=scene, seed=1, max_samples=5, eMg=planner.hand_to_grasp('right'))
     rej = e.value.result.rejections

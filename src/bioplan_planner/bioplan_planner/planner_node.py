@@ -61,10 +61,9 @@ import time
 import traceback
 import uuid
 from collections import OrderedDict
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
-from rcl_interfaces.msg import ParameterType
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
@@ -73,6 +72,8 @@ from bioplan_msgs.msg import ErrorCodes, LimbTrajectory, NamedPose as NamedPoseM
 from bioplan_msgs.msg import Scenario as ScenarioMsg
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
 from bioplan_safety.ros import common as rc
+from bioplan_safety.params import param
+from bioplan_safety.ros.params import declare
 from bioplan_safety.biomech import FORCE_MODELS, SIDES, ArmModel, SafetyLimits
 from bioplan_safety.biomech.errors import InvalidArgumentError
 from bioplan_safety.biomech.casualty import CasualtySpec, fill_msg, resolve, spec_from_msg
@@ -92,28 +93,48 @@ _TO_FAILED = ('slsqp_failed', 'recheck_failed', 'error')
 class NodeParams:
     """The node's parameters (see the module docstring); defaults from the paper."""
 
-    scenario_file: str = ''
-    default_side: str = 'right'
-    force_model: str = 'balanced'
-    planner: str = 'bitstar'
-    mp_time_budget: float = 1.5
-    to_time_budget: float = 1.0
-    max_time_budget: float = 60.0
-    min_force_margin: float = 0.0
-    c_p: float = 1.0
-    c_o: float = 1.0
-    stall_batches: int = 3
-    resolution_deg: float = 1.0
-    to_waypoints: int = 20
-    shoulder_force_max: float = 150.0
-    elbow_force_max: float = 400.0
-    elbow_torque_max: float = 10.0
-    max_stored_plans: int = 100
-    limb_joint_speed: float = 0.2
-    fallback_planner: str = 'rrtconnect'
-    worker_deadline_factor: float = 1.5
-    worker_deadline_grace: float = 3.0
-    worker_fault: str = ''
+    scenario_file: str = param(
+        '', 'YAML of named poses and scenarios ("" = packaged config/scenarios.yaml)')
+    default_side: str = param(
+        'right', 'arm side when a request leaves it empty (right | left)', choices=SIDES)
+    force_model: str = param('balanced', 'default force distribution model', choices=FORCE_MODELS)
+    planner: str = param('bitstar', 'default OMPL planner')
+    mp_time_budget: float = param(1.5, 'default MP wall-time budget [s]', range=(0.01, 600.0))
+    to_time_budget: float = param(1.0, 'default TO wall-time budget [s]', range=(0.0, 600.0))
+    max_time_budget: float = param(
+        60.0, 'largest MP or TO budget a request may ask for [s]', range=(0.01, 3600.0))
+    min_force_margin: float = param(
+        0.0, 'required force margin, 0 = strictly below the limits (paper)', range=(0.0, 0.99))
+    c_p: float = param(
+        1.0, 'objective weight of the grasp position length [1/m]', range=(0.0, 100.0))
+    c_o: float = param(
+        1.0, 'objective weight of the grasp orientation length [1/rad]', range=(0.0, 100.0))
+    stall_batches: int = param(3, 'MP early stop: batches without 1 % improvement', range=(0, 1000))
+    resolution_deg: float = param(
+        1.0, 'edge check / dense re-check step per joint [deg]', range=(0.05, 10.0))
+    to_waypoints: int = param(20, 'minimum number of TO waypoints', range=(3, 200))
+    shoulder_force_max: float = param(
+        150.0, 'limit of |r1| [N] (paper Eq. 16)', range=(1.0, 10000.0))
+    elbow_force_max: float = param(400.0, 'limit of |r2| [N] (paper Eq. 16)', range=(1.0, 10000.0))
+    elbow_torque_max: float = param(
+        10.0, 'limit of |t2| [N*m] (paper Eq. 16)', range=(0.01, 1000.0))
+    max_stored_plans: int = param(
+        100, 'plans kept for get_plan (oldest dropped first)', range=(1, 100000))
+    limb_joint_speed: float = param(
+        0.2, 'nominal joint speed for time_from_start of the limb trajectory [rad/s]',
+        range=(0.001, 10.0))
+    fallback_planner: str = param(
+        'rrtconnect', 'planner (+ TO) used when the planning worker crashes or overruns its '
+        'budget ("" = none: the request fails with PLANNER_CRASHED)')
+    worker_deadline_factor: float = param(
+        1.5, 'a request is killed after (mp + to budget) * this + worker_deadline_grace',
+        range=(1.0, 10.0))
+    worker_deadline_grace: float = param(
+        3.0, "seconds added to a request's budgets before its worker is killed [s]",
+        range=(0.5, 60.0))
+    worker_fault: str = param(
+        '', 'fault drill only: "crash:<planner>" (SIGSEGV) or "hang:<planner>" in the worker on '
+        'every request with that planner; "" in operation')
 
     def planner_config(self) -> PlannerConfig:
         """The core's configuration (validates names and ranges)."""
@@ -126,46 +147,6 @@ class NodeParams:
                              stall_batches=self.stall_batches,
                              resolution=self.resolution_deg * _DEG,
                              to_waypoints=self.to_waypoints)
-
-
-_DESCRIPTIONS = {
-    'scenario_file': 'YAML of named poses and scenarios ("" = packaged config/scenarios.yaml)',
-    'default_side': 'arm side when a request leaves it empty (right | left)',
-    'force_model': 'default force distribution model (' + ' | '.join(FORCE_MODELS) + ')',
-    'planner': 'default OMPL planner',
-    'mp_time_budget': 'default MP wall-time budget [s]',
-    'to_time_budget': 'default TO wall-time budget [s]',
-    'max_time_budget': 'largest MP or TO budget a request may ask for [s]',
-    'min_force_margin': 'required force margin, 0 = strictly below the limits (paper)',
-    'c_p': 'objective weight of the grasp position length [1/m]',
-    'c_o': 'objective weight of the grasp orientation length [1/rad]',
-    'stall_batches': 'MP early stop: batches without 1 % improvement',
-    'resolution_deg': 'edge check / dense re-check step per joint [deg]',
-    'to_waypoints': 'minimum number of TO waypoints',
-    'shoulder_force_max': 'limit of |r1| [N] (paper Eq. 16)',
-    'elbow_force_max': 'limit of |r2| [N] (paper Eq. 16)',
-    'elbow_torque_max': 'limit of |t2| [N*m] (paper Eq. 16)',
-    'max_stored_plans': 'plans kept for get_plan (oldest dropped first)',
-    'limb_joint_speed': 'nominal joint speed for time_from_start of the limb trajectory [rad/s]',
-    'fallback_planner': 'planner (+ TO) used when the planning worker crashes or overruns its '
-                        'budget ("" = none: the request fails with PLANNER_CRASHED)',
-    'worker_deadline_factor': 'a request is killed after (mp + to budget) * this + '
-                              'worker_deadline_grace',
-    'worker_deadline_grace': 'seconds added to a request\'s budgets before its worker is '
-                             'killed [s]',
-    'worker_fault': 'fault drill only: "crash:<planner>" (SIGSEGV) or "hang:<planner>" in the '
-                    'worker on every request with that planner; "" in operation',
-}
-_FLOAT_RANGES = {
-    'mp_time_budget': (0.01, 600.0), 'to_time_budget': (0.0, 600.0),
-    'max_time_budget': (0.01, 3600.0), 'min_force_margin': (0.0, 0.99), 'c_p': (0.0, 100.0),
-    'c_o': (0.0, 100.0), 'resolution_deg': (0.05, 10.0), 'shoulder_force_max': (1.0, 1e4),
-    'elbow_force_max': (1.0, 1e4), 'elbow_torque_max': (0.01, 1e3),
-    'limb_joint_speed': (0.001, 10.0), 'worker_deadline_factor': (1.0, 10.0),
-    'worker_deadline_grace': (0.5, 60.0),
-}
-_INT_RANGES = {'stall_batches': (0, 1000), 'to_waypoints': (3, 200),
-               'max_stored_plans': (1, 100000)}
 
 
 class ConfigError(Exception):
@@ -227,21 +208,10 @@ class PlannerNode(Node):
 
     # ------------------------------------------------------------------------------ parameters
     def _declare_and_read(self) -> NodeParams:
-        values = {}
-        for f in fields(NodeParams):
-            default = f.default
-            desc = rc.parameter_descriptor(_DESCRIPTIONS.get(f.name, ''), default,
-                                           _FLOAT_RANGES.get(f.name) or _INT_RANGES.get(f.name),
-                                           read_only=True)
-            desc.type = {str: ParameterType.PARAMETER_STRING,
-                         float: ParameterType.PARAMETER_DOUBLE,
-                         int: ParameterType.PARAMETER_INTEGER}[type(default)]
-            try:
-                param = self.declare_parameter(f.name, default, desc)
-            except Exception as exc:  # out of range or wrong type given on the command line
-                raise ConfigError(f'parameter {f.name}: {exc}') from None
-            values[f.name] = param.value
-        return NodeParams(**values)
+        try:
+            return declare(self, NodeParams)
+        except Exception as exc:  # out of range, wrong type or choice given on the command line
+            raise ConfigError(str(exc)) from None
 
     # ------------------------------------------------------------------------------ services
     def _on_plan(self, request, response):

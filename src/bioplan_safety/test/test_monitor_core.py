@@ -7,8 +7,8 @@ import pytest
 
 from bioplan_safety.biomech import FORCE_MODELS, SafetyLimits, solve_measured, solve_reactions
 from bioplan_safety.bench.monitor import SyntheticScene
-from bioplan_safety.monitor.core import (FAULT, OK, STOP, WARN, MonitorCore, MonitorError,
-                                         MonitorParams, WrenchEstimator)
+from bioplan_safety.monitor.core import FAULT, OK, STOP, WARN, MonitorCore, MonitorParams
+from bioplan_safety.monitor.wrench import MonitorError, WrenchEstimator
 
 MS = 1_000_000
 T0 = 1_700_000_000 * 1_000_000_000

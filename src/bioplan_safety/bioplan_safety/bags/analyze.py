@@ -34,22 +34,18 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from bioplan_safety.bags.reader import (Bag, BagReadError, open_bag, robot_state_fields,
-                                       zero_jacobian_fields)
+from bioplan_safety.bags.reader import Bag, BagReadError, open_bag
+from bioplan_safety.robot.franka_cdr import robot_state_fields, zero_jacobian_fields
 from bioplan_safety.biomech.casualty import arm_of, spec_from_msg
 from bioplan_safety.biomech import (FORCE_MODELS, ArmModel, SafetyLimits, evaluate_reactions,
                                     solve_reactions)
-from bioplan_safety.monitor.core import (STATE_NAMES, WrenchEstimator, load_panda,
-                                         unpack_jacobian)
+from bioplan_safety.monitor.wrench import WrenchEstimator, load_panda, unpack_jacobian
 from bioplan_safety.robot.transforms import pose_matrix
+from bioplan_safety.ros.names import (LIMB_PLAN_TOPIC, ROBOT_PLAN_TOPIC, ROBOT_STATE_TOPIC,
+                                      SAFETY_STATUS_TOPIC, ZERO_JACOBIAN_TOPIC, SafetyState)
 
 __all__ = ['AnalysisResult', 'analyze', 'main']
 
-ROBOT_STATE_TOPIC = '/panda/robot_state'
-ZERO_JACOBIAN_TOPIC = '/panda/zero_jacobian'
-ROBOT_PLAN_TOPIC = '/bioplan/robot_plan'
-LIMB_PLAN_TOPIC = '/bioplan/limb_plan'
-SAFETY_STATUS_TOPIC = '/bioplan/safety_status'
 _NS = 1_000_000_000
 _QUANTITIES = ('r1', 'r2', 't2')  # |shoulder force| [N], |elbow force| [N], |elbow torque| [N m]
 
@@ -364,11 +360,11 @@ def _summarise(bag, rows, statuses, limits, models, n_paired, max_rate, plan_ids
         for model in models}
     states = {}
     for s in statuses:
-        states[STATE_NAMES.get(s['state'], str(s['state']))] = states.get(
-            STATE_NAMES.get(s['state'], str(s['state'])), 0) + 1
+        states[SafetyState.name_of(s['state'])] = states.get(
+            SafetyState.name_of(s['state']), 0) + 1
     first_latch = next((s for s in statuses if s['latched']), None)
     summary['monitor'] = {'statuses': len(statuses), 'states': states,
-                          'first_latched': ({'state': STATE_NAMES.get(first_latch['state']),
+                          'first_latched': ({'state': SafetyState.name_of(first_latch['state']),
                                              'reason': first_latch['reason']}
                                             if first_latch else None)}
     last = next((s for s in reversed(statuses) if s['identification_samples'] > 0), None)
@@ -406,7 +402,7 @@ def _write_status_csv(path: Path, statuses: List[dict], t0: int) -> Path:
         writer.writerow(['t', 'sample_stamp_ns', 'state', 'latched', 'margin', 'plan_id', 'reason'])
         for s in statuses:
             t = (s['sample_stamp_ns'] - t0) / _NS if s['sample_stamp_ns'] else ''
-            writer.writerow([t, s['sample_stamp_ns'], STATE_NAMES.get(s['state'], s['state']),
+            writer.writerow([t, s['sample_stamp_ns'], SafetyState.name_of(s['state']),
                              int(s['latched']), s['margin'], s['plan_id'], s['reason']])
     return path
 
@@ -500,7 +496,7 @@ def _plot(out: Path, rows, statuses, limits, models, t0, summary) -> Dict[str, s
         if len(ts):
             twin = ax.twinx()
             twin.step(ts, st, where='post', color='tab:red', alpha=0.6, label='monitor state')
-            twin.set_yticks([0, 1, 2, 3], ['OK', 'WARN', 'STOP', 'FAULT'])
+            twin.set_yticks([int(s) for s in SafetyState], [s.name for s in SafetyState])
             twin.set_ylim(-0.2, 3.5)
     ax.legend(loc='lower left', fontsize=8)
     ax.set_xlabel('time [s]')

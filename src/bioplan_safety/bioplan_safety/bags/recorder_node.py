@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import os
 import queue
+from dataclasses import dataclass
 import sys
 import threading
 import time
@@ -51,11 +52,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from bioplan_msgs.msg import ErrorCodes
 from bioplan_msgs.srv import StartRecording, StopRecording
 from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.rclpy_private import RawWaitSet, take_all
+from bioplan_safety.ros.params import declare
+from bioplan_safety.ros.processes import raise_process_threads
+from bioplan_safety.params import param
 from bioplan_safety.robot.cdr import Canonicalizer
 from bioplan_safety.bags.writer import (DEFAULT_TOPICS, BagWriter, MessageDefinitionSource,
                                           RecorderError, bag_paths, default_run_id,
                                           qos_profile_dict, qos_profiles_yaml,
-                                          raise_process_threads, topic_matches, validate_run_id)
+                                          topic_matches, validate_run_id)
 
 _INFINITE_NS = 2 ** 62
 
@@ -102,43 +107,45 @@ class _Topic:
         self.canonical = Canonicalizer(msg_type) if msg_type is not None else None
 
 
+@dataclass(frozen=True)
+class RecorderParams:
+    """The recorder node's parameters."""
+
+    bags_dir: str = param('', "where runs are written ('': $BIOPLAN_ROOT/bags, else ./bags)")
+    topics: tuple = param(DEFAULT_TOPICS, "glob patterns of the recorded topics ('*' within one "
+                          "name level, '**' across levels)")
+    exclude_topics: tuple = param(('',), 'patterns never recorded')
+    discovery_period: float = param(0.5, 'how often new topics are looked for [s]',
+                                    range=(0.01, 60.0))
+    flush_period: float = param(0.25, 'a kill -9 loses at most this much (plus one chunk) [s]',
+                                range=(0.01, 60.0))
+    chunk_size: int = param(256 * 1024, 'uncompressed bytes per MCAP chunk', range=(1024, 1 << 28))
+    compression: str = param('zstd', 'chunk compression', choices=('zstd', 'lz4', 'none'))
+    queue_limit: int = param(200_000, 'messages waiting for the disk before new ones are dropped',
+                             range=(100, 100_000_000))
+    subscription_depth: int = param(2000, 'reader queue per topic', range=(1, 1_000_000))
+    match_timeout: float = param(2.0, 'a start waits this long for its subscriptions to match [s]',
+                                 range=(0.0, 60.0))
+    record_on_start: str = param('', "a run id: record at once ('': wait for the start service)")
+    realtime_priority: int = param(20, 'SCHED_FIFO priority of the recorder threads (0: normal '
+                                   'scheduling)', range=(0, 99))
+
+
 class RecorderNode(Node):
     """See the module docstring."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('recorder', **kwargs)
-        v = rc.declare_parameters(self, {  # name: (default, description, range or choices)
-            'bags_dir': ('', "where runs are written ('': $BIOPLAN_ROOT/bags, else ./bags)", None),
-            'topics': (list(DEFAULT_TOPICS), "glob patterns of the recorded topics ('*' within one "
-                       "name level, '**' across levels)", None),
-            'exclude_topics': ([''], 'patterns never recorded', None),
-            'discovery_period': (0.5, 'how often new topics are looked for [s]', (0.01, 60.0)),
-            'flush_period': (0.25, 'a kill -9 loses at most this much (plus one chunk) [s]',
-                             (0.01, 60.0)),
-            'chunk_size': (256 * 1024, 'uncompressed bytes per MCAP chunk', (1024, 1 << 28)),
-            'compression': ('zstd', 'chunk compression', ('zstd', 'lz4', 'none')),
-            'queue_limit': (200_000, 'messages waiting for the disk before new ones are dropped',
-                            (100, 100_000_000)),
-            'subscription_depth': (2000, 'reader queue per topic', (1, 1_000_000)),
-            'match_timeout': (2.0, 'a start waits this long for its subscriptions to match [s]',
-                              (0.0, 60.0)),
-            'record_on_start': ('', "a run id: record at once ('': wait for the start service)",
-                                None),
-            'realtime_priority': (20, 'SCHED_FIFO priority of the recorder threads (0: normal '
-                                  'scheduling)', (0, 99)),
-        })
-        self.bags_dir = v['bags_dir'] or default_bags_dir()
-        self.patterns: List[str] = [t for t in v['topics'] if t]
-        self.excluded: List[str] = [t for t in v['exclude_topics'] if t]
-        self.flush_period = float(v['flush_period'])
-        self.chunk_size = int(v['chunk_size'])
-        self.compression = str(v['compression'])
-        if self.compression not in ('zstd', 'lz4', 'none'):
-            raise RecorderError(f'compression must be zstd, lz4 or none, got '
-                                f'{self.compression!r}', 'INVALID_ARGUMENT')
-        self.queue_limit = int(v['queue_limit'])
-        self.depth = int(v['subscription_depth'])
-        self.match_timeout = float(v['match_timeout'])
+        v = declare(self, RecorderParams)
+        self.bags_dir = v.bags_dir or default_bags_dir()
+        self.patterns: List[str] = [t for t in v.topics if t]
+        self.excluded: List[str] = [t for t in v.exclude_topics if t]
+        self.flush_period = float(v.flush_period)
+        self.chunk_size = int(v.chunk_size)
+        self.compression = str(v.compression)
+        self.queue_limit = int(v.queue_limit)
+        self.depth = int(v.subscription_depth)
+        self.match_timeout = float(v.match_timeout)
 
         self.definitions = MessageDefinitionSource()
         self._topics: Dict[str, _Topic] = {}
@@ -160,7 +167,7 @@ class RecorderNode(Node):
         self._thread.start()
         self._reader = threading.Thread(target=self._reader_loop, name='bag_reader', daemon=True)
         self._reader.start()
-        priority = int(v['realtime_priority'])
+        priority = int(v.realtime_priority)
         if priority > 0 and not raise_process_threads(priority):
             self.get_logger().warn(f'realtime_priority {priority}: SCHED_FIFO not permitted, '
                                    'recording with normal scheduling')
@@ -170,8 +177,8 @@ class RecorderNode(Node):
         self.create_service(StopRecording, rc.RECORDER_STOP_SERVICE, self._on_stop,
                             callback_group=services)
         self._discover()
-        self.create_timer(float(v['discovery_period']), self._discover)
-        run_id = v['record_on_start']
+        self.create_timer(float(v.discovery_period), self._discover)
+        run_id = v.record_on_start
         if run_id:
             ok, code, message, *_ = self.start_recording(run_id, [])
             if not ok:
@@ -235,10 +242,8 @@ class RecorderNode(Node):
 
     # ---------------------------------------------------------------------------- reader thread
     def _reader_loop(self) -> None:
-        from contextlib import ExitStack
-        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         context = self.sub_node.context
-        wait_set, size = None, -1
+        waiter = RawWaitSet(context)
         while not self._stop_reader.is_set() and context.ok():
             with self._lock:
                 for subscription in self._to_destroy:
@@ -246,30 +251,16 @@ class RecorderNode(Node):
                 self._to_destroy.clear()
                 # (topic, subscription) pairs: another thread may unsubscribe a topic meanwhile,
                 # the subscription object itself stays valid until this thread destroys it
-                active = [(t, t.subscription) for t in self._subscribed.values()]
+                active = {t.subscription: t for t in self._subscribed.values()}
             if not active:
                 time.sleep(0.02)
                 continue
-            if len(active) != size:
-                wait_set, size = _rclpy.WaitSet(len(active), 0, 0, 0, 0, 0, context.handle), len(active)
             try:
-                with ExitStack() as handles:
-                    for _, subscription in active:
-                        handles.enter_context(subscription.handle)
-                    wait_set.clear_entities()
-                    for _, subscription in active:
-                        wait_set.add_subscription(subscription.handle)
-                    wait_set.wait(20_000_000)  # 20 ms: new subscriptions join quickly
-                    ready = set(wait_set.get_ready_entities('subscription'))
-                    for topic, subscription in active:
-                        handle = subscription.handle
-                        if handle.pointer not in ready:
-                            continue
-                        while True:
-                            taken = handle.take_message(topic.msg_type, True)
-                            if taken is None:
-                                break
-                            self._on_message(topic, *taken)
+                with waiter.wait(list(active), 20_000_000) as ready:  # 20 ms: new topics join quickly
+                    for subscription in ready:
+                        topic = active[subscription]
+                        for data, info in take_all(subscription):
+                            self._on_message(topic, data, info)
             except Exception as exc:  # keep recording the other topics; say what happened
                 self.get_logger().error(f'reading subscriptions failed: {exc!r}',
                                         throttle_duration_sec=5.0)

@@ -31,15 +31,15 @@ import threading
 import time
 from typing import List, Optional
 
-from bioplan_safety.bags.reader import (BagReadError, open_bag, starts_with_header,
-                                       with_header_stamp)
+from bioplan_safety.bags.reader import BagReadError, open_bag, starts_with_header
+from bioplan_safety.robot.franka_cdr import with_header_stamp
 from bioplan_safety.robot.cdr import Canonicalizer
 from bioplan_safety.bags.writer import parse_qos_profiles_yaml, topic_matches
+from bioplan_safety.ros.names import SAFETY_STATUS_TOPIC, SCENE_TOPICS, TRAJECTORY_TOPIC
 
 __all__ = ['main', 'DEFAULT_EXCLUDED']
 
-DEFAULT_EXCLUDED = ('/bioplan/safety_status', '/bioplan/scene/*',
-                    '/panda_arm_controller/joint_trajectory')
+DEFAULT_EXCLUDED = (SAFETY_STATUS_TOPIC, SCENE_TOPICS, TRAJECTORY_TOPIC)
 _NS = 1_000_000_000
 
 

@@ -35,13 +35,14 @@ from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence
 
 from bioplan_safety.errors import BioplanError
+from bioplan_safety.ros.names import SCENE_TOPICS, TRAJECTORY_TOPIC
 
 __all__ = [
     'RecorderError', 'InvalidRunIdError', 'BagExistsError', 'RecorderIOError',
     'MessageDefinitionSource', 'qos_profiles_yaml', 'parse_qos_profiles_yaml', 'qos_profile_dict',
     'validate_run_id', 'default_run_id', 'bag_paths', 'TopicInfo', 'BagWriter', 'BagSummary',
     'metadata_dict', 'ROS2_PROFILE', 'SCHEMA_ENCODING', 'MESSAGE_ENCODING', 'DEFAULT_TOPICS',
-    'topic_matches', 'raise_process_threads',
+    'topic_matches',
 ]
 
 ROS2_PROFILE = 'ros2'
@@ -57,8 +58,7 @@ _TYPE_NAME = re.compile(r'^([a-zA-Z][a-zA-Z0-9_]*)/(?:(msg|srv|action)/)?([a-zA-
 _RUN_ID = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$')
 
 # Every bioplan and robot topic (glob patterns, see topic_matches); the scene is a level down.
-DEFAULT_TOPICS: tuple[str, ...] = ('/bioplan/*', '/bioplan/scene/*', '/panda/*',
-                                   '/panda_arm_controller/joint_trajectory')
+DEFAULT_TOPICS: tuple[str, ...] = ('/bioplan/*', SCENE_TOPICS, '/panda/*', TRAJECTORY_TOPIC)
 
 INFINITE_DURATION = {'sec': 9223372036, 'nsec': 854775807}  # RMW_DURATION_INFINITE
 
@@ -283,34 +283,6 @@ def topic_matches(topic: str, patterns: Iterable[str]) -> bool:
         if re.match(regex, topic):
             return True
     return False
-
-
-# --------------------------------------------------------------------------------------------
-# Scheduling of the recording process (OS level)
-# --------------------------------------------------------------------------------------------
-def raise_process_threads(priority: int) -> int:
-    """SCHED_FIFO ``priority`` for every thread of this process; returns how many were raised.
-
-    Used by the monitor and the recorder, whose receiving must keep up at 1-5 kHz on a loaded
-    machine. All threads, not only the receiving one: Fast DDS's receive threads put the samples
-    into the reader queue, and a normal-priority Python thread preempted while it holds the GIL
-    (or a lock) stalls a SCHED_FIFO thread waiting for it (priority inversion; measured in the
-    monitor: 124 ms callbacks with only its sample thread raised). Both nodes need well under one
-    core, and the kernel's RT throttling caps SCHED_FIFO anyway. Threads started later inherit
-    the policy from their creator.
-    """
-    raised = 0
-    try:
-        tasks = os.listdir('/proc/self/task')
-    except OSError:
-        return 0
-    for tid in tasks:
-        try:
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(min(99, priority)))
-            raised += 1
-        except (OSError, ValueError):
-            continue
-    return raised
 
 
 # --------------------------------------------------------------------------------------------

@@ -78,7 +78,7 @@ class SyntheticScene:
                  period: float = 4.0, grid_hz: float = 1000.0, side: str = 'right') -> None:
         import pinocchio as pin
         from bioplan_safety.biomech import ArmModel, grasp_pose, solve_reactions
-        from bioplan_safety.monitor.core import load_panda
+        from bioplan_safety.monitor.wrench import load_panda
         from bioplan_safety.robot.transforms import invert
         self.arm = ArmModel.default(side=side)
         self.model = model
@@ -320,7 +320,7 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
     if args.realtime_priority > 0:
         # A real robot publishes on time (the mock driver runs at SCHED_FIFO 40). All threads:
         # DDS may hand the sample to its own sending thread.
-        from bioplan_safety.bags.writer import raise_process_threads
+        from bioplan_safety.ros.processes import raise_process_threads
         if not raise_process_threads(args.realtime_priority):
             _event(event='warning', message='SCHED_FIFO not permitted: normal scheduling')
 

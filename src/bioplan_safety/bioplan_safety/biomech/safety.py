@@ -20,6 +20,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from bioplan_safety.params import param
+
 from .errors import InvalidArgumentError
 from .forces import (
     DEFAULT_GROUND_TOLERANCE,
@@ -51,10 +53,10 @@ LIMIT_NAMES = ("shoulder_force", "elbow_force", "elbow_torque", "ill_posed")
 class SafetyLimits:
     """Biomechanical limits (paper Eq. 16; the paper's "N/m" for the torque is a typo)."""
 
-    shoulder_force_max: float = 150.0   # |r1| [N]
-    elbow_force_max: float = 400.0      # |r2| [N]
-    elbow_torque_max: float = 10.0      # |t2| [N*m]
-    warn_fraction: float = 0.8          # WARN above this fraction of any limit
+    shoulder_force_max: float = param(150.0, 'limit on |r1| [N]', range=(1.0, 5000.0))
+    elbow_force_max: float = param(400.0, 'limit on |r2| [N]', range=(1.0, 5000.0))
+    elbow_torque_max: float = param(10.0, 'limit on |t2| [N*m]', range=(0.1, 500.0))
+    warn_fraction: float = param(0.8, 'WARN above this fraction of any limit', range=(0.01, 1.0))
 
     def __post_init__(self) -> None:
         for name in ("shoulder_force_max", "elbow_force_max", "elbow_torque_max"):

@@ -41,6 +41,7 @@ from bioplan_safety.biomech import ArmModel, SafetyLimits, evaluate_safety
 from bioplan_safety.biomech.identify import MassEstimate, MassIdentifier, _vectors
 from bioplan_safety.biomech.forces import DEFAULT_GROUND_TOLERANCE
 from bioplan_safety.errors import BioplanError
+from bioplan_safety.params import param
 
 __all__ = ['TrackerParams', 'Prediction', 'CasualtyTracker']
 
@@ -64,14 +65,22 @@ class TrackerParams:
     resolution : largest joint step of the densified plan the prediction checks [rad]
     """
 
-    enabled: bool = True
-    decimation: int = 10
-    batch: int = 10
-    confidence: float = 2.0
-    max_relative_se: float = 0.1
-    min_lever: float = 0.005
-    predictive_stop: bool = True
-    stop_lead: float = 1.0
+    enabled: bool = param(True, 'identify the carried casualty (and the predictive stop); false: '
+                          'the monitor without it', name='identify')
+    decimation: int = param(10, 'identification uses every n-th attached sample', range=(1, 1000),
+                            name='identify_decimation')
+    batch: int = param(10, 'used samples per least-squares update', range=(1, 10000),
+                       name='identify_batch')
+    confidence: float = param(2.0, "k of the masses' upper confidence bound m + k*se of the "
+                              'predictive check', range=(0.0, 10.0), name='identify_confidence')
+    max_relative_se: float = param(0.1, 'the predictive check waits until se/m of both masses is '
+                                   'below this', range=(1e-4, 10.0), name='identify_max_relative_se')
+    min_lever: float = param(0.005, 'effective moment arm a mass needs to be observable [m]',
+                             range=(1e-5, 1.0), name='identify_min_lever')
+    predictive_stop: bool = param(True, 'WARN and STOP before a waypoint that the identified '
+                                  'casualty makes unsafe')
+    stop_lead: float = param(1.0, 'predictive STOP when the crossing is this close [s] (or the next '
+                             'waypoint)', range=(0.0, 60.0), name='predictive_stop_lead')
     rate_smoothing: float = 0.3
     resolution: float = math.radians(1.0)
 

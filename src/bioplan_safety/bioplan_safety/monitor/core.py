@@ -9,18 +9,8 @@ Frames and conventions (aMb = pose of frame b in frame a, 4x4; see bioplan_safet
 - Zero Jacobian ``J`` (6x7): base axes, rows (v, w), linear rows at the TCP; it arrives
   column-major as libfranka hands it out (``J[r, c] = data[6 c + r]``).
 
-From torques to the wrench on the human (:class:`WrenchEstimator`)
-------------------------------------------------------------------
-Quasi-statically ``tau_J = g(q) + J^T w_on_robot`` (the team's convention, shared with the mock
-driver: ``w_on_robot`` is the wrench the human exerts on the robot at the TCP, base axes). So
-``tau_ext = tau_J - g(q)`` and ``w_on_robot = pinv(J^T) tau_ext`` (7 equations, 6 unknowns, least
-squares through the SVD of J; its condition number is checked because near a Panda singularity
-the recovery amplifies torque noise without bound). The wrench ON the human is
-``-torque_sign * w_on_robot``; ``torque_sign`` (+1) is there because libfranka's link-side
-``tau_J`` is the torque the joints apply, for which statics give ``tau_J - g = J^T w_robot_on_load``:
-on a real robot check the sign once with a known load. The reference point then moves from the
-TCP E to the grasp point G (``t_G = t_E + (E - G) x f``) and the wrench is rotated into world
-axes, which is what :func:`bioplan_safety.biomech.solve_measured` takes.
+The wrench on the human and the limb configuration come from
+:class:`~bioplan_safety.monitor.wrench.WrenchEstimator` (torques, Jacobian, grasp).
 
 Data health and the state machine (:class:`MonitorCore`)
 --------------------------------------------------------
@@ -65,54 +55,28 @@ without a clock).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Optional, Sequence
+from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
-import pinocchio as pin
 
 from bioplan_safety import biomech
 from bioplan_safety.biomech import (ArmModel, Reactions, SafetyLimits, evaluate_reactions,
-                                    limb_ik, solve_measured, solve_reactions)
+                                    solve_reactions)
 from bioplan_safety.biomech.casualty import CasualtySpec, arm_of
 from bioplan_safety.monitor.casualty_tracker import CasualtyTracker, TrackerParams
-# The one import of the Panda model in the safety package's monitor/analysis code.
-from bioplan_safety.errors import BioplanError
+from bioplan_safety.params import group, param
 from bioplan_safety.biomech.limb_reference import LimbReference
 from bioplan_safety.robot.panda import PandaModel
+from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.monitor.wrench import (Measurement, MonitorError, WrenchEstimator, _finite,
+                                           load_panda)
 
-__all__ = [
-    'OK', 'WARN', 'STOP', 'FAULT', 'STATE_NAMES', 'MonitorError', 'MonitorParams',
-    'WrenchEstimator', 'Measurement', 'MonitorCore', 'load_panda', 'unpack_jacobian',
-]
+__all__ = ['OK', 'WARN', 'STOP', 'FAULT', 'MonitorParams', 'MonitorCore']
 
-# Values of bioplan_msgs/SafetyStatus.state (kept as numbers so the core stays ROS-free).
-OK, WARN, STOP, FAULT = 0, 1, 2, 3
-STATE_NAMES = {OK: 'OK', WARN: 'WARN', STOP: 'STOP', FAULT: 'FAULT'}
+OK, WARN, STOP, FAULT = SafetyState  # short names for the transitions below
 _NS = 1_000_000_000
-_GRAVITY_WORLD = np.array([0.0, 0.0, -biomech.GRAVITY])
 _WAYPOINT_SLACK = 1e-3  # [rad] how much farther the "progress" waypoint may be than the nearest
-
-
-class MonitorError(BioplanError):
-    """Invalid monitor input or parameter; ``code`` names a bioplan_msgs/ErrorCodes constant."""
-
-    code = 'INVALID_ARGUMENT'
-
-
-def _finite(a: np.ndarray) -> bool:
-    """All entries finite (one reduction: a NaN or inf anywhere makes the sum non-finite)."""
-    return math.isfinite(float(np.sum(a)))
-
-
-def load_panda() -> PandaModel:
-    """The Panda model the monitor uses for g(q) (example-robot-data URDF via Pinocchio)."""
-    return PandaModel.load()
-
-
-def unpack_jacobian(data: Sequence[float]) -> np.ndarray:
-    """42 column-major values (libfranka layout) -> 6x7 matrix (no validation; see the checks)."""
-    return np.asarray(data, dtype=float).reshape((6, 7), order='F')
 
 
 #: How long one stream may wait for the other's first sample (discovery at startup) [s].
@@ -155,30 +119,50 @@ class MonitorParams:
         may not exceed its start value by more than this fraction of its limit
     """
 
-    limits: SafetyLimits = field(default_factory=SafetyLimits)
-    stop_samples: int = 1
+    limits: SafetyLimits = group(SafetyLimits)
+    stop_samples: int = param(1, 'STOP after this many consecutive over-limit samples',
+                              range=(1, 10000))
     # 250 ms: the driver's watchdog; at the quasi-static grasp speed (<= 5 cm/s) that is
-    # <= 12 mm of motion, and it rides out the scheduling stalls of a loaded 2-core machine.
-    stale_timeout: float = 0.25
-    future_tolerance: float = 0.05
-    silence_timeout: float = 0.25
-    pair_timeout: float = 0.1
-    q_match_tolerance: float = 1e-6
-    jacobian_condition_max: float = 1e3
-    ik_position_tolerance: float = 0.02
-    ik_orientation_tolerance: float = 0.2
-    ik_step_tolerance: float = 1e-6
-    default_model: str = 'balanced'
-    default_side: str = 'right'
-    torque_sign: float = 1.0
+    # <= 12 mm of motion, and it rides out the scheduling stalls of a loaded machine.
+    stale_timeout: float = param(0.25, 'a sample older than this on arrival is stale [s]',
+                                 range=(0.001, 60.0))
+    future_tolerance: float = param(0.05, "a sample stamped this far ahead of the monitor's clock "
+                                    'is invalid [s]', range=(0.001, 60.0))
+    silence_timeout: float = param(0.25, 'no robot data for this long (once flowing) is a FAULT [s]',
+                                   range=(0.001, 60.0))
+    pair_timeout: float = param(0.1, 'states and Jacobians not pairing for this long (stamp time) '
+                                'is a FAULT [s]', range=(0.001, 60.0))
+    q_match_tolerance: float = param(1e-6, 'max |ZeroJacobian.q - state q| of a pair [rad]',
+                                     range=(1e-12, 1.0))
+    jacobian_condition_max: float = param(1e3, 'above this condition number of J the wrench is '
+                                          'not recoverable (FAULT)', range=(1.001, 1e12))
+    ik_position_tolerance: float = param(0.02, 'grasp farther than this from the limb model: off '
+                                         'the limb (WARN) [m]', range=(1e-6, 1.0))
+    ik_orientation_tolerance: float = param(0.2, 'grasp rotated more than this from the limb '
+                                            'model: off the limb [rad]', range=(1e-6, 3.1416))
+    ik_step_tolerance: float = param(1e-6, 'warm-started limb IK stops below this joint step '
+                                     '[rad]', range=(1e-12, 1e-3))
+    default_model: str = param('balanced', 'prediction model when the limb plan '
+                               'names none', choices=biomech.FORCE_MODELS)
+    default_side: str = param('right', 'arm side before a limb plan is known',
+                              choices=biomech.SIDES)
+    torque_sign: float = param(1.0, 'tau_J convention: +1 the mock driver (tau_J - g = J^T '
+                               'w_on_robot), -1 link-side torques of a real Panda',
+                               range=(-1.0, 1.0))
     # A robot holding still is not endangered by a late sample; a data gap there is most often
     # the host stalling (up to ~0.35 s seen on a loaded 2-core VM), so at rest the monitor waits
     # longer before it latches FAULT. In motion the tight limits above apply.
-    rest_timeout: float = 1.0
-    rest_speed: float = 0.01
-    tracker: TrackerParams = field(default_factory=TrackerParams)
-    ik_reference_weight: float = 0.01
-    recovery_tolerance: float = 0.05
+    rest_timeout: float = param(1.0, 'stale/silence limit while the robot is at rest [s] (a '
+                                'stall of the host there endangers no one)', range=(0.001, 60.0))
+    rest_speed: float = param(0.01, 'the robot moves while a joint is faster than this, and for '
+                              'rest_timeout after [rad/s]', range=(1e-6, 10.0))
+    tracker: TrackerParams = group(TrackerParams)
+    ik_reference_weight: float = param(0.01, 'pull of the limb IK towards the executed plan at the '
+                                       'measured grasp (straight-arm null space) [m/rad]; 0: off',
+                                       range=(0.0, 1.0))
+    recovery_tolerance: float = param(0.05, 'recovery rule: a quantity over its limit may exceed '
+                                      'its value at the start by this fraction of the limit',
+                                      range=(0.0, 1.0))
 
     def __post_init__(self) -> None:
         if int(self.stop_samples) != self.stop_samples or self.stop_samples < 1:
@@ -204,108 +188,6 @@ class MonitorParams:
         if self.default_side not in biomech.SIDES:
             raise MonitorError(f'default_side must be right or left, got {self.default_side!r}',
                                'UNKNOWN_SIDE')
-
-
-# --------------------------------------------------------------------------------------------
-# Wrench recovery and limb reconstruction
-# --------------------------------------------------------------------------------------------
-@dataclass
-class Measurement:
-    """What one paired sample says about the human arm (world frame)."""
-
-    wrench: np.ndarray            # (6,) robot ON the forearm, torque about G, world axes
-    wMg: np.ndarray               # (4,4) measured grasp pose
-    condition: float              # condition number of J
-    theta: Optional[np.ndarray] = None   # limb configuration (None without an arm model)
-    ik_position_error: float = 0.0
-    ik_orientation_error: float = 0.0
-    reactions: Optional[Reactions] = None  # measured mode
-    q: Optional[np.ndarray] = None         # (7,) measured robot joints of the sample
-    tau_J: Optional[np.ndarray] = None     # (7,) measured joint torques
-    stamp_ns: int = 0                      # stamp of the sample (set by MonitorCore)
-
-    def attached(self, params: MonitorParams) -> bool:
-        """The grasp lies on the limb model within the IK tolerances."""
-        return (self.ik_position_error <= params.ik_position_tolerance
-                and self.ik_orientation_error <= params.ik_orientation_tolerance)
-
-
-class WrenchEstimator:
-    """tau_J, q, J, bMe -> the wrench on the human at the grasp and the limb configuration.
-
-    Parameters
-    ----------
-    panda : PandaModel (its pin.Model is shared, this object keeps its own data and a copy
-        whose gravity is the world's gravity in base axes)
-    wMb : (4,4) robot base in world
-    eMg : (4,4) TCP -> grasp transform
-    arm : ArmModel of the casualty's arm (None: wrench only)
-    torque_sign : module docstring
-    """
-
-    def __init__(self, panda: PandaModel, wMb: np.ndarray, eMg: np.ndarray,
-                 arm: Optional[ArmModel] = None, torque_sign: float = 1.0,
-                 ik_step_tolerance: float = 1e-10, reference: Optional[LimbReference] = None,
-                 reference_weight: float = 0.0) -> None:
-        self.wMb = np.array(wMb, dtype=float)
-        self.eMg = np.array(eMg, dtype=float)
-        for name, pose in (('wMb', self.wMb), ('eMg', self.eMg)):
-            if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-                raise MonitorError(f'{name} must be a finite 4x4 transform')
-        self.arm = arm
-        self.torque_sign = float(torque_sign)
-        self.ik_step_tolerance = float(ik_step_tolerance)
-        self.wRb = self.wMb[:3, :3]
-        self._model = panda.model.copy()
-        self._model.gravity.linear = self.wRb.T @ _GRAVITY_WORLD
-        self._data = self._model.createData()
-        self.theta: Optional[np.ndarray] = None   # warm start of the limb IK
-        self.reference = reference                 # resolves the limb IK's null space
-        self.reference_weight = float(reference_weight)
-
-    def gravity(self, q: np.ndarray) -> np.ndarray:
-        """g(q) [N m] under the world's gravity expressed in the (possibly tilted) base."""
-        return pin.computeGeneralizedGravity(self._model, self._data, q)
-
-    def wrench_on_human(self, q: np.ndarray, tau_J: np.ndarray, J: np.ndarray,
-                        bMe: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """(wrench on the forearm at G in world axes (6), wMg (4,4), condition number of J)."""
-        tau_ext = tau_J - self.gravity(q)
-        U, s, Vt = np.linalg.svd(J, full_matrices=False)
-        condition = float(s[0] / s[-1]) if s[-1] > 0.0 else math.inf
-        # pinv(J^T) = U S^-1 V^T
-        w_on_robot = U @ ((Vt @ tau_ext) / s) if s[-1] > 0.0 else np.full(6, np.nan)
-        w_tcp = -self.torque_sign * w_on_robot            # on the human, at E, base axes
-        r = bMe[:3, :3] @ self.eMg[:3, 3]                  # E -> G, base axes
-        f = w_tcp[:3]
-        # t_G = t_E + (E - G) x f, written out (np.cross costs more than the rest of this line)
-        t_g = w_tcp[3:] - (r[1] * f[2] - r[2] * f[1], r[2] * f[0] - r[0] * f[2],
-                           r[0] * f[1] - r[1] * f[0])
-        wrench = np.concatenate([self.wRb @ f, self.wRb @ t_g])
-        wMg = self.wMb @ bMe @ self.eMg
-        return wrench, wMg, condition
-
-    def measure(self, q: np.ndarray, tau_J: np.ndarray, J: np.ndarray, bMe: np.ndarray,
-                limits: Optional[SafetyLimits] = None, solve: bool = True) -> Measurement:
-        """Wrench, limb configuration (warm-started IK) and measured reactions of one sample."""
-        wrench, wMg, condition = self.wrench_on_human(q, tau_J, J, bMe)
-        m = Measurement(wrench, wMg, condition, q=q, tau_J=tau_J)
-        if self.arm is None:
-            return m
-        ref, weight = None, 0.0
-        if self.reference is not None:
-            weight = self.reference.weight(self.theta, self.reference_weight)
-            if weight > 0.0:
-                ref = self.reference.reference(wMg, self.theta)
-        theta, perr, rerr = limb_ik(self.arm, wMg, self.theta, tol=self.ik_step_tolerance,
-                                    theta_ref=ref, ref_weight=weight)
-        if self.reference is not None:
-            self.reference.observe(theta)
-        self.theta = theta
-        m.theta, m.ik_position_error, m.ik_orientation_error = theta, perr, rerr
-        if solve and _finite(wrench):
-            m.reactions = solve_measured(self.arm, theta, wrench, limits=limits)
-        return m
 
 
 # --------------------------------------------------------------------------------------------
@@ -459,7 +341,7 @@ class MonitorCore:
 
     def reset(self) -> str:
         """Clear a latched STOP/FAULT; returns what was cleared ('' if nothing was latched)."""
-        cleared = f'{STATE_NAMES[self.state]}: {self.reason}' if self.latched else ''
+        cleared = f'{self.state.name}: {self.reason}' if self.latched else ''
         self.latched = False
         self.state, self.reason = OK, ''
         self._over = 0

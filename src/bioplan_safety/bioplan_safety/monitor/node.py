@@ -51,6 +51,7 @@ time is measured (``scene_cpu_fraction`` in /diagnostics and the shutdown log).
 from __future__ import annotations
 
 import gc
+from dataclasses import dataclass
 import math
 import os
 import struct
@@ -74,16 +75,18 @@ from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, 
                               SafetyLimits as SafetyLimitsMsg, SafetyStatus, ZeroJacobian)
 from bioplan_safety import biomech
 from bioplan_safety.ros import common as rc
-from bioplan_safety.bags.reader import robot_state_fields, zero_jacobian_fields
-from bioplan_safety.biomech import SafetyLimits
+from bioplan_safety.ros.rclpy_private import RawWaitSet, take
+from bioplan_safety.ros.params import declare
+from bioplan_safety.params import group, param
+from bioplan_safety.robot.franka_cdr import robot_state_fields, zero_jacobian_fields
 from bioplan_safety.biomech.casualty import spec_from_msg
-from bioplan_safety.monitor.casualty_tracker import TrackerParams
-from bioplan_safety.bags.writer import raise_process_threads
+
+from bioplan_safety.ros.processes import raise_process_threads
 from bioplan_safety.monitor.scene import SceneGeometry
 from bioplan_safety.monitor.scene_msgs import SceneMessages
 from bioplan_safety.robot.transforms import pose_matrix
-from bioplan_safety.monitor.core import (STATE_NAMES, MonitorCore, MonitorError, MonitorParams,
-                                         load_panda, unpack_jacobian)
+from bioplan_safety.monitor.core import MonitorCore, MonitorParams
+from bioplan_safety.monitor.wrench import MonitorError, load_panda, unpack_jacobian
 
 _NS = 1_000_000_000
 _AGE_BINS = 10_000  # 0.1 ms bins up to 1 s (the last bin holds everything older)
@@ -180,7 +183,6 @@ class SampleReader:
         self._thread.join(timeout=2.0)
 
     def _run(self) -> None:
-        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         if self.realtime_priority > 0:
             try:  # SCHED_FIFO for this thread only (pid 0 = the calling thread on Linux)
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(99, self.realtime_priority)))
@@ -189,25 +191,20 @@ class SampleReader:
                 self.realtime = False
         self.started.set()
         context = self.node.context
-        wait_set = _rclpy.WaitSet(2, 0, 0, 0, 0, 0, context.handle)
+        waiter = RawWaitSet(context)
         state_sub, jacobian_sub = self.state_sub, self.jacobian_sub
-        state_handle, jacobian_handle = state_sub.handle, jacobian_sub.handle
         (_, on_state), (_, on_jacobian) = self._handlers
         while not self._stop.is_set() and context.ok():
-            with state_handle, jacobian_handle:
-                wait_set.clear_entities()
-                wait_set.add_subscription(state_handle)
-                wait_set.add_subscription(jacobian_handle)
-                wait_set.wait(50_000_000)  # 50 ms, to notice stop()
+            with waiter.wait((state_sub, jacobian_sub), 50_000_000):  # 50 ms, to notice stop()
                 # Alternate between the streams so that a backlog stays paired, until both are empty.
                 busy = True
                 while busy:
                     busy = False
-                    taken = state_handle.take_message(state_sub.msg_type, True)
+                    taken = take(state_sub)
                     if taken is not None:
                         on_state(*taken)
                         busy = True
-                    taken = jacobian_handle.take_message(jacobian_sub.msg_type, True)
+                    taken = take(jacobian_sub)
                     if taken is not None:
                         on_jacobian(*taken)
                         busy = True
@@ -217,111 +214,31 @@ class SampleReader:
         """Called after every wake-up, once both queues are empty (replaced by the node)."""
 
 
+@dataclass(frozen=True)
+class MonitorNodeParams:
+    """The monitor node's parameters: the core's (:class:`MonitorParams`) and the node's own."""
+
+    core: MonitorParams = group(MonitorParams)
+    status_rate_hz: float = param(50.0, 'heartbeat rate of the safety status [Hz]',
+                                  range=(1.0, 1000.0))
+    diagnostics_period: float = param(1.0, '/diagnostics period [s]', range=(0.05, 3600.0))
+    # SCHED_FIFO 30 for the sample thread: below the driver's 40 (docs/decisions.md: sample age)
+    realtime_priority: int = param(30, 'SCHED_FIFO priority of the sample thread (0: normal '
+                                   'scheduling)', range=(0, 99))
+    scene_rate_hz: float = param(25.0, 'rate of the 3D scene topics /bioplan/scene/* [Hz]; 0: off',
+                                 range=(0.0, 100.0))
+    scene_force_scale: float = param(0.005, "length of the scene's force arrow per newton [m/N]",
+                                     range=(0.0, 1.0))
+
+
 class SafetyMonitorNode(Node):
     """See the module docstring."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('safety_monitor', **kwargs)
-        d = MonitorParams()  # the defaults
-        limits = d.limits
-        tp = d.tracker
-        declared = {  # name: (default, description, range or choices)
-            'shoulder_force_max': (limits.shoulder_force_max, 'limit on |r1| [N]', (1.0, 5000.0)),
-            'elbow_force_max': (limits.elbow_force_max, 'limit on |r2| [N]', (1.0, 5000.0)),
-            'elbow_torque_max': (limits.elbow_torque_max, 'limit on |t2| [N*m]', (0.1, 500.0)),
-            'warn_fraction': (limits.warn_fraction, 'WARN above this fraction of any limit',
-                              (0.01, 1.0)),
-            'stop_samples': (d.stop_samples, 'STOP after this many consecutive over-limit samples',
-                             (1, 10000)),
-            'stale_timeout': (d.stale_timeout, 'a sample older than this on arrival is stale [s]',
-                              (0.001, 60.0)),
-            'future_tolerance': (d.future_tolerance, 'a sample stamped this far ahead of the '
-                                 "monitor's clock is invalid [s]", (0.001, 60.0)),
-            'silence_timeout': (d.silence_timeout, 'no robot data for this long (once flowing) '
-                                'is a FAULT [s]', (0.001, 60.0)),
-            'pair_timeout': (d.pair_timeout, 'states and Jacobians not pairing for this long '
-                             '(stamp time) is a FAULT [s]', (0.001, 60.0)),
-            'q_match_tolerance': (d.q_match_tolerance, 'max |ZeroJacobian.q - state q| of a pair '
-                                  '[rad]', (1e-12, 1.0)),
-            'jacobian_condition_max': (d.jacobian_condition_max, 'above this condition number of '
-                                       'J the wrench is not recoverable (FAULT)', (1.001, 1e12)),
-            'ik_position_tolerance': (d.ik_position_tolerance, 'grasp farther than this from the '
-                                      'limb model: off the limb (WARN) [m]', (1e-6, 1.0)),
-            'ik_orientation_tolerance': (d.ik_orientation_tolerance, 'grasp rotated more than '
-                                         'this from the limb model: off the limb [rad]',
-                                         (1e-6, 3.1416)),
-            'ik_step_tolerance': (d.ik_step_tolerance, 'warm-started limb IK stops below this '
-                                  'joint step [rad]', (1e-12, 1e-3)),
-            'rest_timeout': (d.rest_timeout, 'stale/silence limit while the robot is at rest [s] '
-                             '(a stall of the host there endangers no one)', (0.001, 60.0)),
-            'rest_speed': (d.rest_speed, 'the robot moves while a joint is faster than this, and '
-                           'for rest_timeout after [rad/s]', (1e-6, 10.0)),
-            'default_model': (d.default_model, 'prediction model when the limb plan names none',
-                              tuple(biomech.FORCE_MODELS)),
-            'default_side': (d.default_side, 'arm side before a limb plan is known',
-                             tuple(biomech.SIDES)),
-            'torque_sign': (d.torque_sign, 'tau_J convention: +1 the mock driver '
-                            '(tau_J - g = J^T w_on_robot), -1 link-side torques of a real Panda',
-                            (-1.0, 1.0)),
-            'identify': (tp.enabled, 'identify the carried casualty (and the predictive '
-                         'stop); false: the monitor without it', None),
-            'identify_decimation': (tp.decimation, 'identification uses every n-th attached '
-                                    'sample', (1, 1000)),
-            'identify_batch': (tp.batch, 'used samples per least-squares update', (1, 10000)),
-            'identify_confidence': (tp.confidence, 'k of the masses\' upper confidence bound '
-                                    'm + k*se of the predictive check', (0.0, 10.0)),
-            'identify_max_relative_se': (tp.max_relative_se, 'the predictive check waits until '
-                                         'se/m of both masses is below this', (1e-4, 10.0)),
-            'identify_min_lever': (tp.min_lever, 'effective moment arm a mass needs to be '
-                                   'observable [m]', (1e-5, 1.0)),
-            'predictive_stop': (tp.predictive_stop, 'WARN and STOP before a waypoint that the '
-                                'identified casualty makes unsafe', None),
-            'predictive_stop_lead': (tp.stop_lead, 'predictive STOP when the crossing is this '
-                                     'close [s] (or the next waypoint)', (0.0, 60.0)),
-            'ik_reference_weight': (d.ik_reference_weight, 'pull of the limb IK towards the '
-                                    'executed plan at the measured grasp (straight-arm null '
-                                    'space) [m/rad]; 0: off', (0.0, 1.0)),
-            'recovery_tolerance': (d.recovery_tolerance, 'recovery rule: a quantity over its '
-                                   'limit may exceed its value at the start by this fraction '
-                                   'of the limit', (0.0, 1.0)),
-            'status_rate_hz': (50.0, 'heartbeat rate of the safety status [Hz]', (1.0, 1000.0)),
-            'diagnostics_period': (1.0, '/diagnostics period [s]', (0.05, 3600.0)),
-            # SCHED_FIFO 30 for the sample thread (below the driver's 40): measured here with a
-            # 1 kHz publisher, mean sample age 1.6 ms instead of 13 ms on a loaded 2-core VM
-            'realtime_priority': (30, 'SCHED_FIFO priority of the sample thread (0: normal '
-                                  'scheduling)', (0, 99)),
-            'scene_rate_hz': (25.0, 'rate of the 3D scene topics /bioplan/scene/* [Hz]; 0: off',
-                              (0.0, 100.0)),
-            'scene_force_scale': (0.005, 'length of the scene\'s force arrow per newton [m/N]',
-                                  (0.0, 1.0)),
-        }
-        p = rc.declare_parameters(self, declared)
-        # MonitorError and biomech's errors from the dataclasses: run_node reports them
-        self.params = MonitorParams(
-            limits=SafetyLimits(float(p['shoulder_force_max']), float(p['elbow_force_max']),
-                                float(p['elbow_torque_max']), float(p['warn_fraction'])),
-            stop_samples=int(p['stop_samples']), stale_timeout=float(p['stale_timeout']),
-            future_tolerance=float(p['future_tolerance']),
-            silence_timeout=float(p['silence_timeout']), pair_timeout=float(p['pair_timeout']),
-            q_match_tolerance=float(p['q_match_tolerance']),
-            jacobian_condition_max=float(p['jacobian_condition_max']),
-            ik_position_tolerance=float(p['ik_position_tolerance']),
-            ik_orientation_tolerance=float(p['ik_orientation_tolerance']),
-            ik_step_tolerance=float(p['ik_step_tolerance']),
-            rest_timeout=float(p['rest_timeout']), rest_speed=float(p['rest_speed']),
-            default_model=str(p['default_model']), default_side=str(p['default_side']),
-            torque_sign=float(p['torque_sign']),
-            tracker=TrackerParams(enabled=bool(p['identify']),
-                                  decimation=int(p['identify_decimation']),
-                                  batch=int(p['identify_batch']),
-                                  confidence=float(p['identify_confidence']),
-                                  max_relative_se=float(p['identify_max_relative_se']),
-                                  min_lever=float(p['identify_min_lever']),
-                                  predictive_stop=bool(p['predictive_stop']),
-                                  stop_lead=float(p['predictive_stop_lead'])),
-            ik_reference_weight=float(p['ik_reference_weight']),
-            recovery_tolerance=float(p['recovery_tolerance']))
-        rate = float(p['status_rate_hz'])  # [1, 1000] by its descriptor
+        p = declare(self, MonitorNodeParams)  # frozen; run_node reports a bad value in one line
+        self.params = p.core
+        rate = p.status_rate_hz
 
         self.core = MonitorCore(self.params, load_panda())
         lim = self.params.limits
@@ -340,12 +257,12 @@ class SafetyMonitorNode(Node):
         self.status_pub = rc.create_publisher(self, SafetyStatus, rc.SAFETY_STATUS_TOPIC,
                                               rc.LATCHED_QOS)
         self.diag_pub = rc.create_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        self._scene = _ScenePublisher(self, float(p['scene_force_scale']))
+        self._scene = _ScenePublisher(self, p.scene_force_scale)
         self._lock = threading.Lock()
         # The 1 kHz subscriptions live on their own node, outside any executor (module docstring).
         self.sample_node = rclpy.create_node('safety_monitor_samples', context=self.context)
         self.reader = SampleReader(self.sample_node, self._on_state, self._on_jacobian,
-                                   int(p['realtime_priority']))
+                                   p.realtime_priority)
         self.reader.on_drained = self._on_drained
         self.create_subscription(RobotPlan, rc.ROBOT_PLAN_TOPIC, self._on_robot_plan, rc.LATCHED_QOS)
         self.create_subscription(LimbTrajectory, rc.LIMB_PLAN_TOPIC, self._on_limb_plan,
@@ -355,8 +272,8 @@ class SafetyMonitorNode(Node):
         self.create_service(Trigger, rc.MONITOR_START_RECOVERY_SERVICE, self._on_start_recovery)
         self.create_service(Trigger, rc.MONITOR_END_RECOVERY_SERVICE, self._on_end_recovery)
         self.create_timer(1.0 / rate, self._heartbeat)
-        self.create_timer(float(p['diagnostics_period']), self._diagnostics)
-        scene_rate = float(p['scene_rate_hz'])
+        self.create_timer(p.diagnostics_period, self._diagnostics)
+        scene_rate = p.scene_rate_hz
         if scene_rate > 0.0:
             self.create_timer(1.0 / scene_rate, self._publish_scene)
         with self._lock:
@@ -523,7 +440,7 @@ class SafetyMonitorNode(Node):
         msg.header.stamp = self._clock.now().to_msg()
         msg.header.frame_id = rc.WORLD_FRAME
         msg.sample_stamp = rc.ns_to_stamp(core.sample_stamp_ns)
-        msg.state = core.state
+        msg.state = int(core.state)  # a plain int: the CDR writer is slower on an IntEnum
         msg.latched = core.latched
         msg.reason = core.reason
         msg.plan_id = core.plan_id
@@ -588,8 +505,8 @@ class SafetyMonitorNode(Node):
 
     def _log_change(self) -> None:
         core = self.core
-        text = f'{STATE_NAMES[core.state]}{" (latched)" if core.latched else ""}: {core.reason}'
-        if core.state >= 2:
+        text = f'{core.state.name}{" (latched)" if core.latched else ""}: {core.reason}'
+        if core.state.halts:
             self.get_logger().error(text)
         elif core.state == 1:
             self.get_logger().warn(text, throttle_duration_sec=1.0)
@@ -605,10 +522,10 @@ class SafetyMonitorNode(Node):
     def _diagnostics(self) -> None:
         core = self.core
         status = DiagnosticStatus(name='safety_monitor', hardware_id='bioplan')
-        status.level = DiagnosticStatus.ERROR if core.state >= 2 else (
+        status.level = DiagnosticStatus.ERROR if core.state.halts else (
             DiagnosticStatus.WARN if core.state == 1 else DiagnosticStatus.OK)
-        status.message = f'{STATE_NAMES[core.state]} {core.reason}'.strip()
-        values = {'state': STATE_NAMES[core.state], 'latched': core.latched,
+        status.message = f'{core.state.name} {core.reason}'.strip()
+        values = {'state': core.state.name, 'latched': core.latched,
                   **{k: round(v, 2) if isinstance(v, float) else v
                      for k, v in self._stats().items()},
                   'plan_id': core.plan_id}
@@ -660,7 +577,7 @@ class SafetyMonitorNode(Node):
         with self._lock:
             changed = self.core.operator_stop()
             response.message = ('STOP latched (operator stop)' if changed else
-                                f'already latched: {STATE_NAMES[self.core.state]} {self.core.reason}')
+                                f'already latched: {self.core.state.name} {self.core.reason}')
             if changed:
                 self._log_change()
             self.publish_status()

@@ -49,7 +49,7 @@ import pinocchio as pin
 from bioplan_safety.errors import BioplanError, finite_array
 
 __all__ = [
-    'RobotCoreError', 'InvalidArgumentError', 'UnreachableError', 'ModelUnavailableError',
+    'RobotCoreError', 'InvalidArgumentError', 'ModelUnavailableError',
     'Capsule', 'PandaModel', 'find_panda_urdf', 'pack_column_major', 'unpack_column_major',
     'default_hand_to_grasp', 'pose_from_xyz_rpy', 'xyz_rpy_from_pose', 'ARM_JOINT_NAMES',
 ]
@@ -73,12 +73,6 @@ class InvalidArgumentError(RobotCoreError, ValueError):
     """Malformed input: NaN/inf, wrong shape, value out of its allowed range."""
 
     code = 'INVALID_ARGUMENT'
-
-
-class UnreachableError(RobotCoreError):
-    """No base pose / robot IK solution carries the grasp along the whole path."""
-
-    code = 'UNREACHABLE'
 
 
 class ModelUnavailableError(RobotCoreError):

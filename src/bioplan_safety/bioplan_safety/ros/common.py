@@ -17,12 +17,10 @@ from typing import Any, Sequence
 
 import numpy as np
 import rclpy
-from rclpy.action import ActionClient
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3, Wrench
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -30,37 +28,7 @@ from bioplan_safety.robot import cdr
 from bioplan_safety.errors import BioplanError
 from bioplan_safety.robot.transforms import pose_matrix, quaternion_from_matrix
 
-WORLD_FRAME = 'world'
-BASE_FRAME = 'panda_link0'
-
-# Graph names (global, so that a remap or a namespace is the only thing a deployment changes).
-ROBOT_STATE_TOPIC = '/panda/robot_state'
-ZERO_JACOBIAN_TOPIC = '/panda/zero_jacobian'
-TRAJECTORY_TOPIC = '/panda_arm_controller/joint_trajectory'
-SAFETY_STATUS_TOPIC = '/bioplan/safety_status'
-LIMB_PLAN_TOPIC = '/bioplan/limb_plan'
-ROBOT_PLAN_TOPIC = '/bioplan/robot_plan'
-OPERATOR_HEARTBEAT_TOPIC = '/bioplan/operator_heartbeat'   # std_msgs/Header, frame_id = operator id
-# The run's 3D scene (safety monitor, bioplan_safety.monitor.scene_msgs): the operator GUI's interface.
-SCENE_MARKERS_TOPIC = '/bioplan/scene/markers'
-SCENE_WRENCH_TOPIC = '/bioplan/scene/grasp_wrench'
-SCENE_LIMB_JOINTS_TOPIC = '/bioplan/scene/limb_joints'
-SCENE_ROBOT_JOINTS_TOPIC = '/bioplan/scene/robot_joints'
-
-PLAN_LIMB_SERVICE = '/planner/plan_limb_trajectory'
-GET_PLAN_SERVICE = '/planner/get_plan'
-LIST_SCENARIOS_SERVICE = '/planner/list_scenarios'
-PLAN_ROBOT_SERVICE = '/executor/plan_robot_motion'
-EXECUTE_ACTION = '/executor/execute_plan'
-MONITOR_RESET_SERVICE = '/safety_monitor/reset'
-MONITOR_STOP_SERVICE = '/safety_monitor/stop'
-RECOVER_ACTION = '/executor/recover'
-MONITOR_START_RECOVERY_SERVICE = '/safety_monitor/start_recovery'
-MONITOR_END_RECOVERY_SERVICE = '/safety_monitor/end_recovery'
-GRIPPER_OPEN_SERVICE = '/mock_franka_driver/open_gripper'
-GRASP_STATE_TOPIC = '/panda/grasp_state'
-RECORDER_START_SERVICE = '/recorder/start'
-RECORDER_STOP_SERVICE = '/recorder/stop'
+from bioplan_safety.ros.names import *  # noqa: F401,F403 (the nodes import the graph's names with the glue)
 
 # Latched state: a late joiner (the recorder, the operator GUI) gets the last value at once.
 LATCHED_QOS = QoSProfile(
@@ -244,45 +212,6 @@ def error_code_value(exc: BaseException) -> int:
     return code_value(getattr(exc, 'code', 'INTERNAL_ERROR'))
 
 
-# --- action client ----------------------------------------------------------------------------------------
-class LockedActionClient(ActionClient):
-    """rclpy's ActionClient with the race of ros2/rclpy#1123 closed.
-
-    In rclpy 7.1.6 (the Jazzy wheels), ``send_goal_async`` sends the request and only then
-    registers its sequence number. An executor spinning in another thread can take the response
-    in between, log "Ignoring unexpected goal response" and leave the future pending forever. Seen
-    in the malformed-request drill under load: a refused goal answers at once. The upstream fix
-    (ros2/rclpy#1308, backported in #1517/#1519) takes one lock around send-and-register and
-    around the response lookup. This class does the same from outside, without copying rclpy's
-    code: the requests run under the lock, and so does the handling of goal, cancel and result
-    responses. Feedback runs outside the lock (it calls user code).
-    """
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self._request_lock = threading.Lock()
-
-    def send_goal_async(self, *args, **kwargs):
-        with self._request_lock:
-            return super().send_goal_async(*args, **kwargs)
-
-    def _cancel_goal_async(self, goal_handle):
-        with self._request_lock:
-            return super()._cancel_goal_async(goal_handle)
-
-    def _get_result_async(self, goal_handle):
-        with self._request_lock:
-            return super()._get_result_async(goal_handle)
-
-    async def execute(self, taken_data):
-        responses = {k: v for k, v in taken_data.items() if k != 'feedback'}
-        if responses:
-            with self._request_lock:  # no await point on these paths: the lock is never held across one
-                await super().execute(responses)
-        if 'feedback' in taken_data:
-            await super().execute({'feedback': taken_data['feedback']})
-
-
 # --- service calls ------------------------------------------------------------------------------------------
 class ServiceCallError(RuntimeError):
     """A service was not available or did not answer in time."""
@@ -332,47 +261,6 @@ def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
     if future.exception() is not None:
         raise ServiceCallError(f'service {name} failed: {future.exception()}')
     return future.result()
-
-
-# --- parameters ------------------------------------------------------------------------------
-def parameter_descriptor(description: str, value: Any = None, value_range: tuple | None = None,
-                         choices: Sequence[str] | None = None,
-                         read_only: bool = False) -> ParameterDescriptor:
-    """A ParameterDescriptor with the description and, for ``value``'s type, the range.
-
-    ``value_range`` (lo, hi) becomes a floating-point range for a float ``value`` and an integer
-    range (step 1) for an int; rclpy then refuses values outside it at declaration and at every
-    set. ``choices`` are listed in ``additional_constraints`` (the node validates them).
-    """
-    descriptor = ParameterDescriptor(description=description, read_only=read_only)
-    if value_range is not None and not isinstance(value, bool):
-        lo, hi = value_range
-        if isinstance(value, int):
-            descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
-        elif isinstance(value, float):
-            descriptor.floating_point_range = [FloatingPointRange(from_value=float(lo),
-                                                                  to_value=float(hi), step=0.0)]
-    if choices:
-        descriptor.additional_constraints = 'one of: ' + ', '.join(str(c) for c in choices)
-    return descriptor
-
-
-def declare_parameters(node, table: dict) -> dict:
-    """Declare ``{name: (default, description, range_or_choices)}`` on ``node``; return the values.
-
-    A tuple of two numbers is a range, a tuple of strings the choices (see
-    :func:`parameter_descriptor`). A value given outside its range or of the wrong type raises
-    rclpy's InvalidParameterValueException / InvalidParameterTypeException, which
-    :func:`run_node` reports in one line.
-    """
-    values = {}
-    for name, (default, description, constraint) in table.items():
-        is_choices = bool(constraint) and all(isinstance(c, str) for c in constraint)
-        descriptor = parameter_descriptor(description, default,
-                                          None if is_choices else constraint,
-                                          constraint if is_choices else None)
-        values[name] = node.declare_parameter(name, default, descriptor).value
-    return values
 
 
 # --- node process lifecycle ------------------------------------------------------------------

@@ -3,7 +3,8 @@
 Used by the launcher and by the tests, which run real nodes in real processes. An executable is
 found like `ros2 run <package> <executable>`: ``<package prefix>/lib/<package>/<executable>``, the
 prefix coming from the ament index (``AMENT_PREFIX_PATH``). Each process gets its own log file and
-its own process group, so that stopping it also stops anything it spawned.
+its own process group, so that stopping it also stops anything it spawned. And
+:func:`raise_process_threads`: real-time scheduling for the 1 kHz readers (monitor, recorder).
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-__all__ = ['describe_exit', 'find_executable', 'NodeProcess', 'ros2_run_available']
+__all__ = ['describe_exit', 'find_executable', 'NodeProcess', 'raise_process_threads',
+           'ros2_run_available']
 
 
 def find_executable(package: str, executable: str) -> str:
@@ -163,3 +165,31 @@ def wait_until(predicate, timeout: float, period: float = 0.05) -> bool:
         if value or time.monotonic() >= deadline:
             return bool(value)
         time.sleep(period)
+
+
+# --------------------------------------------------------------------------------------------
+# Real-time scheduling of a node process (OS level)
+# --------------------------------------------------------------------------------------------
+def raise_process_threads(priority: int) -> int:
+    """SCHED_FIFO ``priority`` for every thread of this process; returns how many were raised.
+
+    Used by the monitor and the recorder, whose receiving must keep up at 1-5 kHz on a loaded
+    machine. All threads, not only the receiving one: Fast DDS's receive threads put the samples
+    into the reader queue, and a normal-priority Python thread preempted while it holds the GIL
+    (or a lock) stalls a SCHED_FIFO thread waiting for it (priority inversion; measured in the
+    monitor: 124 ms callbacks with only its sample thread raised). Both nodes need well under one
+    core, and the kernel's RT throttling caps SCHED_FIFO anyway. Threads started later inherit
+    the policy from their creator.
+    """
+    raised = 0
+    try:
+        tasks = os.listdir('/proc/self/task')
+    except OSError:
+        return 0
+    for tid in tasks:
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(min(99, priority)))
+            raised += 1
+        except (OSError, ValueError):
+            continue
+    return raised

@@ -1,0 +1,159 @@
+"""Node parameters declared once: dataclass fields that carry their description and range (ROS-free).
+
+A core's parameter dataclass marks each field with :func:`param` (default, description, range
+or choices); a field whose type is itself such a dataclass (:func:`group`) adds its fields under
+a prefix. :func:`specs` lists the ROS parameters a dataclass stands for and :func:`build` makes
+the frozen dataclass from their values, so the dataclass's own validation (``__post_init__``)
+judges every value, at start and at every later ``ros2 param set``
+(:func:`bioplan_safety.ros.params.declare`). This module imports nothing from ROS: the science
+modules define their parameter dataclasses with it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping, Optional, Sequence
+
+from bioplan_safety.errors import BioplanError
+
+__all__ = ['ParamSpec', 'ParameterError', 'param', 'group', 'specs', 'build', 'values_of']
+
+_KEY = 'bioplan_param'
+_GROUP = 'bioplan_group'
+
+
+class ParameterError(BioplanError):
+    """A parameter value outside its range or choices, or refused by the dataclass."""
+
+    code = 'INVALID_ARGUMENT'
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One ROS parameter: its name, default and constraints.
+
+    ``path`` is the attribute path in the dataclass (``('tracker', 'decimation')``).
+    """
+
+    name: str
+    path: tuple
+    default: Any
+    description: str
+    value_range: Optional[tuple] = None
+    choices: Optional[tuple] = None
+    read_only: bool = False
+
+    def check(self, value: Any) -> Any:
+        """``value`` converted to the default's type; ParameterError if outside range or choices."""
+        if isinstance(self.default, bool):
+            if not isinstance(value, bool):
+                raise ParameterError(f'{self.name} must be true or false, got {value!r}')
+        elif isinstance(self.default, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(f'{self.name} must be a number, got {value!r}')
+            value = float(value)
+        elif isinstance(self.default, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ParameterError(f'{self.name} must be an integer, got {value!r}')
+        elif isinstance(self.default, str):
+            if not isinstance(value, str):
+                raise ParameterError(f'{self.name} must be a string, got {value!r}')
+        elif isinstance(self.default, tuple):
+            value = tuple(value)
+        if self.value_range is not None and not isinstance(value, (tuple, str)):
+            lo, hi = self.value_range
+            if not lo <= value <= hi:  # also refuses NaN
+                raise ParameterError(f'{self.name} = {value} is outside [{lo}, {hi}]')
+        if self.choices is not None and value not in self.choices:
+            raise ParameterError(f'{self.name} = {value!r} is not one of: '
+                                 + ', '.join(map(str, self.choices)))
+        return value
+
+
+def param(default: Any, description: str, *, range: Optional[tuple] = None,
+          choices: Optional[Sequence] = None, read_only: bool = False,
+          name: Optional[str] = None):
+    """A dataclass field that is a ROS parameter.
+
+    Parameters
+    ----------
+    default : bool, int, float, str or a sequence of floats (stored as a tuple)
+    description : what it is, with its unit
+    range : (lo, hi), inclusive, for a number
+    choices : the allowed values (e.g. ``biomech.FORCE_MODELS``)
+    read_only : it cannot change after start even in a node that takes live changes
+    name : the ROS name when it is not the field's name (it is still prefixed by its group)
+    """
+    meta = {_KEY: dict(description=description, value_range=range,
+                       choices=None if choices is None else tuple(choices),
+                       read_only=read_only, name=name)}
+    if isinstance(default, (list, tuple)):
+        value = tuple(default)
+        return dataclasses.field(default_factory=lambda: value, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def group(cls, prefix: str = ''):
+    """A dataclass field holding another parameter dataclass, its ROS names under ``prefix``."""
+    return dataclasses.field(default_factory=cls, metadata={_GROUP: prefix})
+
+
+def specs(cls, prefix: str = '', path: tuple = ()) -> list[ParamSpec]:
+    """Every ROS parameter of the parameter dataclass ``cls`` (groups flattened, in field order)."""
+    out = []
+    defaults = cls()
+    for f in dataclasses.fields(cls):
+        if _GROUP in f.metadata:
+            out += specs(type(getattr(defaults, f.name)), prefix + f.metadata[_GROUP], path + (f.name,))
+        elif _KEY in f.metadata:
+            m = f.metadata[_KEY]
+            out.append(ParamSpec(name=prefix + (m['name'] or f.name), path=path + (f.name,),
+                                 default=getattr(defaults, f.name), description=m['description'],
+                                 value_range=m['value_range'], choices=m['choices'],
+                                 read_only=m['read_only']))
+    return out
+
+
+def build(cls, values: Mapping[str, Any], prefix: str = ''):
+    """The dataclass ``cls`` from ROS parameter values (missing ones keep their defaults).
+
+    Each value is checked against its spec, then the dataclass validates the whole (its errors
+    propagate). Raises ParameterError for a name that is not a parameter of ``cls``.
+    """
+    known = {s.name: s for s in specs(cls, prefix)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ParameterError('unknown parameter(s): ' + ', '.join(unknown))
+    tree: dict = {}
+    for name, value in values.items():
+        spec = known[name]
+        node = tree
+        for key in spec.path[:-1]:
+            node = node.setdefault(key, {})
+        node[spec.path[-1]] = spec.check(value)
+    return _construct(cls, tree)
+
+
+def _construct(cls, tree: dict):
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in tree:
+            continue
+        if _GROUP in f.metadata:
+            sub = type(getattr(cls(), f.name))
+            kwargs[f.name] = _construct(sub, tree[f.name])
+        else:
+            kwargs[f.name] = tree[f.name]
+    return cls(**kwargs)
+
+
+def values_of(instance, prefix: str = '') -> dict[str, Any]:
+    """The ROS parameter values of a parameter dataclass instance (the inverse of :func:`build`)."""
+    out = {}
+    for spec in specs(type(instance), prefix):
+        value = instance
+        for key in spec.path:
+            value = getattr(value, key)
+        out[spec.name] = value
+    return out

@@ -1,0 +1,92 @@
+"""The layering rules of the source tree, checked on the source itself.
+
+- rclpy's private API is used in exactly one module (bioplan_safety.ros.rclpy_private);
+- the graph's names (topics, services, actions) are spelled only in bioplan_safety.ros.names;
+- no Python file under src/ is longer than MAX_LINES (a file that size holds several jobs).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / 'src'
+MAX_LINES = 700
+
+PRIVATE_HOME = SRC / 'bioplan_safety' / 'bioplan_safety' / 'ros' / 'rclpy_private.py'
+NAMES_HOME = SRC / 'bioplan_safety' / 'bioplan_safety' / 'ros' / 'names.py'
+
+# What counts as rclpy's private API: its C extension, the wait set, taking raw messages by hand,
+# and the private methods of ActionClient that LockedActionClient overrides.
+PRIVATE_API = re.compile(r'rclpy\.impl|implementation_singleton|(?<![\w.])_rclpy\b|\.take_message\(|'
+                         r'(?<!\w)WaitSet\(|_cancel_goal_async|_get_result_async')
+# A graph name: a string literal that starts with one of the graph's namespaces (glob patterns
+# such as '/bioplan/*' are recorder settings, not names).
+GRAPH_NAME = re.compile(r"""['"]/(bioplan|panda|panda_arm_controller|planner|executor|"""
+                        r"""safety_monitor|recorder)/[A-Za-z_/]*['"]""")
+
+
+def _product_modules() -> list[Path]:
+    return sorted(p for p in SRC.glob('*/*/**/*.py') if '/test/' not in str(p))
+
+
+def _code(path: Path) -> str:
+    """The source without comments and docstrings (a rule talks about code, not prose)."""
+    import ast
+    import io
+    import tokenize
+    source = path.read_text()
+    docstrings = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = getattr(node, 'body', [])
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+                    and isinstance(body[0].value.value, str):
+                docstrings.add(body[0].lineno)
+    out, previous = [], None
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.COMMENT or (tok.type == tokenize.STRING
+                                            and tok.start[0] in docstrings):
+            continue
+        if tok.type in (tokenize.NAME, tokenize.NUMBER, tokenize.STRING) and previous in (
+                tokenize.NAME, tokenize.NUMBER, tokenize.STRING):
+            out.append(' ')
+        out.append(tok.string)
+        previous = tok.type
+    return ''.join(out)
+
+
+def test_the_product_tree_is_found():
+    modules = _product_modules()
+    assert len(modules) > 50 and PRIVATE_HOME in modules and NAMES_HOME in modules
+
+
+def test_rclpy_private_api_is_used_in_exactly_one_module():
+    users = [p.relative_to(SRC) for p in _product_modules() if PRIVATE_API.search(_code(p))]
+    assert users == [PRIVATE_HOME.relative_to(SRC)]
+
+
+def test_the_private_api_check_sees_a_new_user(tmp_path):
+    leaky = tmp_path / 'leaky.py'
+    leaky.write_text('"""take_message( in a docstring is prose."""\n'
+                     'def f(sub):\n    # WaitSet( in a comment too\n'
+                     '    return sub.handle.take_message(sub.msg_type, True)\n')
+    assert PRIVATE_API.search(_code(leaky))
+    prose = tmp_path / 'prose.py'
+    prose.write_text('"""take_message( only in a docstring."""\n')
+    assert not PRIVATE_API.search(_code(prose))
+
+
+def test_graph_names_are_spelled_only_in_ros_names():
+    spelled = {str(p.relative_to(SRC)): GRAPH_NAME.findall(_code(p)) for p in _product_modules()
+               if p != NAMES_HOME}
+    assert {k: v for k, v in spelled.items() if v} == {}
+    assert len(GRAPH_NAME.findall(_code(NAMES_HOME))) >= 20
+
+
+@pytest.mark.parametrize('path', _product_modules(), ids=lambda p: str(p.relative_to(SRC)))
+def test_no_module_is_longer_than_the_limit(path):
+    lines = len(path.read_text().splitlines())
+    assert lines <= MAX_LINES, f'{path.relative_to(SRC)}: {lines} lines (split it by job)'
