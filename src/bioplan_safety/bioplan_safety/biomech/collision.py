@@ -317,7 +317,7 @@ class CollisionModel:
     # ------------------------------------------------------------------ geometry of a state
     def _segments(self, th):
         c = _consts(self.arm)
-        La, Lb, S = c[2], c[3], c[7]
+        La, Lb, S = c.La, c.Lb, c.S
         hx, hy, hz, fx, fy, fz = _kin(c, th)[:6]
         E = (S[0] + La * hx, S[1] + La * hy, S[2] + La * hz)
         W = (E[0] + Lb * fx, E[1] + Lb * fy, E[2] + Lb * fz)

@@ -62,9 +62,9 @@ from typing import List, Optional, Tuple
 import numpy as np
 
 from .errors import InvalidArgumentError
-from .forces import DEFAULT_GROUND_TOLERANCE
+from .force_models import DEFAULT_FORCE_MODEL
+from .forces import DEFAULT_GROUND_TOLERANCE, solve_reactions, solve_reactions_batch
 from .model import ArmModel, arm_points_batch, as_thetas
-from .forces import solve_reactions, solve_reactions_batch
 from .safety import SafetyLimits, evaluate_safety_batch
 
 __all__ = [
@@ -327,7 +327,7 @@ class BoxSafety:
     worst_corner: np.ndarray
 
 
-def evaluate_safety_box(arm: ArmModel, thetas, model: str = "balanced",
+def evaluate_safety_box(arm: ArmModel, thetas, model: str = DEFAULT_FORCE_MODEL,
                         limits: Optional[SafetyLimits] = None, *, mass_uncertainty: float = 0.0,
                         length_uncertainty: float = 0.0,
                         ground_tolerance: float = DEFAULT_GROUND_TOLERANCE) -> BoxSafety:
@@ -391,7 +391,7 @@ def _vectors(arm: ArmModel, th: np.ndarray, model: str, limits, ground_tolerance
     return rx.shoulder_force, rx.elbow_force, np.asarray(rx.elbow_torque, float), rx.well_posed
 
 
-def box_values(arm: ArmModel, thetas, model: str = "balanced",
+def box_values(arm: ArmModel, thetas, model: str = DEFAULT_FORCE_MODEL,
                limits: Optional[SafetyLimits] = None, *, mass_uncertainty: float = 0.0,
                length_uncertainty: float = 0.0,
                ground_tolerance: float = DEFAULT_GROUND_TOLERANCE) -> BoxValues:

@@ -21,16 +21,15 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .errors import InvalidArgumentError
+from .force_models import DEFAULT_FORCE_MODEL, MEASURED
 from .forces import (
     DEFAULT_GROUND_TOLERANCE,
-    MEASURED,
     Reactions,
     ReactionsBatch,
-    solve_measured,
-    solve_measured_batch,
     solve_reactions,
     solve_reactions_batch,
 )
+from .measured import solve_measured, solve_measured_batch
 from .model import ArmModel
 
 __all__ = [
@@ -129,7 +128,7 @@ def evaluate_reactions(rx: Reactions, limits: SafetyLimits = _DEFAULT) -> Safety
     return SafetyResult(safe, warn, margin, LIMIT_NAMES[i], reason, rx)
 
 
-def evaluate_safety(arm: ArmModel, theta: Sequence[float], model: str = "balanced",
+def evaluate_safety(arm: ArmModel, theta: Sequence[float], model: str = DEFAULT_FORCE_MODEL,
                     limits: Optional[SafetyLimits] = None, *, wrench=None,
                     ground_support: bool = True,
                     ground_tolerance: float = DEFAULT_GROUND_TOLERANCE) -> SafetyResult:
@@ -183,7 +182,7 @@ class SafetyBatch:
         return self[i].reason
 
 
-def evaluate_safety_batch(arm: ArmModel, thetas, model: str = "balanced",
+def evaluate_safety_batch(arm: ArmModel, thetas, model: str = DEFAULT_FORCE_MODEL,
                           limits: Optional[SafetyLimits] = None, *, wrenches=None,
                           ground_support: bool = True,
                           ground_tolerance: float = DEFAULT_GROUND_TOLERANCE) -> SafetyBatch:
