@@ -33,6 +33,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from bioplan_safety.biomech import DEFAULT_FORCE_MODEL
 from bioplan_safety.robot.panda import PandaModel, RobotCoreError, UnreachableError
 
 from .robot_planner import RobotPlanner, RobotPlannerParams, interpolate_joint_path
@@ -187,7 +188,7 @@ def bench_monitor_lift(weights: Sequence[float] = (0.0, 0.01), seed: int = 1,
         sim.set_robot_plan(plan.wMb, plan.eMg, traj.positions[0])
         core = MonitorCore(MonitorParams(ik_reference_weight=float(w)), panda)
         core.set_robot_plan('lift', plan.wMb, plan.eMg)
-        core.set_limb_plan('lift', 'right', 'balanced', th)
+        core.set_limb_plan('lift', 'right', DEFAULT_FORCE_MODEL, th)
         t_ns = 1_000_000_000
         sim.step(t_ns)
         sim.update_load()

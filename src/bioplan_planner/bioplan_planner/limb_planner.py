@@ -36,8 +36,8 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from bioplan_safety.biomech import (
-    FORCE_MODELS, ArmModel, CollisionModel, SafetyLimits, evaluate_safety, evaluate_safety_batch,
-    grasp_pose, grasp_pose_batch,
+    DEFAULT_FORCE_MODEL, FORCE_MODELS, ArmModel, CollisionModel, SafetyLimits, evaluate_safety,
+    evaluate_safety_batch, grasp_pose, grasp_pose_batch,
 )
 from bioplan_safety.biomech.forces import DEFAULT_GROUND_TOLERANCE
 from bioplan_safety.biomech.identify import box_values
@@ -52,7 +52,6 @@ __all__ = ['PlannerConfig', 'SafetyProblem', 'RobustSafetyProblem', 'PathStats',
            'validate_joints', 'DEFAULT_PLANNER', 'DEFAULT_FORCE_MODEL']
 
 DEFAULT_PLANNER = 'bitstar'
-DEFAULT_FORCE_MODEL = 'balanced'
 _DEG = math.pi / 180.0
 
 

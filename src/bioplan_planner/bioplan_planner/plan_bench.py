@@ -55,7 +55,8 @@ from typing import Optional
 
 import numpy as np
 
-from bioplan_safety.biomech import ArmModel, CollisionModel, evaluate_safety_batch
+from bioplan_safety.biomech import (DEFAULT_FORCE_MODEL, FORCE_MODELS, ArmModel, CollisionModel,
+                                    evaluate_safety_batch)
 from bioplan_safety.biomech.identify import box_arms
 
 from .blas_threads import limit_blas_threads
@@ -465,7 +466,8 @@ def main(argv=None) -> int:
     parser.add_argument('--seeds', type=int, default=10, help='seeds per scenario (default 10)')
     parser.add_argument('--planner', action='append', default=None,
                         help='planner (repeat or comma-separate to compare; default bitstar)')
-    parser.add_argument('--model', default=None, help='force model (default balanced)')
+    parser.add_argument('--model', default=None, choices=FORCE_MODELS,
+                        help=f'force model (default {DEFAULT_FORCE_MODEL})')
     parser.add_argument('--mp-budget', type=float, default=None, help='MP budget [s]')
     parser.add_argument('--to-budget', type=float, default=None, help='TO budget [s]')
     parser.add_argument('--side', default='right', choices=('right', 'left'))

@@ -73,7 +73,7 @@ from bioplan_msgs.msg import ErrorCodes, LimbTrajectory, NamedPose as NamedPoseM
 from bioplan_msgs.msg import Scenario as ScenarioMsg
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
 from bioplan_safety.ros import common as rc
-from bioplan_safety.biomech import FORCE_MODELS, SIDES, ArmModel, SafetyLimits
+from bioplan_safety.biomech import DEFAULT_FORCE_MODEL, FORCE_MODELS, SIDES, ArmModel, SafetyLimits
 from bioplan_safety.biomech.errors import InvalidArgumentError
 from bioplan_safety.biomech.casualty import CasualtySpec, fill_msg, resolve, spec_from_msg
 
@@ -94,7 +94,7 @@ class NodeParams:
 
     scenario_file: str = ''
     default_side: str = 'right'
-    force_model: str = 'balanced'
+    force_model: str = DEFAULT_FORCE_MODEL
     planner: str = 'bitstar'
     mp_time_budget: float = 1.5
     to_time_budget: float = 1.0

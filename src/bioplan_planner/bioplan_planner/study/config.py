@@ -46,7 +46,7 @@ from typing import Any, Optional
 
 import yaml
 
-from bioplan_safety.biomech import FORCE_MODELS, SIDES, ArmModel, SafetyLimits
+from bioplan_safety.biomech import DEFAULT_FORCE_MODEL, FORCE_MODELS, SIDES, ArmModel, SafetyLimits
 
 from ..errors import PlannerError
 from ..limb_planner import PlannerConfig
@@ -378,7 +378,7 @@ def parse_study(doc: Any, source: str = '<dict>') -> StudyConfig:
         if not os.path.isabs(scenario_file) and source not in ('<dict>', ''):
             scenario_file = os.path.join(os.path.dirname(os.path.abspath(source)), scenario_file)
     scenarios = _scenarios(doc.get('scenarios'), scenario_file)
-    models = _list(doc.get('force_models', ['balanced']), 'force_models')
+    models = _list(doc.get('force_models', [DEFAULT_FORCE_MODEL]), 'force_models')
     if not models:
         raise StudyError('force_models is empty')
     for m in models:

@@ -37,8 +37,8 @@ import numpy as np
 from bioplan_safety.bags.reader import (Bag, BagReadError, open_bag, robot_state_fields,
                                        zero_jacobian_fields)
 from bioplan_safety.biomech.casualty import arm_of, spec_from_msg
-from bioplan_safety.biomech import (FORCE_MODELS, ArmModel, SafetyLimits, evaluate_reactions,
-                                    solve_reactions)
+from bioplan_safety.biomech import (DEFAULT_FORCE_MODEL, FORCE_MODELS, ArmModel, SafetyLimits,
+                                    evaluate_reactions, solve_reactions)
 from bioplan_safety.monitor.core import (STATE_NAMES, WrenchEstimator, load_panda,
                                          unpack_jacobian)
 from bioplan_safety.robot.transforms import pose_matrix
@@ -84,7 +84,7 @@ def _plans(bag: Bag) -> List[tuple]:
             waypoints = [list(p.positions) for p in msg.trajectory.points if len(p.positions) == 5]
             out.append((message.log_time_ns, 'limb', {
                 'plan_id': msg.plan_id, 'side': msg.side or 'right',
-                'force_model': msg.force_model or 'balanced',
+                'force_model': msg.force_model or DEFAULT_FORCE_MODEL,
                 # the casualty the plan was made for (a bag from before CasualtyModel: Table I)
                 'casualty': spec_from_msg(getattr(msg, 'casualty', None)),
                 'waypoints': np.array(waypoints, dtype=float).reshape(-1, 5)}))
@@ -416,8 +416,8 @@ def _write_status_csv(path: Path, statuses: List[dict], t0: int) -> Path:
 # --------------------------------------------------------------------------------------------
 _LABELS = {'r1': 'shoulder force |r1| [N]', 'r2': 'elbow force |r2| [N]',
            't2': 'elbow torque |t2| [N m]'}
-_COLORS = {'shoulder_relief': 'tab:blue', 'elbow_relief': 'tab:orange', 'balanced': 'tab:green',
-           'min_reaction': 'tab:purple'}
+_COLORS = dict(zip(FORCE_MODELS, ('tab:blue', 'tab:orange', 'tab:green', 'tab:purple', 'tab:brown',
+                                    'tab:pink', 'tab:olive', 'tab:cyan')))
 
 
 def _series(rows, key):

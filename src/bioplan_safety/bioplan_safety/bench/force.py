@@ -21,8 +21,9 @@ from typing import Callable, List, Optional
 import numpy as np
 
 from bioplan_safety.biomech import (
-    FORCE_MODELS, ArmModel, CollisionModel, evaluate_safety, evaluate_safety_batch, grasp_pose,
-    limb_ik, solve_measured, solve_measured_batch, solve_reactions, solve_reactions_batch,
+    DEFAULT_FORCE_MODEL, FORCE_MODELS, ArmModel, CollisionModel, evaluate_safety,
+    evaluate_safety_batch, grasp_pose, limb_ik, solve_measured, solve_measured_batch,
+    solve_reactions, solve_reactions_batch,
 )
 
 
@@ -63,13 +64,14 @@ def run(batch: int = 100_000, scalar: int = 5_000, repeat: int = 3, seed: int = 
                        for i, t in enumerate(ths)], repeat))
     add("solve_measured/free arm", "batched", batch,
         _best(lambda: solve_measured_batch(arm, thb, wrb, ground_support=False), repeat))
-    add("evaluate_safety/balanced", "scalar", scalar,
-        _best(lambda: [evaluate_safety(arm, t, "balanced") for t in ths], repeat))
-    add("evaluate_safety/balanced", "batched", batch,
-        _best(lambda: evaluate_safety_batch(arm, thb, "balanced"), repeat))
+    dm = DEFAULT_FORCE_MODEL
+    add(f"evaluate_safety/{dm}", "scalar", scalar,
+        _best(lambda: [evaluate_safety(arm, t, dm) for t in ths], repeat))
+    add(f"evaluate_safety/{dm}", "batched", batch,
+        _best(lambda: evaluate_safety_batch(arm, thb, dm), repeat))
     n_cond = min(batch, 20_000)
     add("condition (lazy, SVD)", "batched", n_cond,
-        _best(lambda: solve_reactions_batch(arm, thb[:n_cond], "balanced").condition, repeat))
+        _best(lambda: solve_reactions_batch(arm, thb[:n_cond], dm).condition, repeat))
 
     cm = CollisionModel(arm)
     add("collision/is_collision_free", "scalar", scalar,

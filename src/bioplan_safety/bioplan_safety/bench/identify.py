@@ -42,8 +42,8 @@ from typing import List, Optional
 
 import numpy as np
 
-from bioplan_safety.biomech import (ArmModel, SafetyLimits, evaluate_safety_batch,
-                                    solve_reactions_batch)
+from bioplan_safety.biomech import (DEFAULT_FORCE_MODEL, DEFAULT_TRUE_FORCE_MODEL, ArmModel,
+                                    SafetyLimits, evaluate_safety_batch, solve_reactions_batch)
 from bioplan_safety.monitor.casualty_tracker import CasualtyTracker, TrackerParams
 
 __all__ = ['run', 'main']
@@ -136,8 +136,8 @@ def run(ratios, noises, seed: int = 0, log=print) -> dict:
         for ratio in ratios:
             true_arm = ArmModel.default(upper_mass=5.0 * ratio, fore_mass=3.0 * ratio)
             for noise in noises:
-                r = _one(plan_arm, true_arm, thetas, waypoints, times, 'min_reaction',
-                         'balanced', limits, noise, rng, params)
+                r = _one(plan_arm, true_arm, thetas, waypoints, times, DEFAULT_TRUE_FORCE_MODEL,
+                         DEFAULT_FORCE_MODEL, limits, noise, rng, params)
                 r.update(scenario=name, ratio=ratio, noise_nm=noise)
                 ident.append(r)
                 mid = r['mid']
@@ -150,14 +150,14 @@ def run(ratios, noises, seed: int = 0, log=print) -> dict:
     thetas, waypoints, times = _motion(start, goal)
     for ratio in [r for r in ratios if r >= 1.0]:
         true_arm = ArmModel.default(upper_mass=5.0 * ratio, fore_mass=3.0 * ratio)
-        margin = evaluate_safety_batch(true_arm, thetas, 'balanced', low).margin
+        margin = evaluate_safety_batch(true_arm, thetas, DEFAULT_FORCE_MODEL, low).margin
         over = np.flatnonzero(margin <= 0)
         cross_t = float(over[0]) / 1000.0 if over.size else None
         if cross_t is not None and cross_t < 1.0:
             continue     # over the limit from the start: the measured check stops that at once
         for noise in noises:
-            r = _one(plan_arm, true_arm, thetas, waypoints, times, 'balanced', 'balanced', low,
-                     noise, rng, params)
+            r = _one(plan_arm, true_arm, thetas, waypoints, times, DEFAULT_FORCE_MODEL,
+                     DEFAULT_FORCE_MODEL, low, noise, rng, params)
             stop_t = r['predictive_stop_t_s']
             lead = None if cross_t is None or stop_t is None else cross_t - stop_t
             stops.append({'ratio': ratio, 'noise_nm': noise, 'crossing_t_s': cross_t,
@@ -184,7 +184,7 @@ def run(ratios, noises, seed: int = 0, log=print) -> dict:
     return {'config': {'ratios': list(ratios), 'noise_nm': list(noises), 'seed': seed,
                        'joint_speed_rad_s': JOINT_SPEED, 'tracker': params.__dict__,
                        'assumed': {'upper_mass': 5.0, 'fore_mass': 3.0},
-                       'true_model': 'min_reaction', 'predictive_limit_shoulder_n': 40.0},
+                       'true_model': DEFAULT_TRUE_FORCE_MODEL, 'predictive_limit_shoulder_n': 40.0},
             'summary': summary, 'identification': ident, 'predictive_stop': stops}
 
 

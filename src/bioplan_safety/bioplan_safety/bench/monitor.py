@@ -45,6 +45,8 @@ from typing import List, Optional
 
 import numpy as np
 
+from bioplan_safety.biomech import DEFAULT_FORCE_MODEL, FORCE_MODELS
+
 _NS = 1_000_000_000
 
 
@@ -73,7 +75,7 @@ class SyntheticScene:
     side : arm side
     """
 
-    def __init__(self, model: str = 'balanced',
+    def __init__(self, model: str = DEFAULT_FORCE_MODEL,
                  center_deg=(60.0, 10.0, 0.0, 30.0, 0.0), amplitude_deg: float = 5.0,
                  period: float = 4.0, grid_hz: float = 1000.0, side: str = 'right') -> None:
         import pinocchio as pin
@@ -151,9 +153,9 @@ class SyntheticScene:
 
 
 def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', samples: int = 100,
-                    overload: range = range(0), push: float = 600.0, plan_model: str = 'balanced',
-                    t0_ns: int = 1_700_000_000 * _NS, period_ns: int = 1_000_000,
-                    status_at: Optional[int] = None, legacy_cdr: bool = False):
+                    overload: range = range(0), push: float = 600.0,
+                    plan_model: str = DEFAULT_FORCE_MODEL, t0_ns: int = 1_700_000_000 * _NS,
+                    period_ns: int = 1_000_000, status_at: Optional[int] = None, legacy_cdr: bool = False):
     """Write a rosbag2 MCAP bag of the scene without a running graph (tests, demos).
 
     Messages are canonical CDR (bioplan_safety.robot.cdr), as the recorder writes them;
@@ -232,8 +234,10 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog='monitor_bench publish')
     ap.add_argument('--rate', type=float, default=1000.0, help='sample pairs per second')
     ap.add_argument('--duration', type=float, default=5.0, help='seconds of publishing')
-    ap.add_argument('--model', default='balanced', help='true force model of the wrench')
-    ap.add_argument('--plan-model', default='balanced', help='force_model of the published limb plan')
+    ap.add_argument('--model', default=DEFAULT_FORCE_MODEL, choices=FORCE_MODELS,
+                    help='true force model of the wrench')
+    ap.add_argument('--plan-model', default=DEFAULT_FORCE_MODEL, choices=FORCE_MODELS,
+                    help='force_model of the published limb plan')
     ap.add_argument('--amplitude-deg', type=float, default=5.0)
     ap.add_argument('--no-plans', action='store_true', help='do not publish the latched plans')
     ap.add_argument('--plan-id', default='synthetic')

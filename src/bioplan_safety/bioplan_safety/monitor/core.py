@@ -168,7 +168,7 @@ class MonitorParams:
     ik_position_tolerance: float = 0.02
     ik_orientation_tolerance: float = 0.2
     ik_step_tolerance: float = 1e-6
-    default_model: str = 'balanced'
+    default_model: str = biomech.DEFAULT_FORCE_MODEL
     default_side: str = 'right'
     torque_sign: float = 1.0
     # A robot holding still is not endangered by a late sample; a data gap there is most often
