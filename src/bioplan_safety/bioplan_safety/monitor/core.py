@@ -118,8 +118,8 @@ def unpack_jacobian(data: Sequence[float]) -> np.ndarray:
 #: How long one stream may wait for the other's first sample (discovery at startup) [s].
 STARTUP_GRACE_S = 1.0
 #: Both streams count as unpaired-and-flowing (a mismatch) only while the smaller buffer of
-#: unpaired samples holds more than 1/_MISMATCH_RATIO of the larger: seen on a loaded VM, 1 state
-#: against 131 Jacobians over 177 ms was lost robot states, not two clocks.
+#: unpaired samples holds more than 1/_MISMATCH_RATIO of the larger: a lopsided pair of buffers
+#: is samples lost on one stream, not two clocks (observed: docs/decisions.md).
 _MISMATCH_RATIO = 10
 
 
@@ -172,7 +172,7 @@ class MonitorParams:
     default_side: str = 'right'
     torque_sign: float = 1.0
     # A robot holding still is not endangered by a late sample; a data gap there is most often
-    # the host stalling (up to ~0.35 s seen on a loaded 2-core VM), so at rest the monitor waits
+    # the host stalling (observed: docs/decisions.md), so at rest the monitor waits
     # longer before it latches FAULT. In motion the tight limits above apply.
     rest_timeout: float = 1.0
     rest_speed: float = 0.01
