@@ -116,7 +116,7 @@ class ForceModel:
 
 
 def vertical_rule(name: str, description: str, closing_equation: str, residual: Callable,
-                  elbow_z: Callable) -> ForceModel:
+                  elbow_z: Callable, paper: bool = True) -> ForceModel:
     """A paper-style rule that fixes the elbow force's vertical component, r2z = elbow_z(hz, Wa).
 
     r2 = P + d h has r2z = P_z + d h_z with P_z = -c_a W_a (1 - h_z^2), so d = (k - P_z) / h_z.
@@ -126,7 +126,7 @@ def vertical_rule(name: str, description: str, closing_equation: str, residual: 
         return (elbow_z(hz, Wa) - pz) / hz
 
     return ForceModel(name, description, closing_equation, residual, axial, _e_z,
-                      horizontal_singular=True, paper=True)
+                      horizontal_singular=True, paper=paper)
 
 
 REGISTRY: Tuple[ForceModel, ...] = (
