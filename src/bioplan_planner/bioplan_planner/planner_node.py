@@ -74,7 +74,7 @@ from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
 from bioplan_safety.ros import common as rc
 from bioplan_safety.params import param
 from bioplan_safety.ros.params import declare
-from bioplan_safety.biomech import FORCE_MODELS, SIDES, ArmModel, SafetyLimits
+from bioplan_safety.biomech import DEFAULT_FORCE_MODEL, FORCE_MODELS, SIDES, ArmModel, SafetyLimits
 from bioplan_safety.biomech.errors import InvalidArgumentError
 from bioplan_safety.biomech.casualty import CasualtySpec, fill_msg, resolve, spec_from_msg
 
@@ -97,7 +97,8 @@ class NodeParams:
         '', 'YAML of named poses and scenarios ("" = packaged config/scenarios.yaml)')
     default_side: str = param(
         'right', 'arm side when a request leaves it empty (right | left)', choices=SIDES)
-    force_model: str = param('balanced', 'default force distribution model', choices=FORCE_MODELS)
+    force_model: str = param(DEFAULT_FORCE_MODEL, 'default force distribution model',
+                             choices=FORCE_MODELS)
     planner: str = param('bitstar', 'default OMPL planner')
     mp_time_budget: float = param(1.5, 'default MP wall-time budget [s]', range=(0.01, 600.0))
     to_time_budget: float = param(1.0, 'default TO wall-time budget [s]', range=(0.0, 600.0))

@@ -82,8 +82,8 @@ _WAYPOINT_SLACK = 1e-3  # [rad] how much farther the "progress" waypoint may be 
 #: How long one stream may wait for the other's first sample (discovery at startup) [s].
 STARTUP_GRACE_S = 1.0
 #: Both streams count as unpaired-and-flowing (a mismatch) only while the smaller buffer of
-#: unpaired samples holds more than 1/_MISMATCH_RATIO of the larger: seen on a loaded VM, 1 state
-#: against 131 Jacobians over 177 ms was lost robot states, not two clocks.
+#: unpaired samples holds more than 1/_MISMATCH_RATIO of the larger: a lopsided pair of buffers
+#: is samples lost on one stream, not two clocks (observed: docs/decisions.md).
 _MISMATCH_RATIO = 10
 
 
@@ -142,7 +142,7 @@ class MonitorParams:
                                             'model: off the limb [rad]', range=(1e-6, 3.1416))
     ik_step_tolerance: float = param(1e-6, 'warm-started limb IK stops below this joint step '
                                      '[rad]', range=(1e-12, 1e-3))
-    default_model: str = param('balanced', 'prediction model when the limb plan '
+    default_model: str = param(biomech.DEFAULT_FORCE_MODEL, 'prediction model when the limb plan '
                                'names none', choices=biomech.FORCE_MODELS)
     default_side: str = param('right', 'arm side before a limb plan is known',
                               choices=biomech.SIDES)
@@ -150,7 +150,7 @@ class MonitorParams:
                                'w_on_robot), -1 link-side torques of a real Panda',
                                range=(-1.0, 1.0))
     # A robot holding still is not endangered by a late sample; a data gap there is most often
-    # the host stalling (up to ~0.35 s seen on a loaded 2-core VM), so at rest the monitor waits
+    # the host stalling (observed: docs/decisions.md), so at rest the monitor waits
     # longer before it latches FAULT. In motion the tight limits above apply.
     rest_timeout: float = param(1.0, 'stale/silence limit while the robot is at rest [s] (a '
                                 'stall of the host there endangers no one)', range=(0.001, 60.0))
