@@ -79,7 +79,7 @@ def test_plan_execute_record_analyse(graph, operator, tmp_path):
 def _true_arm_model(params_file: str) -> str:
     """The mock driver's "true" distribution model: the launcher's parameters or the default."""
     import yaml
-    from bioplan_executor.driver_sim import LoadParams
+    from bioplan_executor.driver import LoadParams
     with open(params_file) as stream:
         params = (yaml.safe_load(stream).get('mock_franka_driver') or {}).get('ros__parameters') or {}
     return params.get('load', {}).get('model') or params.get('load.model') or LoadParams().model

@@ -60,7 +60,7 @@ def reference_sleeper(duration_s: float, rate_hz: float, priority: int) -> dict:
     Whatever this loop suffers (preemption by other processes, hypervisor steal, timer slack)
     the driver suffers too; its figures put the driver's next to what the machine allows.
     """
-    from bioplan_executor.driver_sim import LoopStats, PeriodicLoop
+    from bioplan_executor.driver import LoopStats, PeriodicLoop
     period = int(round(1e9 / rate_hz))
     stats = LoopStats(period)
     loop = PeriodicLoop('reference', lambda: period, lambda _: None, stats,
@@ -229,7 +229,7 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
     reset = node.create_client(Trigger, '/mock_franka_driver/reset_loop_stats')
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    from bioplan_executor.driver_sim import set_realtime_priority
+    from bioplan_executor.driver import set_realtime_priority
     sub_prio = realtime_priority if subscriber_priority is None else subscriber_priority
     sub_rt = []
 

@@ -1,4 +1,4 @@
-"""Mock Franka driver node: the simulated Panda of :mod:`bioplan_executor.driver_sim` on the graph.
+"""Mock Franka driver node: the simulated Panda of :mod:`bioplan_executor.driver` on the graph.
 
 `ros2 run bioplan_executor mock_franka_driver --ros-args --params-file config/mock_driver.yaml`
 
@@ -19,7 +19,7 @@ Services
     ~/open_gripper (std_srvs/Trigger): the mock gripper opens and lets the arm go (the executor's
         release); the next limb plan closes it on the arm again
 Also publishes /panda/grasp_state (std_msgs/Bool, latched): true while the hand holds the arm
-Parameters: every field of driver_sim.DriverParams under its name (``rate_hz``, ``load.model``,
+Parameters: every field of driver.DriverParams under its name (``rate_hz``, ``load.model``,
 ``faults.nan_tau`` ...), validated and changeable at run time, ``ground_truth_decimation``, and
 the read-only ``initial_positions`` and ``realtime_priority`` (SCHED_FIFO of the control thread;
 0 by default, 40 in config/mock_driver.yaml: on a loaded 2-core machine it is what keeps the p99
@@ -47,9 +47,9 @@ from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, 
                               SafetyStatus, ZeroJacobian)
 from bioplan_safety.ros import common as rc
 from bioplan_safety.robot.cdr import CdrTemplate
-from bioplan_safety.biomech import JOINT_NAMES as LIMB_JOINT_NAMES
+from bioplan_safety.biomech import FORCE_MODELS, JOINT_NAMES as LIMB_JOINT_NAMES
 
-from bioplan_executor import driver_sim as ds
+from bioplan_executor import driver as ds
 
 NODE_NAME = 'mock_franka_driver'
 TCP_FRAME = 'panda_hand_tcp'
@@ -71,8 +71,7 @@ PARAM_DOCS = {
                            (0.0, 60000.0)),
     'start_at_plan': ("place the idle robot at a new robot plan's first configuration", None),
     'load.enabled': ('simulate the casualty arm hanging from the grasp', None),
-    'load.model': ('true force distribution: shoulder_relief | elbow_relief | balanced | '
-                   'min_reaction', ('shoulder_relief', 'elbow_relief', 'balanced', 'min_reaction')),
+    'load.model': ('true force distribution: ' + ' | '.join(FORCE_MODELS), tuple(FORCE_MODELS)),
     'load.side': ("arm side: 'plan' (from /bioplan/limb_plan), 'right' or 'left'",
                   ('plan', 'right', 'left')),
     'load.upper_mass': ('upper-arm mass of the true arm [kg]', (0.1, 30.0)),
@@ -234,7 +233,7 @@ def fill_jacobian_template(t: CdrTemplate, s: 'ds.RobotSample', stamp_ns: int) -
 
 
 class MockFrankaDriver(Node):
-    """Thin ROS wrapper around :class:`driver_sim.DriverRuntime` (see the module docstring)."""
+    """Thin ROS wrapper around :class:`driver.DriverRuntime` (see the module docstring)."""
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)

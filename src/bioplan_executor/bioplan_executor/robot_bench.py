@@ -172,7 +172,7 @@ def bench_monitor_lift(weights: Sequence[float] = (0.0, 0.01), seed: int = 1,
     from bioplan_safety.biomech.model import ArmModel
     from bioplan_safety.monitor.core import MonitorCore, MonitorParams
 
-    from .driver_sim import DriverParams, DriverSim, TrajectoryCommand
+    from .driver import DriverParams, DriverSim, TrajectoryCommand
 
     panda = PandaModel.load()
     arm = ArmModel.default('right')

@@ -20,7 +20,7 @@ mock_franka_driver:
                                     # (falls back to normal, with a warning, without CAP_SYS_NICE)
     load:
       enabled: true
-      model: min_reaction           # the "true" arm: shoulder_relief | elbow_relief | balanced | min_reaction
+      model: min_reaction           # the "true" arm: one of bioplan_safety.biomech.FORCE_MODELS
       side: plan                    # plan (from /bioplan/limb_plan) | right | left
       upper_mass: 5.0               # [kg] (paper Table I)
       fore_mass: 3.0                # [kg] forearm + hand (Table I)

@@ -449,7 +449,7 @@ def test_parameters_are_validated_and_the_node_survives(node_process, ros_node):
 def test_cdr_templates_equal_ordinary_serialisation(panda):
     """The patched CDR buffers deserialise to exactly what the message classes would carry."""
     from rclpy.serialization import deserialize_message
-    from bioplan_executor import driver_sim as ds
+    from bioplan_executor import driver as ds
     from bioplan_executor import mock_driver_node as mdn
     sim = ds.DriverSim(panda, ds.DriverParams(seed=3, tau_noise_std=0.1,
                                               tracking_time_constant=0.02))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bioplan_safety import biomech
-from bioplan_executor import driver_sim as ds
+from bioplan_executor import driver as ds
 from bioplan_safety.robot.panda import default_hand_to_grasp
 
 MS = 1_000_000
