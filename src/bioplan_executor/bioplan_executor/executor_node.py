@@ -103,7 +103,8 @@ from .executor_core import (SAFETY_FAULT, STALENESS_CODES, ExecutionError, Execu
                             effective_speed_scale, hold_target, preflight, reorder_joints)
 from .recovery_core import (HeldContext, RecoveryObservation, RecoveryParams, RecoveryPlanner,
                             admit)
-from .robot_ik import CollisionParams, IKParams
+from .robot_collision import CollisionParams
+from .robot_ik import IKParams
 from .robot_planner import RobotPlanner, RobotPlannerParams
 from .timing import TimedTrajectory, TimingParams
 

@@ -42,7 +42,8 @@ import numpy as np
 from bioplan_safety.robot.panda import PandaModel, UnreachableError
 
 from .executor_core import SAFETY_FAULT, SAFETY_STOP, ExecutionError
-from .robot_ik import CollisionParams, IKParams, IKSolver, RobotCollisionChecker, pose_errors
+from .robot_collision import CollisionParams, RobotCollisionChecker
+from .robot_ik import IKParams, IKSolver, pose_errors
 from .robot_planner import CasualtyScene, densify_joint_path
 from .timing import TimedTrajectory, TimingParams, time_parameterize
 

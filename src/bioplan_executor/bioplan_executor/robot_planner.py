@@ -32,8 +32,8 @@ from bioplan_safety.robot.panda import (DEFAULT_LATERAL_TILT, InvalidArgumentErr
                                   pose_from_xyz_rpy)
 
 from .base_sampler import BaseSamplerParams, base_mean_facing, sample_base_pose
-from .robot_ik import (Box, CapsuleSet, CollisionParams, IKParams, IKSolver, RobotCollisionChecker,
-                       pose_errors)
+from .robot_collision import Box, CapsuleSet, CollisionParams, RobotCollisionChecker
+from .robot_ik import IKParams, IKSolver, pose_errors
 from .timing import TimedTrajectory, TimingParams, time_parameterize
 
 __all__ = ['RobotPlannerParams', 'CasualtyScene', 'RobotPlanResult', 'RobotPlanner',

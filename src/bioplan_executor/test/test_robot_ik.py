@@ -5,9 +5,9 @@ import pytest
 
 from bioplan_executor.base_sampler import base_pose_matrix
 from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
-from bioplan_executor.robot_ik import (Box, CapsuleSet, CollisionParams, IKParams, IKSolver,
-                                       RobotCollisionChecker, pose_errors, segment_distances,
-                                       tcp_targets_from_grasp_path)
+from bioplan_executor.robot_collision import (Box, CapsuleSet, CollisionParams,
+                                              RobotCollisionChecker, segment_distances)
+from bioplan_executor.robot_ik import IKParams, IKSolver, pose_errors, tcp_targets_from_grasp_path
 from bioplan_executor.robot_planner import (CasualtyScene, RobotPlanner, densify_joint_path,
                                             interpolate_joint_path)
 from bioplan_safety.biomech.collision import segment_box_signed_distance

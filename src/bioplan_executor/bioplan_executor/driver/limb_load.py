@@ -207,7 +207,7 @@ def wrench_on_robot_at_tcp(wrench_on_forearm_world: np.ndarray, bRw: np.ndarray,
     r = r_tcp_to_grasp_base
     out = np.empty(6)
     out[:3] = f
-    # t + r x f written out: np.cross cost ~40 us, almost half of a cycle's simulation (95 us)
+    # t + r x f written out: np.cross's call overhead on 3-vectors is a large share of a cycle
     out[3] = t[0] + r[1] * f[2] - r[2] * f[1]
     out[4] = t[1] + r[2] * f[0] - r[0] * f[2]
     out[5] = t[2] + r[0] * f[1] - r[1] * f[0]
