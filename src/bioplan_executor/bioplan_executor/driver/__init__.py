@@ -11,7 +11,8 @@ module             job
 :mod:`.limb_load`  the casualty's passive arm hanging on the grasp: configuration and wrench
 :mod:`.faults`     fault injection on what is published (stamps, NaN, drops, silence)
 :mod:`.modes`      the stop/hold state machine: :class:`DriverMode`, :func:`transition`
-:mod:`.sim`        :class:`DriverSim`: one control cycle at a time (modes, kinematics, sensor)
+:mod:`.sensor`     what the robot reports: :class:`RobotSample`, kinematics, the torque sensor
+:mod:`.sim`        :class:`DriverSim`: commands and events in, one sample per control cycle out
 :mod:`.loop`       the real-time loop: absolute deadlines, loop statistics, SCHED_FIFO
 =================  ==========================================================================
 
@@ -32,7 +33,8 @@ from .modes import (ROBOT_MODE_IDLE, ROBOT_MODE_MOVE, ROBOT_MODE_NAMES, ROBOT_MO
                     STATUS_STOP, STATUS_WARN, Act, Action, DriverMode, Event, Inputs, robot_mode,
                     transition)
 from .params import DriverParams, FaultParams, LoadParams
-from .sim import DriverSim, RobotSample
+from .sensor import RobotSample, TorqueSensor, fill_kinematics
+from .sim import DriverSim
 from .trajectory import JointSpline, TrajectoryCommand, build_spline
 
 __all__ = [
@@ -42,7 +44,8 @@ __all__ = [
     'STATUS_OK', 'STATUS_WARN', 'STATUS_STOP', 'STATUS_FAULT',
     'DriverMode', 'Event', 'Act', 'Inputs', 'Action', 'transition', 'robot_mode',
     'LoadParams', 'FaultParams', 'DriverParams', 'TrajectoryCommand', 'JointSpline',
-    'build_spline', 'LoadState', 'LimbLoadModel', 'RobotSample', 'PublishPlan', 'FaultInjector',
+    'build_spline', 'LoadState', 'LimbLoadModel', 'RobotSample', 'TorqueSensor',
+    'fill_kinematics', 'PublishPlan', 'FaultInjector',
     'DriverSim', 'LoopStats', 'PeriodicLoop', 'DriverRuntime', 'set_realtime_priority',
     'wrench_on_robot_at_tcp', 'limb_jacobian', 'ARM_JOINT_NAMES', 'PandaModel',
 ]

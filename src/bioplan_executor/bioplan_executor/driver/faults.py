@@ -15,8 +15,8 @@ import numpy as np
 
 from .params import FaultParams
 
-if TYPE_CHECKING:  # the sample's type only (sim imports this module)
-    from .sim import RobotSample
+if TYPE_CHECKING:  # the sample's type only
+    from .sensor import RobotSample
 
 __all__ = ['PublishPlan', 'FaultInjector']
 

@@ -19,7 +19,8 @@ import numpy as np
 
 from .faults import PublishPlan
 from .limb_load import LoadState
-from .sim import DriverSim, RobotSample
+from .sensor import RobotSample
+from .sim import DriverSim
 
 __all__ = ['LoopStats', 'PeriodicLoop', 'DriverRuntime', 'set_realtime_priority']
 

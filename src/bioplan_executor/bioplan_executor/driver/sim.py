@@ -4,7 +4,7 @@
 What a real Panda with the franka_ros2 joint_trajectory_controller would do, in numbers:
 
 - follow a joint trajectory with ``joint_trajectory_controller`` semantics (:mod:`.trajectory`);
-- report what libfranka reports: q, dq, the measured link-side torques
+- report what libfranka reports (:mod:`.sensor`): q, dq, the measured link-side torques
   ``tau_J = g(q) + J(q)^T w_on_robot + bias + noise``, the filtered external torque, the external
   wrench estimate, the TCP pose, the zero Jacobian and the robot mode (MOVE, IDLE, REFLEX,
   USER_STOPPED);
@@ -23,7 +23,6 @@ from __future__ import annotations
 import collections
 import math
 import threading
-from dataclasses import dataclass, field
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
@@ -35,63 +34,17 @@ from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel, default_hand
 from .errors import InvalidArgumentError, MotionLocked, TrajectoryRejected
 from .faults import FaultInjector
 from .limb_load import LimbLoadModel, LoadState, wrench_on_robot_at_tcp
-from .modes import (ROBOT_MODE_IDLE, STATUS_FAULT, STATUS_STOP, Act, Action, DriverMode, Event,
-                    Inputs, robot_mode, transition)
+from .modes import (STATUS_FAULT, STATUS_STOP, Act, Action, DriverMode, Event, Inputs, robot_mode,
+                    transition)
 from .params import DriverParams, _finite
+from .sensor import RobotSample, TorqueSensor, fill_kinematics
 from .trajectory import JointSpline, TrajectoryCommand, build_spline
 
-__all__ = ['RobotSample', 'DriverSim']
+__all__ = ['DriverSim']
 
 _CYCLE = Inputs(Event.CYCLE)
 _CYCLE_USER_STOP = Inputs(Event.CYCLE, user_stop=True)
 _SAFETY_OK = Inputs(Event.SAFETY_OK)
-
-
-@dataclass
-class RobotSample:
-    """One control cycle's robot state (the arrays are reused from cycle to cycle).
-
-    Attributes
-    ----------
-    stamp_ns : sample time (ROS clock) [ns]; time_s : robot time since start [s]
-    q, dq : measured joints; q_d, dq_d : desired joints
-    tau_J : measured torques; tau_J_d : noise- and bias-free torques at q; gravity : g(q)
-    tau_ext : filtered external torque estimate tau_J - g(q)
-    o_f_ext : external wrench estimate on the robot at the TCP, base axes (from tau_ext)
-    wrench_true : the simulated wrench on the robot at the TCP, base axes (ground truth)
-    J : zero Jacobian (6x7); bMe, bMe_d : measured and desired TCP pose
-    ee_pose, ee_pose_d : the same as (x, y, z, qx, qy, qz, qw), qw >= 0
-    robot_mode : franka robot mode; load : LoadState used this cycle
-    """
-
-    stamp_ns: int = 0
-    time_s: float = 0.0
-    q: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    dq: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    q_d: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    dq_d: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    tau_J: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    tau_J_d: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    gravity: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    tau_ext: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    o_f_ext: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    wrench_true: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    J: np.ndarray = field(default_factory=lambda: np.zeros((6, 7)))
-    bMe: np.ndarray = field(default_factory=lambda: np.eye(4))
-    bMe_d: np.ndarray = field(default_factory=lambda: np.eye(4))
-    ee_pose: np.ndarray = field(default_factory=lambda: np.array([0, 0, 0, 0, 0, 0, 1.0]))
-    ee_pose_d: np.ndarray = field(default_factory=lambda: np.array([0, 0, 0, 0, 0, 0, 1.0]))
-    robot_mode: int = ROBOT_MODE_IDLE
-    load: LoadState = field(default_factory=LoadState)
-
-
-def _pose7(M: 'pin.SE3', out: np.ndarray) -> None:
-    """(x, y, z, qx, qy, qz, qw) of an SE3 into ``out``, with qw >= 0 (geometry_msgs order)."""
-    out[:3] = M.translation
-    out[3:] = pin.Quaternion(M.rotation).coeffs()
-    if out[6] < 0.0:
-        out[3:] *= -1.0
-
 
 
 class DriverSim:
@@ -146,12 +99,7 @@ class DriverSim:
         self._q_shared = np.array(q0, dtype=float)
         self._stamp_shared = 0
         self._rebuild_limb()
-        # Sensor model.
-        self._rng = np.random.default_rng(None if self.params.seed < 0 else self.params.seed)
-        self._noise = np.zeros((0, 7))
-        self._noise_i = 0
-        self._filter_init = False
-        self._tau_ext_state = np.zeros(7)
+        self.sensor = TorqueSensor(self.params.seed)
         self.faults = FaultInjector()
         self.start_ns: Optional[int] = None
         # (level, text) for the node to log; deque append/popleft are thread-safe.
@@ -164,10 +112,9 @@ class DriverSim:
         old = self.params
         self.params = params
         if params.seed != old.seed:
-            self._rng = np.random.default_rng(None if params.seed < 0 else params.seed)
-            self._noise = np.zeros((0, 7))
-        if params.tau_noise_std != old.tau_noise_std:
-            self._noise = np.zeros((0, 7))
+            self.sensor.reseed(params.seed)
+        elif params.tau_noise_std != old.tau_noise_std:
+            self.sensor.drop_noise()
         if (params.load.side, params.load.upper_mass, params.load.fore_mass) != (
                 old.load.side, old.load.upper_mass, old.load.fore_mass):
             self._rebuild_limb(keep_theta=True)
@@ -369,7 +316,7 @@ class DriverSim:
             s.q[:] = s.q_d
             s.dq[:] = s.dq_d
         s.robot_mode = robot_mode(self.mode, user_stop)
-        self._kinematics(tau_c > 0.0)
+        fill_kinematics(self.panda, self._data, self._desired_data if tau_c > 0.0 else None, s)
         self._q_shared = s.q.copy()   # one reference swap: the load worker never sees a torn q
         self._stamp_shared = now_ns
         # The load: the worker's wrench (world, at G) re-expressed at the current TCP.
@@ -383,58 +330,8 @@ class DriverSim:
             s.wrench_true[:] = 0.0
         np.dot(s.J.T, s.wrench_true, out=s.tau_J_d)
         s.tau_J_d += s.gravity
-        self._sense(dt)
+        self.sensor.measure(s, p.tau_bias, p.tau_noise_std, p.tau_ext_filter_hz, dt)
         return s
-
-    def _kinematics(self, lagging: bool) -> None:
-        """Zero Jacobian, TCP pose and gravity at the measured q (Pinocchio, one pass)."""
-        s = self.sample
-        model, data = self.panda.model, self._data
-        q = s.q
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        s.J[:] = pin.getFrameJacobian(model, data, self.panda.tcp_fid, pin.LOCAL_WORLD_ALIGNED)
-        tcp = data.oMf[self.panda.tcp_fid]
-        s.bMe[:] = tcp.homogeneous
-        _pose7(tcp, s.ee_pose)
-        s.gravity[:] = pin.computeGeneralizedGravity(model, data, q)
-        if lagging:
-            pin.framesForwardKinematics(model, self._desired_data, s.q_d)
-            tcp_d = self._desired_data.oMf[self.panda.tcp_fid]
-            s.bMe_d[:] = tcp_d.homogeneous
-            _pose7(tcp_d, s.ee_pose_d)
-        else:
-            s.bMe_d[:] = s.bMe
-            s.ee_pose_d[:] = s.ee_pose
-
-    def _sense(self, dt: float) -> None:
-        """The torque sensor: tau_J = tau_J_d + bias + noise; libfranka's filtered external
-        torque tau_J - g(q) and its wrench through pinv(J^T)."""
-        p = self.params
-        s = self.sample
-        # Noise pre-drawn in blocks: one generator call per 1000 cycles.
-        s.tau_J[:] = s.tau_J_d
-        s.tau_J += p.tau_bias
-        if p.tau_noise_std > 0.0:
-            if self._noise_i >= len(self._noise):
-                self._noise = self._rng.standard_normal((1000, 7)) * p.tau_noise_std
-                self._noise_i = 0
-            s.tau_J += self._noise[self._noise_i]
-            self._noise_i += 1
-        # The filter state lives apart from the sample, which fault injection may overwrite.
-        raw = s.tau_J - s.gravity
-        if not self._filter_init:
-            self._tau_ext_state[:] = raw
-            self._filter_init = True
-        else:
-            alpha = 1.0 - math.exp(-2.0 * math.pi * p.tau_ext_filter_hz * dt)
-            self._tau_ext_state += alpha * (raw - self._tau_ext_state)
-        s.tau_ext[:] = self._tau_ext_state
-        J = s.J
-        try:
-            s.o_f_ext[:] = np.linalg.solve(J @ J.T, J @ s.tau_ext)
-        except np.linalg.LinAlgError:
-            s.o_f_ext[:] = np.linalg.lstsq(J.T, s.tau_ext, rcond=None)[0]
 
     # ---------------------------------------------------------------- the load worker
     def update_load(self) -> LoadState:
