@@ -268,3 +268,23 @@ def test_sim_places_at_a_new_plan_only_when_free_to_move(panda):
     sim.command(cmd_to(q0, 1.0), 3 * MS)
     sim.step(4 * MS)
     assert sim.mode is M.FOLLOWING and not sim.set_robot_plan(wMb, eMg, q0 + 0.2)
+
+
+def test_sim_command_handed_over_before_a_stop_never_starts_even_after_a_rearm(panda):
+    """Rule 1's HOLD drops the hand-over: STOP and OK both arrive before the loop's next cycle."""
+    sim = make_sim(panda)
+    q0 = sim.sample.q.copy()
+    sim.step(MS)
+    sim.command(cmd_to(q0 + 0.2, 0.5), MS)
+    sim.on_safety_status(ds.STATUS_STOP, 'shoulder force', MS)
+    sim.on_safety_status(ds.STATUS_OK, '', MS)
+    t = MS
+    for _ in range(100):
+        t += MS
+        sim.step(t)
+    assert sim.mode is M.REARMED and np.array_equal(sim.sample.q, q0)
+    sim.command(cmd_to(q0 + 0.1, 0.2), t)   # a new trajectory after the re-arm does start
+    for _ in range(300):
+        t += MS
+        sim.step(t)
+    assert sim.mode is M.IDLE and np.allclose(sim.sample.q, q0 + 0.1)

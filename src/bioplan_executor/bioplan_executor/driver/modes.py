@@ -19,15 +19,18 @@ Modes (:class:`DriverMode`) and the franka robot mode they report (:func:`robot_
 - USER_STOPPED: the user-stop button (``faults.user_stop``) is pressed: holding, trajectories
   refused; its release leaves the robot holding (IDLE) until a new trajectory.
 
-The user stop is a level, not a mode of its own over a latch: pressed during STOPPED or
-REARMED it keeps that mode (a user stop neither clears nor hides a safety latch), and the robot
-mode reads USER_STOPPED whenever the button is pressed.
+The user stop is read as a level with every event. Pressed during STOPPED or REARMED it keeps
+that mode (a user stop neither clears nor hides a safety latch), and the robot mode reads
+USER_STOPPED whenever the button is pressed.
+
+A HOLD drops the trajectory being followed; one into STOPPED or USER_STOPPED (rules 1, 3, 4) also
+drops a command handed over to the loop and not yet taken, so it never starts, even after a
+re-arm. A HOLD into IDLE (rules 6, 12) leaves a newer hand-over to the next cycle.
 
 Transition rules (for each event the first that applies wins; no rule: mode kept, NONE):
 
 Safety status (the status callback)
- 1. STOP or FAULT: any mode -> STOPPED, HOLD (the trajectory and any handed-over command are
-    dropped).
+ 1. STOP or FAULT: any mode -> STOPPED, HOLD.
  2. OK or WARN: STOPPED -> REARMED.
 
 Control cycle (the loop, at the start of every cycle)
@@ -106,7 +109,8 @@ class Act(enum.Enum):
     """What the simulator must do."""
 
     NONE = 'none'
-    HOLD = 'hold'       # drop the trajectory (and a handed-over command), hold where it is
+    HOLD = 'hold'       # drop the trajectory, hold where it is; into STOPPED or USER_STOPPED
+    #                     also drop a command handed over and not yet taken (it never starts)
     FOLLOW = 'follow'   # start the taken trajectory
     ACCEPT = 'accept'   # hand the offered trajectory over to the loop
     REFUSE = 'refuse'   # refuse the offered trajectory (MotionLocked with the message)

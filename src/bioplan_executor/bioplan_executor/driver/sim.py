@@ -182,8 +182,8 @@ class DriverSim:
         elif mode in (DriverMode.IDLE, DriverMode.FOLLOWING):
             self._stop_reason = None
         self.mode = mode
-        if action.kind is Act.HOLD:
-            self._pending = None       # a handed-over command must not start after a hold
+        if action.kind is Act.HOLD and mode in (DriverMode.STOPPED, DriverMode.USER_STOPPED):
+            self._pending = None       # a command handed over before a stop never starts
         if action.message and action.kind is not Act.REFUSE:
             self.events.append((action.level, action.message))
         return action
