@@ -20,8 +20,8 @@ A path solution is accepted only when, at every waypoint, the position error is 
 (default 1 mm), the orientation error is <= the tolerance (default 0.01 rad), the joints are inside
 their limits, no joint moves more than ``max_joint_step`` between consecutive waypoints (no
 flips), and the optional collision callback accepts the whole joint path
-(:class:`robot_collision.RobotCollisionChecker`: Panda capsules vs body, limb except at the grasp, ground, and the
-mobile platform vs the casualty).
+(:class:`robot_collision.RobotCollisionChecker`: Panda capsules vs body, limb except at the
+grasp, ground, and the mobile platform vs the casualty).
 
 Failure causes (``PathIKResult.cause``): ``'ik'`` (no convergence, or the target is outside the
 arm's reach), ``'joint_limits'`` (no convergence while a joint sat at a limit: the solution
