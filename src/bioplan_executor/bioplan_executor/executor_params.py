@@ -18,7 +18,8 @@ from bioplan_safety.robot.panda import RobotCoreError
 from .base_sampler import PAPER_SIGMA_DIAG, BaseSamplerParams
 from .executor_core import (ExecutionError, ExecutorParams)
 from .recovery_core import RecoveryParams
-from .robot_ik import CollisionParams, IKParams
+from .robot_collision import CollisionParams
+from .robot_ik import IKParams
 from .robot_planner import RobotPlannerParams
 from .timing import TimingParams
 

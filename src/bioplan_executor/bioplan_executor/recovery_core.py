@@ -45,7 +45,8 @@ from bioplan_safety.ros.names import SafetyState
 
 from .errors import UnreachableError
 from .executor_core import ExecutionError
-from .robot_ik import CollisionParams, IKParams, IKSolver, RobotCollisionChecker, pose_errors
+from .robot_collision import CollisionParams, RobotCollisionChecker
+from .robot_ik import IKParams, IKSolver, pose_errors
 from .robot_planner import CasualtyScene, densify_joint_path
 from .timing import TimedTrajectory, TimingParams, time_parameterize
 
