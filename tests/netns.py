@@ -8,25 +8,15 @@ namespaces on one host, /dev/shm being shared) cannot hide a broken network path
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 from contextlib import contextmanager
 
 
-def netns_available() -> bool:
-    """Root and iproute2 with netns support."""
-    if os.geteuid() != 0 or shutil.which('ip') is None:
-        return False
-    probe = f'bpprobe{os.getpid()}'
-    created = subprocess.run(['ip', 'netns', 'add', probe], capture_output=True).returncode == 0
-    if created:
-        subprocess.run(['ip', 'netns', 'del', probe], capture_output=True)
-    return created
-
-
 def _ip(*args: str, ns: str | None = None) -> None:
     cmd = ['ip', *args] if ns is None else ['ip', 'netns', 'exec', ns, 'ip', *args]
-    subprocess.run(cmd, check=True, capture_output=True)
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f'`{" ".join(cmd)}` failed ({done.returncode}): {done.stderr.strip()}')
 
 
 @contextmanager

@@ -2,7 +2,8 @@
 
 The namespaces are joined by a veth pair; Fast DDS is limited to UDPv4, so discovery, services,
 the action and the status topic must all cross that link. Needs root (CI and the dev machines run
-as root); skipped elsewhere with the reason.
+as root): skipped, with the reason in the summary, only for a non-root user; as root a missing
+`ip` or a kernel without network namespaces fails the test (a broken machine, not a skip).
 """
 
 from __future__ import annotations
@@ -13,12 +14,12 @@ import subprocess
 
 import pytest
 from e2e_helpers import wait_for_launcher
-from netns import in_namespace, netns_available, netns_env, two_hosts
+from netns import in_namespace, netns_env, two_hosts
 
 from bioplan_safety.ros.processes import find_executable
 
 pytestmark = [pytest.mark.netns, pytest.mark.flaky(reruns=2, reruns_delay=2),
-              pytest.mark.skipif(not netns_available(), reason='needs root and `ip netns`')]
+              pytest.mark.skipif(os.geteuid() != 0, reason='needs root to create network namespaces')]
 
 
 def _operator(ns, env, *args, timeout=180):

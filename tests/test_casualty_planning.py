@@ -12,16 +12,14 @@ import subprocess
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip('rclpy')
-
-from bioplan_msgs.msg import CasualtyModel, ErrorCodes  # noqa: E402
-from bioplan_msgs.srv import ListScenarios, PlanLimbTrajectory  # noqa: E402
-from bioplan_planner.objective import dense_path  # noqa: E402
-from bioplan_safety.ros import common as rc  # noqa: E402
-from bioplan_safety.biomech import ArmModel, evaluate_safety_batch  # noqa: E402
-from bioplan_safety.biomech.identify import box_arms  # noqa: E402
-from bioplan_safety.biomech.casualty import arm_of, spec_from_msg  # noqa: E402
-from bioplan_safety.ros.processes import find_executable, wait_until  # noqa: E402
+from bioplan_msgs.msg import CasualtyModel, ErrorCodes
+from bioplan_msgs.srv import ListScenarios, PlanLimbTrajectory
+from bioplan_planner.objective import dense_path
+from bioplan_safety.ros import common as rc
+from bioplan_safety.biomech import ArmModel, evaluate_safety_batch
+from bioplan_safety.biomech.identify import box_arms
+from bioplan_safety.biomech.casualty import arm_of, spec_from_msg
+from bioplan_safety.ros.processes import find_executable, wait_until
 
 FAST = ['--ros-args', '-p', 'mp_time_budget:=1.0', '-p', 'to_time_budget:=0.4']
 

@@ -257,7 +257,7 @@ def test_the_unmodified_copy_passes(tree_copy):
     ('import rclpy\n', 'rclpy'),
     ('from geometry_msgs.msg import Point\n', 'geometry_msgs'),
     ('from bioplan_safety.ros import common\n', 'rclpy'),       # through the ROS glue
-])
+], ids=['rclpy', 'message-package', 'ros-glue'])
 def test_a_core_module_that_imports_ros_fails_and_is_named(tree_copy, injected, blocked):
     root = tree_copy()
     _prepend(root / 'bioplan_safety' / 'bioplan_safety' / 'biomech' / 'forces.py', injected)

@@ -18,8 +18,6 @@ from e2e_helpers import plan_default, wait_for
 
 from bioplan_safety.ros.processes import find_executable
 
-rclpy = pytest.importorskip('rclpy')
-
 
 class Launcher:
     """`launch_graph` in a process, its output collected by a thread."""

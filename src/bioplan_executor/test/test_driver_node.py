@@ -8,20 +8,17 @@ import time
 
 import numpy as np
 import pytest
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from trajectory_msgs.msg import JointTrajectory
 
-rclpy = pytest.importorskip('rclpy')
-
-from rcl_interfaces.srv import SetParameters  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory  # noqa: E402
-
-from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces,  # noqa: E402
+from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces,
                               RobotPlan, SafetyStatus, ZeroJacobian)
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from bioplan_safety import biomech  # noqa: E402
-from bioplan_safety.ros import common as rc  # noqa: E402
-from bioplan_safety.ros.processes import wait_until  # noqa: E402
-from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp  # noqa: E402
+from geometry_msgs.msg import WrenchStamped
+from bioplan_safety import biomech
+from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.processes import wait_until
+from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp
 
 DRIVER = ('bioplan_executor', 'mock_franka_driver')
 MOVE, IDLE, REFLEX, USER_STOPPED = (FrankaRobotState.ROBOT_MODE_MOVE, FrankaRobotState.ROBOT_MODE_IDLE,

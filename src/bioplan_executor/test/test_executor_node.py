@@ -1,12 +1,13 @@
 """Executor node in a real process, driving the real mock Franka driver in another process.
 
 The test process plays the rest of the graph through the same interfaces: it serves
-/planner/get_plan with a limb plan computed by the biomech core (or the real planner node is
-used when it is installed, see test_with_real_planner), and it is the safety monitor (a latched
-SafetyStatus heartbeat whose state and life the tests control). What is checked: the
-robot-motion service and its codes, goal refusals and their codes, dry runs, a full execution
-(trajectory streamed, driver follows to the goal, feedback, plan topics), cancel, BUSY, and the
-aborts on STOP, FAULT, a dead monitor and a dead driver, each with its code and a hold.
+/planner/get_plan with a limb plan computed by the biomech core, and it is the safety monitor
+(graph_standins.FakeMonitor: a latched SafetyStatus heartbeat whose state and life the tests
+control); test_executor_with_real_nodes.py runs the executor among the real planner, monitor
+and recorder. What is checked: the robot-motion service and its codes, goal refusals and their
+codes, dry runs, a full execution (trajectory streamed, driver follows to the goal, feedback,
+plan topics), cancel, BUSY, and the aborts on STOP, FAULT, a dead monitor and a dead driver,
+each with its code and a hold.
 
 Reaction times are printed (cause -> hold seen on the command topic), not asserted: the bound
 itself is proven on a simulated clock in test_executor_core.py.
@@ -15,28 +16,26 @@ from __future__ import annotations
 
 import math
 import signal
-import threading
 import time
 
 import numpy as np
 import pytest
+import rclpy
+from action_msgs.msg import GoalStatus
+from graph_standins import FakeMonitor
+from rclpy.executors import MultiThreadedExecutor
+from trajectory_msgs.msg import JointTrajectory
 
-rclpy = pytest.importorskip('rclpy')
-
-from action_msgs.msg import GoalStatus  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory  # noqa: E402
-
-from bioplan_msgs.action import ExecutePlan  # noqa: E402
-from bioplan_msgs.msg import (ErrorCodes, FrankaRobotState, LimbTrajectory, RobotPlan,  # noqa: E402
+from bioplan_msgs.action import ExecutePlan
+from bioplan_msgs.msg import (ErrorCodes, FrankaRobotState, LimbTrajectory, RobotPlan,
                               SafetyStatus)
-from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecording  # noqa: E402
-from bioplan_safety.ros import common as rc  # noqa: E402
-from bioplan_safety.biomech.model import JOINT_NAMES, ArmModel, grasp_pose_batch  # noqa: E402
-from bioplan_safety.ros.processes import NodeProcess, wait_until  # noqa: E402
-from bioplan_executor import executor_core  # noqa: E402
-from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E402
-from bioplan_safety.robot.panda import PandaModel  # noqa: E402
+from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecording
+from bioplan_safety.ros import common as rc
+from bioplan_safety.biomech.model import JOINT_NAMES, ArmModel, grasp_pose_batch
+from bioplan_safety.ros.processes import NodeProcess, wait_until
+from bioplan_executor import executor_core
+from bioplan_executor.executor_node import LatestMessage, code_name
+from bioplan_safety.robot.panda import PandaModel
 
 # Faster quasi-static limits than the paper's so that a run takes seconds, not minutes. Liveness
 # timeouts doubled: on a shared 2-core machine under a full test load the Python driver can
@@ -68,50 +67,6 @@ def limb_plan(plan_id: str, side: str = 'right', n: int = 6, goal=GOAL_THETA) ->
     msg.force_margins = [MARGIN] * n
     msg.min_force_margin = MARGIN
     return msg
-
-
-class FakeMonitor:
-    """The safety monitor's side of the contract: a latched SafetyStatus heartbeat at 20 Hz."""
-
-    def __init__(self, node):
-        self.node = node
-        self.state = SafetyStatus.OK
-        self.reason = ''
-        self.margin = MARGIN
-        self.publisher = None
-        self.timer = None
-        self.lock = threading.Lock()
-
-    def start(self, state=SafetyStatus.OK, reason=''):
-        with self.lock:
-            self.state, self.reason = state, reason
-            if self.publisher is None:
-                self.publisher = self.node.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC,
-                                                            rc.LATCHED_QOS)
-                self.timer = self.node.create_timer(0.05, self.beat)
-        self.beat()
-
-    def set(self, state, reason='test'):
-        with self.lock:
-            self.state, self.reason = state, reason
-        self.beat()
-
-    def beat(self):
-        with self.lock:
-            if self.publisher is None:
-                return
-            msg = SafetyStatus(state=self.state, reason=self.reason, margin=self.margin,
-                               latched=self.state >= SafetyStatus.STOP)
-            msg.header.stamp = self.node.get_clock().now().to_msg()
-            self.publisher.publish(msg)
-
-    def kill(self):
-        """The monitor dies: no more statuses (its writer leaves the graph)."""
-        with self.lock:
-            if self.timer is not None:
-                self.node.destroy_timer(self.timer)
-                self.node.destroy_publisher(self.publisher)
-            self.timer = self.publisher = None
 
 
 class FakeRecorder:
@@ -159,7 +114,7 @@ class Graph:
         self.plans: dict = {}
         self.planner_service = None
         self.serve_plans(True)
-        self.monitor = FakeMonitor(self.node)
+        self.monitor = FakeMonitor(self.node, margin=MARGIN)
         self.recorder = FakeRecorder(self.node)
         self.commands = []   # (monotonic receive time, JointTrajectory)
         self.node.create_subscription(JointTrajectory, rc.TRAJECTORY_TOPIC,

@@ -1,6 +1,5 @@
 """The executor with its real neighbours, each in its own process: the planner (limb plan), the
-mock Franka driver, the recorder and the safety monitor (the test process stands in for the
-monitor only where the package has no monitor node yet).
+mock Franka driver, the recorder and the safety monitor.
 
 Plan the default scenario, plan the robot motion, execute it with recording: success, the bag
 exists, the result carries run id, margin and final state. Then a second run in which the
@@ -8,55 +7,33 @@ monitor is killed -9 mid-way: NO_MONITOR and the robot stops.
 """
 from __future__ import annotations
 
-import importlib.util
 import math
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+import rclpy
+from action_msgs.msg import GoalStatus
+from rclpy.executors import MultiThreadedExecutor
+from std_srvs.srv import Trigger
 
-rclpy = pytest.importorskip('rclpy')
-
-from action_msgs.msg import GoalStatus  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
-
-from bioplan_msgs.action import ExecutePlan  # noqa: E402
-from bioplan_msgs.msg import FrankaRobotState, SafetyStatus  # noqa: E402
-from bioplan_msgs.srv import PlanLimbTrajectory, PlanRobotMotion  # noqa: E402
-from bioplan_safety.ros import common as rc  # noqa: E402
-from bioplan_safety.ros.processes import NodeProcess, wait_until  # noqa: E402
-from bioplan_executor.executor_node import LatestMessage, code_name  # noqa: E402
+from bioplan_msgs.action import ExecutePlan
+from bioplan_msgs.msg import FrankaRobotState, SafetyStatus
+from bioplan_msgs.srv import PlanLimbTrajectory, PlanRobotMotion
+from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.processes import NodeProcess, wait_until
+from bioplan_executor.executor_node import LatestMessage, code_name
 
 # Fast quasi-static limits (a run in seconds) and lenient liveness limits: this test is about
 # the executor among real nodes on a shared 2-core machine, not about reaction times.
 FAST = ['-p', 'monitor_timeout:=0.6', '-p', 'driver_timeout:=0.6', '-p', 'startup_wait:=1.0',
         '-p', 'robot.max_grasp_speed:=0.15', '-p', 'robot.max_grasp_angular_speed:=0.75',
         '-p', 'robot.joint_speed_fraction:=0.5']
-REAL_MONITOR = importlib.util.find_spec('bioplan_safety.monitor.node') is not None
-
-
-def _have(module: str) -> bool:
-    return importlib.util.find_spec(module) is not None
-
-
-class FakeMonitor:
-    """Latched OK heartbeat at 20 Hz (only when the package has no monitor node)."""
-
-    def __init__(self, node):
-        self.pub = node.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
-        self.timer = node.create_timer(0.05, lambda: self.pub.publish(SafetyStatus(state=0, margin=0.5)))
-        self.node = node
-
-    def kill(self):
-        self.node.destroy_timer(self.timer)
-        self.node.destroy_publisher(self.pub)
 
 
 @pytest.fixture(scope='module')
 def real_graph(tmp_path_factory):
-    if not _have('bioplan_planner.planner_node') or not _have('bioplan_safety.bags.recorder_node'):
-        pytest.skip('planner or recorder node not in the workspace yet')
     tmp = tmp_path_factory.mktemp('real_graph')
     context = rclpy.context.Context()
     rclpy.init(context=context)
@@ -75,13 +52,10 @@ def real_graph(tmp_path_factory):
              'state': LatestMessage(poll, FrankaRobotState, rc.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)}
     try:
         start('driver', 'bioplan_executor', 'mock_franka_driver', '--ros-args', '-p', 'seed:=2')
-        if REAL_MONITOR:
-            # Lenient data-age limits: this test is about the executor among real nodes, on a
-            # shared 2-core machine where a Python process can be descheduled for 100+ ms.
-            start('monitor', 'bioplan_safety', 'safety_monitor', '--ros-args', '-p', 'stale_timeout:=0.6',
-                  '-p', 'silence_timeout:=0.6', '-p', 'pair_timeout:=0.3')
-        else:
-            graph['fake_monitor'] = FakeMonitor(node)
+        # Lenient data-age limits: this test is about the executor among real nodes, on a
+        # shared 2-core machine where a Python process can be descheduled for 100+ ms.
+        start('monitor', 'bioplan_safety', 'safety_monitor', '--ros-args', '-p', 'stale_timeout:=0.6',
+              '-p', 'silence_timeout:=0.6', '-p', 'pair_timeout:=0.3')
         start('recorder', 'bioplan_safety', 'recorder', '--ros-args', '-p', f'bags_dir:={tmp / "bags"}')
         start('planner', 'bioplan_planner', 'planner')
         start('executor', 'bioplan_executor', 'executor', '--ros-args', *FAST)
@@ -103,10 +77,8 @@ def real_graph(tmp_path_factory):
 
 def _reset_monitor(graph):
     """Clear a latched STOP/FAULT left by an earlier test (the real monitor latches)."""
-    if REAL_MONITOR:
-        from std_srvs.srv import Trigger
-        assert rc.call_service(graph['node'], Trigger, rc.MONITOR_RESET_SERVICE, Trigger.Request(),
-                               timeout=30.0).success
+    assert rc.call_service(graph['node'], Trigger, rc.MONITOR_RESET_SERVICE, Trigger.Request(),
+                           timeout=30.0).success
     latest = []
     sub = graph['node'].create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, latest.append, rc.LATCHED_QOS)
     ok = wait_until(lambda: latest and latest[-1].state in (SafetyStatus.OK, SafetyStatus.WARN), 10.0)
@@ -168,10 +140,7 @@ def test_monitor_killed_mid_run_aborts_with_no_monitor(real_graph):
     limb, _ = _plan(real_graph, seed=2)
     result_future, feedback = _execute(real_graph, limb.plan_id, speed_scale=0.5, record=True)
     assert wait_until(lambda: feedback and feedback[-1].progress > 0.2, 60.0), 'did not start moving'
-    if REAL_MONITOR:
-        real_graph['processes']['monitor'].kill()
-    else:
-        real_graph['fake_monitor'].kill()
+    real_graph['processes']['monitor'].kill()
     t_kill = time.monotonic()
     assert wait_until(result_future.done, 30.0), 'no result'
     result = result_future.result().result

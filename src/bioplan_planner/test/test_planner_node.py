@@ -11,12 +11,10 @@ import time
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip('rclpy')
-
-from bioplan_msgs.msg import ErrorCodes  # noqa: E402
-from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory  # noqa: E402
-from bioplan_safety.ros import common as rc  # noqa: E402
-from bioplan_safety.ros.processes import wait_until  # noqa: E402
+from bioplan_msgs.msg import ErrorCodes
+from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
+from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.processes import wait_until
 
 PLANNER = ('bioplan_planner', 'planner')
 FAST = ['--ros-args', '-p', 'mp_time_budget:=0.8', '-p', 'to_time_budget:=0.4']
@@ -133,7 +131,7 @@ def test_invalid_parameter_stops_the_node(node_process):
 
 
 # --------------------------------------------------------------------- issue 16: isolation
-from bioplan_planner.plan_worker import PlanWorker  # noqa: E402
+from bioplan_planner.plan_worker import PlanWorker
 
 
 def test_former_crash_pairs_are_planned_through_the_node(planner, ros_node, repro):

@@ -6,12 +6,10 @@ import subprocess
 import numpy as np
 import pytest
 
-pytest.importorskip('rclpy')
-
-from bioplan_safety.bags.analyze import analyze  # noqa: E402
-from bioplan_safety.biomech import FORCE_MODELS, SafetyLimits, evaluate_reactions, solve_reactions  # noqa: E402
-from bioplan_safety.bench.monitor import SyntheticScene, write_scene_bag  # noqa: E402
-from bioplan_safety.ros.processes import find_executable  # noqa: E402
+from bioplan_safety.bags.analyze import analyze
+from bioplan_safety.biomech import FORCE_MODELS, SafetyLimits, evaluate_reactions, solve_reactions
+from bioplan_safety.bench.monitor import SyntheticScene, write_scene_bag
+from bioplan_safety.ros.processes import find_executable
 
 MS = 1_000_000
 T0 = 1_700_000_000 * 1_000_000_000

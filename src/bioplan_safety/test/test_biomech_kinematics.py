@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from bioplan_safety.biomech import (
@@ -15,7 +16,6 @@ from bioplan_safety.biomech import (
     solve_measured, solve_reactions,
 )
 
-pin = pytest.importorskip("pinocchio")
 D = math.pi / 180.0
 SIDES = ["right", "left"]
 

@@ -2,6 +2,7 @@
 
 import math
 
+import fcl
 import numpy as np
 import pytest
 
@@ -10,7 +11,6 @@ from bioplan_safety.biomech import (
     segment_box_signed_distance,
 )
 
-fcl = pytest.importorskip("fcl")
 D = math.pi / 180.0
 
 

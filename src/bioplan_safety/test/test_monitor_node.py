@@ -6,15 +6,13 @@ import threading
 import numpy as np
 import pytest
 
-pytest.importorskip('rclpy')
+from bioplan_msgs.msg import SafetyStatus
+from std_srvs.srv import Trigger
 
-from bioplan_msgs.msg import SafetyStatus  # noqa: E402
-from std_srvs.srv import Trigger  # noqa: E402
-
-from bioplan_safety.ros import common as rc  # noqa: E402
-from bioplan_safety.biomech import ArmModel, solve_reactions  # noqa: E402
-from bioplan_safety.bench.monitor import SyntheticScene  # noqa: E402
-from bioplan_safety.ros.processes import wait_until  # noqa: E402
+from bioplan_safety.ros import common as rc
+from bioplan_safety.biomech import ArmModel, solve_reactions
+from bioplan_safety.bench.monitor import SyntheticScene
+from bioplan_safety.ros.processes import wait_until
 
 MS = 1_000_000
 # This machine is shared: generous data-health timeouts where a test is about something else.

@@ -7,28 +7,11 @@ import yaml
 
 from bioplan_safety.bags.reader import BagReadError, open_bag, starts_with_header
 from bioplan_safety.bags.writer import (BagExistsError, BagWriter, InvalidRunIdError,
-                                          MessageDefinitionSource, RecorderError,
+                                          MessageDefinitionSource,
                                           parse_qos_profiles_yaml, qos_profile_dict,
                                           qos_profiles_yaml, topic_matches, validate_run_id)
 
-pytest.importorskip('ament_index_python')
 
-
-def _installed(*types):
-    try:
-        for name in types:
-            MessageDefinitionSource().msg_text(name)
-        return True
-    except RecorderError:
-        return False
-
-
-needs_msgs = pytest.mark.skipif(
-    not _installed('std_msgs/msg/Header', 'bioplan_msgs/msg/SafetyStatus'),
-    reason='message definitions not installed (build the workspace)')
-
-
-@needs_msgs
 def test_full_definition_text_has_every_dependency_once_and_parses():
     from mcap_ros2._dynamic import generate_dynamic
     text = MessageDefinitionSource().full_text('bioplan_msgs/msg/SafetyStatus')
@@ -41,7 +24,6 @@ def test_full_definition_text_has_every_dependency_once_and_parses():
     assert 'bioplan_msgs/msg/SafetyStatus' in types
 
 
-@needs_msgs
 def test_type_hash_comes_from_the_generated_description():
     h = MessageDefinitionSource().type_hash('bioplan_msgs/msg/FrankaRobotState')
     assert h.startswith('RIHS01_') and len(h) == len('RIHS01_') + 64
@@ -84,7 +66,6 @@ def test_topic_patterns():
     assert topic_matches('/a/b/c', ['/a/**'])
 
 
-@needs_msgs
 def test_writer_refuses_to_overwrite_and_reader_salvages_every_cut(tmp_path):
     from rclpy.serialization import serialize_message  # test-side serialisation only
     from bioplan_msgs.msg import ZeroJacobian

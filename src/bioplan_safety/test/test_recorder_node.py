@@ -5,15 +5,13 @@ import time
 import pytest
 import yaml
 
-rclpy = pytest.importorskip('rclpy')
+from bioplan_msgs.msg import ErrorCodes, FrankaRobotState, LimbTrajectory, SafetyStatus
+from bioplan_msgs.srv import StartRecording, StopRecording
+from std_msgs.msg import String
 
-from bioplan_msgs.msg import ErrorCodes, FrankaRobotState, LimbTrajectory, SafetyStatus  # noqa: E402
-from bioplan_msgs.srv import StartRecording, StopRecording  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
-
-from bioplan_safety.ros import common as rc  # noqa: E402
-from bioplan_safety.bags.reader import open_bag  # noqa: E402
-from bioplan_safety.ros.processes import wait_until  # noqa: E402
+from bioplan_safety.ros import common as rc
+from bioplan_safety.bags.reader import open_bag
+from bioplan_safety.ros.processes import wait_until
 
 
 def start_recorder(node_process, bags, *extra):

@@ -6,15 +6,13 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip('rclpy')
+from bioplan_msgs.msg import SafetyStatus
+from diagnostic_msgs.msg import DiagnosticArray
 
-from bioplan_msgs.msg import SafetyStatus  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-
-from bioplan_safety.ros import common as rc  # noqa: E402
-from bioplan_safety.biomech import solve_reactions  # noqa: E402
-from bioplan_safety.bench.monitor import SyntheticScene, write_scene_bag  # noqa: E402
-from bioplan_safety.ros.processes import wait_until  # noqa: E402
+from bioplan_safety.ros import common as rc
+from bioplan_safety.biomech import solve_reactions
+from bioplan_safety.bench.monitor import SyntheticScene, write_scene_bag
+from bioplan_safety.ros.processes import wait_until
 
 # Fewer pairs than the depth of the monitor's 1 kHz reader queues and of the replayed writers'
 # history (100, ROBOT_STATE_QOS): a host stall during the 90 ms replay then delays the samples
