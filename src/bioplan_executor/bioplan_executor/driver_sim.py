@@ -138,6 +138,10 @@ class LoadParams:
         module docstring)
     side : "plan" (the LimbTrajectory's side, right without a plan), "right" or "left"
     upper_mass, fore_mass : segment masses [kg] (Table I: 5, 3) of the true arm
+    upper_length, fore_length : segment lengths S->E and E->W [m] (Table I: 0.22, 0.25) of the
+        true arm; the grasp stays at the same fraction of the forearm (0.22 of 0.25). An arm whose
+        grasp frame at the plan's start differs from the planned one by more than the attach
+        tolerances is not picked up (the hand is not where its grasp is)
     rate_hz : rate of the limb IK + reaction update [Hz]
     attach_position_tolerance, attach_orientation_tolerance : the arm is attached (loads the
         robot) only while the limb IK reaches the held grasp frame within these [m, rad]
@@ -160,6 +164,8 @@ class LoadParams:
     side: str = 'plan'
     upper_mass: float = 5.0
     fore_mass: float = 3.0
+    upper_length: float = 0.22
+    fore_length: float = 0.25
     rate_hz: float = 100.0
     attach_position_tolerance: float = 0.01
     attach_orientation_tolerance: float = 0.05
@@ -182,6 +188,8 @@ class LoadParams:
                                        code='UNKNOWN_SIDE')
         _in_range('upper_mass', self.upper_mass, 0.1, 30.0)
         _in_range('fore_mass', self.fore_mass, 0.1, 30.0)
+        _in_range('upper_length', self.upper_length, 0.1, 0.6)
+        _in_range('fore_length', self.fore_length, 0.1, 0.6)
         _in_range('load rate_hz', self.rate_hz, 1.0, 1000.0)
         _in_range('attach_position_tolerance', self.attach_position_tolerance, 1e-5, 0.2)
         _in_range('attach_orientation_tolerance', self.attach_orientation_tolerance, 1e-5, 1.0)
@@ -511,6 +519,16 @@ def _ik_result(result) -> Tuple[np.ndarray, float, float]:
             float(result.orientation_error))
 
 
+def true_arm(params: LoadParams, side: str = 'right') -> 'biomech.ArmModel':
+    """The simulated casualty's arm: Table I with the load's masses and lengths (the grasp at
+    the same fraction of the forearm's length as Table I's, radii and CoM fractions kept)."""
+    ref = biomech.ArmModel
+    return biomech.ArmModel.default(
+        side=side, upper_mass=params.upper_mass, fore_mass=params.fore_mass,
+        upper_length=params.upper_length, fore_length=params.fore_length,
+        grasp_distance=params.fore_length * ref.grasp_distance / ref.fore_length)
+
+
 class LimbLoadModel:
     """The casualty's passive arm attached at the grasp: configuration and wrench on the robot.
 
@@ -525,8 +543,7 @@ class LimbLoadModel:
                  theta_rest: Optional[Sequence[float]] = None):
         self.params = params.validate()
         self.side = side
-        self.arm = biomech.ArmModel.default(side=side, upper_mass=params.upper_mass,
-                                            fore_mass=params.fore_mass)
+        self.arm = true_arm(params, side)
         self.theta = np.asarray(params.initial_joints if theta_rest is None else theta_rest,
                                 dtype=float).copy()
         self.attached = False
@@ -739,7 +756,8 @@ class FaultInjector:
 class DriverSim:
     """The simulated Panda: commands in, one :class:`RobotSample` per control cycle out.
 
-    Thread use: :meth:`step` from the control loop; :meth:`update_load` from the load worker;
+    Thread use: :meth:`step` from the control loop; :meth:`update_load` from the load worker
+    (and from :meth:`step` once at a placement, serialised by a lock);
     :meth:`command`, :meth:`on_safety_status`, :meth:`set_robot_plan`, :meth:`set_limb_plan`,
     :meth:`set_params` from ROS callbacks. Commands and events are handed over through
     single-reference swaps and a short lock, never by sharing half-written arrays.
@@ -757,6 +775,7 @@ class DriverSim:
         self.params = (params or DriverParams()).validate()
         self._lock = threading.Lock()      # the limb model (rebuilt by callbacks, used by the worker)
         self._handoff = threading.Lock()   # commands and stops from callbacks to the control loop
+        self._load_update = threading.Lock()  # update_load: the worker, or the loop at a placement
         self._data = panda.create_data()          # control loop's Pinocchio workspace
         self._load_data = panda.create_data()     # load worker's
         self._desired_data = panda.create_data()  # desired TCP pose (tracking lag only)
@@ -811,8 +830,9 @@ class DriverSim:
             self._noise = np.zeros((0, 7))
         if params.tau_noise_std != old.tau_noise_std:
             self._noise = np.zeros((0, 7))
-        if (params.load.side, params.load.upper_mass, params.load.fore_mass) != (
-                old.load.side, old.load.upper_mass, old.load.fore_mass):
+        arm_fields = lambda lp: (lp.side, lp.upper_mass, lp.fore_mass, lp.upper_length,  # noqa: E731
+                                 lp.fore_length)
+        if arm_fields(params.load) != arm_fields(old.load):
             self._rebuild_limb(keep_theta=True)
         elif self.limb is not None:
             self.limb.params = params.load   # model, tone, push, tolerances: read at each update
@@ -980,6 +1000,12 @@ class DriverSim:
             s.q[:] = q
             s.q_d[:] = q
             self._hold_q = q.copy()
+            # The arm's load at the new configuration now, not at the worker's next update:
+            # a sample at the grasp without the arm's weight is a transient no real robot shows
+            # (the monitor would judge the arm's whole weight on the shoulder).
+            self._q_shared = q.copy()
+            self._stamp_shared = now_ns
+            self.update_load()
             self.events.append(('info', "placed at the robot plan's first configuration"))
         if pending is not None:
             self._take_pending(pending)
@@ -1074,6 +1100,10 @@ class DriverSim:
     # ---------------------------------------------------------------- the load worker
     def update_load(self) -> LoadState:
         """Recompute the arm's configuration and wrench from the latest measured q."""
+        with self._load_update:
+            return self._update_load()
+
+    def _update_load(self) -> LoadState:
         q = self._q_shared
         stamp = self._stamp_shared
         with self._lock:

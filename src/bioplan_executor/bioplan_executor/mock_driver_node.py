@@ -77,6 +77,9 @@ PARAM_DOCS = {
                   ('plan', 'right', 'left')),
     'load.upper_mass': ('upper-arm mass of the true arm [kg]', (0.1, 30.0)),
     'load.fore_mass': ('forearm + hand mass of the true arm [kg]', (0.1, 30.0)),
+    'load.upper_length': ('upper-arm length (shoulder to elbow) of the true arm [m]', (0.1, 0.6)),
+    'load.fore_length': ('forearm length (elbow to wrist) of the true arm [m]; the grasp stays '
+                         'at 0.88 of it', (0.1, 0.6)),
     'load.rate_hz': ('rate of the limb IK + reaction update [Hz]', (1.0, 1000.0)),
     'load.attach_position_tolerance': ('the arm loads the hand only within this IK residual [m]',
                                        (1e-5, 0.2)),

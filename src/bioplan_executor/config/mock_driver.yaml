@@ -24,6 +24,8 @@ mock_franka_driver:
       side: plan                    # plan (from /bioplan/limb_plan) | right | left
       upper_mass: 5.0               # [kg] (paper Table I)
       fore_mass: 3.0                # [kg] forearm + hand (Table I)
+      upper_length: 0.22            # [m] shoulder to elbow (Table I)
+      fore_length: 0.25             # [m] elbow to wrist (Table I); grasp at 0.22 of 0.25
       rate_hz: 100.0                # limb IK + reactions update [Hz]
       attach_position_tolerance: 0.01      # [m] the hand picks the arm up within this distance
       attach_orientation_tolerance: 0.05   # [rad] ... and this rotation
