@@ -11,42 +11,11 @@ from __future__ import annotations
 import math
 
 import pytest
-import yaml
 from e2e_helpers import plan_default, read_bag
 
 from bioplan_msgs.msg import ErrorCodes
 
 pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
-
-
-@pytest.fixture
-def graph_with(tmp_path, monkeypatch):
-    """Factory: the five-node graph with ``{node: {param: value}}`` merged into graph.yaml."""
-    from bioplan_executor.launcher import Graph, default_params_file
-    monkeypatch.setenv('BIOPLAN_ROOT', str(tmp_path))
-    started = []
-
-    def start(overrides: dict) -> Graph:
-        with open(default_params_file()) as f:
-            params = yaml.safe_load(f)
-        for node, values in overrides.items():
-            section = params.setdefault(node, {}).get('ros__parameters') or {}
-            section.update(values)
-            params[node]['ros__parameters'] = section
-        path = tmp_path / 'graph.yaml'
-        path.write_text(yaml.safe_dump(params))
-        graph = Graph(params_file=str(path), log_dir=tmp_path / 'logs')
-        started.append(graph)
-        graph.start()
-        missing = graph.wait_ready(timeout=120.0, progress=lambda *_: None)
-        assert not missing, f'graph not ready: {missing}'
-        return graph
-
-    yield start
-    for graph in started:
-        graph.stop()
-        for name, process in graph.processes.items():
-            print(f'----- {name} (exit {process.returncode()}) -----\n{process.log_text()[-3000:]}')
 
 
 def _statuses(bag_path):

@@ -508,6 +508,25 @@ def plan_limb_path(arm: ArmModel, start: Sequence[float], goal: Sequence[float],
         raise err from None
 
 
+def _direct_path_hint(arm: ArmModel, start: np.ndarray, goal: np.ndarray,
+                      config: PlannerConfig) -> str:
+    """Why a search may have failed, for NO_SOLUTION's message: the first force limit that the
+    straight joint-space path crosses for the nominal casualty (e.g. a heavy arm whose held goal
+    is safe but whose lift-off is not), or '' when it crosses none."""
+    dense = dense_path(np.stack([start, goal]), config.resolution)
+    batch = evaluate_safety_batch(arm, dense, config.force_model, config.limits,
+                                  ground_tolerance=config.ground_tolerance)
+    bad = np.flatnonzero(~np.isfinite(batch.margin) | (batch.margin <= 0.0))
+    if not bad.size:
+        return ''
+    k = int(bad[0])
+    reason = evaluate_safety(arm, dense[k], config.force_model, config.limits,
+                             ground_tolerance=config.ground_tolerance).reason
+    where = ', '.join(f'{math.degrees(v):.0f}' for v in dense[k])
+    return (f'; the direct path crosses a force limit for this casualty at [{where}] deg: '
+            f'{reason}')
+
+
 def _plan(arm, start, goal, config: PlannerConfig, seed, collision, cancel) -> PlanResult:
     t0 = time.monotonic()
     n = len(arm.joint_names)
@@ -548,7 +567,8 @@ def _plan(arm, start, goal, config: PlannerConfig, seed, collision, cancel) -> P
             mp = plan_motion(problem, start, goal, config.mp_config(), seed=seed, cancel=cancel)
         except NoSolution as exc:
             raise NoSolution(f'no safe path under {config.force_model} with {name}: '
-                             f'{exc.message}') from None
+                             f'{exc.message}{_direct_path_hint(arm, start, goal, config)}'
+                             ) from None
         mp_path, stop = mp.path, mp.stop_reason
         mp_stats = PathStats(mp.cost, mp.position_length, mp.orientation_length, mp.time)
         ok, bad = _dense_ok(problem, mp_path, config.resolution)
