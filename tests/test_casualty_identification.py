@@ -1,9 +1,9 @@
 """The robot weighing the arm it lifts: identification and the predictive stop, whole graph.
 
 The mock driver's true casualty is its own (``load.upper_mass``, ``load.fore_mass``); the plan
-assumes another. Everything is read back from the bag the recorder wrote. (The predictive stop is
-tested on the monitor's own tracker in src/bioplan_safety/test/test_casualty_tracker.py and
-measured by identify_bench; its whole-graph drill is not here yet, see docs/decisions.md.)
+assumes another. Everything is read back from the bag the recorder wrote. (The predictive stop's
+whole-graph drill is tests/test_predictive_stop.py; on the tracker alone,
+src/bioplan_safety/test/test_casualty_tracker.py; measured by identify_bench.)
 """
 
 from __future__ import annotations

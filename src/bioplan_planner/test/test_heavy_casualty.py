@@ -2,7 +2,7 @@
 
 The balanced model puts m_a g / 2 on the shoulder of a vertical humerus (147 N for a 30 kg upper
 arm, under the 150 N limit), but lifting the arm off the ground loads the shoulder more than
-holding it up (199 N at 7 deg of flexion for 28 kg): the goal is valid and every lift-off is not.
+holding it up (213 N at 7 deg of flexion): the goal is valid and every lift-off is not.
 The planner answers NO_SOLUTION, not GOAL_INVALID, and its message names the force the direct
 path would cross. (A goal that is itself unsafe, e.g. a 40 kg upper arm held vertically, stays
 GOAL_INVALID with the limit: test_robust_planning.)
