@@ -101,10 +101,10 @@ def test_heavier_casualty_is_stopped_before_the_late_crossing(graph_with, operat
     # late in the lift: after more than half of the time the arm is off the ground
     assert plan_time[crossing] > 0.5 * lift_end
 
-    r = set_parameters(operator.node, 'mock_franka_driver',
-                       {'load.upper_mass': true_arm.upper_mass,
-                        'load.fore_mass': true_arm.fore_mass})
-    assert all(x.successful for x in r.results), [x.reason for x in r.results]
+    results = set_parameters(operator.node, 'mock_franka_driver',
+                             {'load.upper_mass': true_arm.upper_mass,
+                              'load.fore_mass': true_arm.fore_mass})
+    assert all(x.successful for x in results), [x.reason for x in results]
     robot = operator.plan_robot(plan.plan_id, seed=3)
     assert robot.success, robot.message
     result = operator.execute(plan.plan_id, record=True).result

@@ -555,6 +555,9 @@ class ExecutorNode(Node):
             self._plans.move_to_end(plan_id)
             while len(self._plans) > self.params.max_stored_plans:
                 self._plans.popitem(last=False)
+        # The limb plan first: the driver places the robot at the robot plan's start together
+        # with the arm at the limb plan's, and the monitor judges that pair.
+        self._limb_pub.publish(limb)
         self._robot_plan_pub.publish(msg)
         self.get_logger().info(f'robot plan for {plan_id}: {result.samples_tried} samples, '
                                f'{len(result.q)} waypoints, {result.trajectory.duration:.1f} s')

@@ -262,6 +262,12 @@ class MockFrankaDriver(Node):
         self._cycle = 0
         self._last_mode = None
         self._plan_id = ''
+        # The robot is placed at a robot plan's start only together with the arm at its limb
+        # plan's start (same plan id): placed before the driver knows where the arm is, the hand
+        # would hold nothing at a raised grasp, which the monitor reads as the whole arm's
+        # weight on the shoulder. (plan_id, wMb, eMg, first_q) waiting for its limb plan:
+        self._limb_plan_id = ''
+        self._waiting_placement = None
 
         self._make_messages()
         # Canonical CDR on every topic (ros_common.CanonicalPublisher): the 1 kHz ones publish
@@ -380,12 +386,15 @@ class MockFrankaDriver(Node):
                 q = list(traj.points[0].positions)
                 if sorted(names) == sorted(ds.ARM_JOINT_NAMES) and len(q) == 7:
                     first_q = [q[names.index(n)] for n in ds.ARM_JOINT_NAMES]
-            placed = self.sim.set_robot_plan(wMb, eMg, first_q if msg.plan_id != self._plan_id
-                                             else None)
+            new = msg.plan_id != self._plan_id
+            wait = new and first_q is not None and msg.plan_id != self._limb_plan_id
+            placed = self.sim.set_robot_plan(wMb, eMg, first_q if new and not wait else None)
             self._plan_id = msg.plan_id
+            self._waiting_placement = (msg.plan_id, wMb, eMg, first_q) if wait else None
             self.get_logger().info(f"robot plan '{msg.plan_id}': base at "
                                    f'{np.round(wMb[:3, 3], 3).tolist()}'
-                                   + (', robot placed at its first configuration' if placed else ''))
+                                   + (', robot placed at its first configuration' if placed else '')
+                                   + (', placement waits for its limb plan' if wait else ''))
         except (ds.DriverSimError, ValueError) as exc:
             self.get_logger().error(f'robot plan ignored: {exc}')
 
@@ -401,8 +410,14 @@ class MockFrankaDriver(Node):
                 elif len(q) == 5:
                     theta = q
             self.sim.set_limb_plan(msg.side, theta)
+            self._limb_plan_id = msg.plan_id
             self.get_logger().info(f"limb plan '{msg.plan_id}': {msg.side} arm"
                                    + (f' starting at {np.round(theta, 3).tolist()}' if theta else ''))
+            waiting, self._waiting_placement = self._waiting_placement, None
+            if waiting is not None and waiting[0] == msg.plan_id:
+                if self.sim.set_robot_plan(*waiting[1:]):
+                    self.get_logger().info(f"robot plan '{msg.plan_id}': robot placed at its "
+                                           'first configuration, with the arm')
         except (ds.DriverSimError, ValueError) as exc:
             self.get_logger().error(f'limb plan ignored: {exc}')
 
