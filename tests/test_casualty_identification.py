@@ -1,9 +1,9 @@
 """The robot weighing the arm it lifts: identification and the predictive stop, whole graph.
 
 The mock driver's true casualty is its own (``load.upper_mass``, ``load.fore_mass``); the plan
-assumes another. Everything is read back from the bag the recorder wrote. (The predictive stop is
-tested on the monitor's own tracker in src/bioplan_safety/test/test_casualty_tracker.py and
-measured by identify_bench; its whole-graph drill is not here yet, see docs/decisions.md.)
+assumes another. Everything is read back from the bag the recorder wrote. (The predictive stop's
+whole-graph drill is tests/test_predictive_stop.py; on the tracker alone,
+src/bioplan_safety/test/test_casualty_tracker.py; measured by identify_bench.)
 """
 
 from __future__ import annotations
@@ -11,42 +11,11 @@ from __future__ import annotations
 import math
 
 import pytest
-import yaml
 from e2e_helpers import plan_default, read_bag
 
 from bioplan_msgs.msg import ErrorCodes
 
 pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
-
-
-@pytest.fixture
-def graph_with(tmp_path, monkeypatch):
-    """Factory: the five-node graph with ``{node: {param: value}}`` merged into graph.yaml."""
-    from bioplan_executor.launcher import Graph, default_params_file
-    monkeypatch.setenv('BIOPLAN_ROOT', str(tmp_path))
-    started = []
-
-    def start(overrides: dict) -> Graph:
-        with open(default_params_file()) as f:
-            params = yaml.safe_load(f)
-        for node, values in overrides.items():
-            section = params.setdefault(node, {}).get('ros__parameters') or {}
-            section.update(values)
-            params[node]['ros__parameters'] = section
-        path = tmp_path / 'graph.yaml'
-        path.write_text(yaml.safe_dump(params))
-        graph = Graph(params_file=str(path), log_dir=tmp_path / 'logs')
-        started.append(graph)
-        graph.start()
-        missing = graph.wait_ready(timeout=120.0, progress=lambda *_: None)
-        assert not missing, f'graph not ready: {missing}'
-        return graph
-
-    yield start
-    for graph in started:
-        graph.stop()
-        for name, process in graph.processes.items():
-            print(f'----- {name} (exit {process.returncode()}) -----\n{process.log_text()[-3000:]}')
 
 
 def _statuses(bag_path):

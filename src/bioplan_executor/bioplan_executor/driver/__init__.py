@@ -26,7 +26,7 @@ from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel
 
 from .errors import DriverSimError, InvalidArgumentError, MotionLocked, TrajectoryRejected
 from .faults import FaultInjector, PublishPlan
-from .limb_load import LimbLoadModel, LoadState, limb_jacobian, wrench_on_robot_at_tcp
+from .limb_load import LimbLoadModel, LoadState, limb_jacobian, true_arm, wrench_on_robot_at_tcp
 from .loop import DriverRuntime, LoopStats, PeriodicLoop, set_realtime_priority
 from .modes import (ROBOT_MODE_IDLE, ROBOT_MODE_MOVE, ROBOT_MODE_NAMES, ROBOT_MODE_OTHER,
                     ROBOT_MODE_REFLEX, ROBOT_MODE_USER_STOPPED, STATUS_FAULT, STATUS_OK,
@@ -44,7 +44,7 @@ __all__ = [
     'STATUS_OK', 'STATUS_WARN', 'STATUS_STOP', 'STATUS_FAULT',
     'DriverMode', 'Event', 'Act', 'Inputs', 'Action', 'transition', 'robot_mode',
     'LoadParams', 'FaultParams', 'DriverParams', 'TrajectoryCommand', 'JointSpline',
-    'build_spline', 'LoadState', 'LimbLoadModel', 'RobotSample', 'TorqueSensor',
+    'build_spline', 'LoadState', 'LimbLoadModel', 'true_arm', 'RobotSample', 'TorqueSensor',
     'fill_kinematics', 'PublishPlan', 'FaultInjector',
     'DriverSim', 'LoopStats', 'PeriodicLoop', 'DriverRuntime', 'set_realtime_priority',
     'wrench_on_robot_at_tcp', 'limb_jacobian', 'ARM_JOINT_NAMES', 'PandaModel',

@@ -85,6 +85,16 @@ def _ik_result(result) -> Tuple[np.ndarray, float, float]:
             float(result.orientation_error))
 
 
+def true_arm(params: LoadParams, side: str = 'right') -> 'biomech.ArmModel':
+    """The simulated casualty's arm: Table I with the load's masses and lengths (the grasp at
+    the same fraction of the forearm's length as Table I's, radii and CoM fractions kept)."""
+    ref = biomech.ArmModel
+    return biomech.ArmModel.default(
+        side=side, upper_mass=params.upper_mass, fore_mass=params.fore_mass,
+        upper_length=params.upper_length, fore_length=params.fore_length,
+        grasp_distance=params.fore_length * ref.grasp_distance / ref.fore_length)
+
+
 class LimbLoadModel:
     """The casualty's passive arm attached at the grasp: configuration and wrench on the robot.
 
@@ -99,8 +109,7 @@ class LimbLoadModel:
                  theta_rest: Optional[Sequence[float]] = None):
         self.params = params.validate()
         self.side = side
-        self.arm = biomech.ArmModel.default(side=side, upper_mass=params.upper_mass,
-                                            fore_mass=params.fore_mass)
+        self.arm = true_arm(params, side)
         self.theta = np.asarray(params.initial_joints if theta_rest is None else theta_rest,
                                 dtype=float).copy()
         self.attached = False

@@ -51,6 +51,10 @@ class LoadParams:
         module docstring)
     side : "plan" (the LimbTrajectory's side, right without a plan), "right" or "left"
     upper_mass, fore_mass : segment masses [kg] (Table I: 5, 3) of the true arm
+    upper_length, fore_length : segment lengths S->E and E->W [m] (Table I: 0.22, 0.25) of the
+        true arm; the grasp stays at the same fraction of the forearm (0.22 of 0.25). An arm whose
+        grasp frame at the plan's start differs from the planned one by more than the attach
+        tolerances is not picked up (the hand is not where its grasp is)
     rate_hz : rate of the limb IK + reaction update [Hz]
     attach_position_tolerance, attach_orientation_tolerance : the arm is attached (loads the
         robot) only while the limb IK reaches the held grasp frame within these [m, rad]
@@ -73,6 +77,8 @@ class LoadParams:
     side: str = 'plan'
     upper_mass: float = 5.0
     fore_mass: float = 3.0
+    upper_length: float = 0.22
+    fore_length: float = 0.25
     rate_hz: float = 100.0
     attach_position_tolerance: float = 0.01
     attach_orientation_tolerance: float = 0.05
@@ -95,6 +101,8 @@ class LoadParams:
                                        code='UNKNOWN_SIDE')
         _in_range('upper_mass', self.upper_mass, 0.1, 30.0)
         _in_range('fore_mass', self.fore_mass, 0.1, 30.0)
+        _in_range('upper_length', self.upper_length, 0.1, 0.6)
+        _in_range('fore_length', self.fore_length, 0.1, 0.6)
         _in_range('load rate_hz', self.rate_hz, 1.0, 1000.0)
         _in_range('attach_position_tolerance', self.attach_position_tolerance, 1e-5, 0.2)
         _in_range('attach_orientation_tolerance', self.attach_orientation_tolerance, 1e-5, 1.0)

@@ -50,7 +50,8 @@ _SAFETY_OK = Inputs(Event.SAFETY_OK)
 class DriverSim:
     """The simulated Panda: commands in, one :class:`RobotSample` per control cycle out.
 
-    Thread use: :meth:`step` from the control loop; :meth:`update_load` from the load worker;
+    Thread use: :meth:`step` from the control loop; :meth:`update_load` from the load worker
+    (and from :meth:`step` once at a placement, serialised by a lock);
     :meth:`command`, :meth:`on_safety_status`, :meth:`set_robot_plan`, :meth:`set_limb_plan`,
     :meth:`set_params` from ROS callbacks. Every event goes through
     :func:`~bioplan_executor.driver.modes.transition` under the hand-over lock, whichever thread
@@ -69,6 +70,7 @@ class DriverSim:
         self.panda = panda
         self.params = (params or DriverParams()).validate()
         self._lock = threading.Lock()      # the limb model (rebuilt by callbacks, used by the worker)
+        self._load_update = threading.Lock()  # update_load: the worker, or the loop at a placement
         self._handoff = threading.Lock()   # the mode and the commands handed to the control loop
         self._data = panda.create_data()          # control loop's Pinocchio workspace
         self._load_data = panda.create_data()     # load worker's
@@ -115,8 +117,9 @@ class DriverSim:
             self.sensor.reseed(params.seed)
         elif params.tau_noise_std != old.tau_noise_std:
             self.sensor.drop_noise()
-        if (params.load.side, params.load.upper_mass, params.load.fore_mass) != (
-                old.load.side, old.load.upper_mass, old.load.fore_mass):
+        arm_fields = lambda lp: (lp.side, lp.upper_mass, lp.fore_mass, lp.upper_length,  # noqa: E731
+                                 lp.fore_length)
+        if arm_fields(params.load) != arm_fields(old.load):
             self._rebuild_limb(keep_theta=True)
         elif self.limb is not None:
             self.limb.params = params.load   # model, tone, push, tolerances: read at each update
@@ -257,6 +260,12 @@ class DriverSim:
             s.q[:] = place
             s.q_d[:] = place
             self._hold_q = place.copy()
+            # The arm's load at the new configuration now, not at the worker's next update:
+            # a sample at the grasp without the arm's weight is a transient no real robot shows
+            # (the monitor would judge the arm's whole weight on the shoulder).
+            self._q_shared = place.copy()
+            self._stamp_shared = now_ns
+            self.update_load()
         if pending is not None:
             self._take(pending, user_stop)
 
@@ -336,6 +345,10 @@ class DriverSim:
     # ---------------------------------------------------------------- the load worker
     def update_load(self) -> LoadState:
         """Recompute the arm's configuration and wrench from the latest measured q."""
+        with self._load_update:
+            return self._update_load()
+
+    def _update_load(self) -> LoadState:
         q = self._q_shared
         stamp = self._stamp_shared
         with self._lock:
