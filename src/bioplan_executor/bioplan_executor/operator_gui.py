@@ -19,11 +19,15 @@ file, websocket and action checks (:class:`~bioplan_executor.operator_gui_core.T
 The page can show files inside the bags directory only, and runs no command but
 ``analyze_bag`` on a bag the executor reported.
 
-Operator presence: an execution started from a page carries a deadman (ExecutePlan's
-``deadman_*`` fields). While it runs, the station asks that page's browser for a round trip
-``presence_rate`` times a second and sends one heartbeat per answer; a closed tab or a lost
-network stops the answers, and the executor holds the robot ``deadman_timeout`` later
-(OPERATOR_LOST), as a STOP would.
+Frames and operator presence: each refresh tick pushes what changed and then asks the browser
+for a round trip (:data:`FRAME_JS`); the browser handles its socket messages in order, so the
+answer means it has applied that frame. The next frame waits for it (at most
+``frame_timeout``): a browser slower than the update rate gets fewer, fresher frames instead
+of a growing backlog (the page stays responsive, clicks and dialogs are not queued behind
+stale updates). An execution started from a page carries a deadman (ExecutePlan's
+``deadman_*`` fields), and each answered round trip of that page sends one heartbeat: a closed
+tab, a lost network or a browser too far behind to show the live state stop the beats, and the
+executor holds the robot ``deadman_timeout`` later (OPERATOR_LOST), as a STOP would.
 """
 from __future__ import annotations
 
@@ -42,6 +46,7 @@ from typing import Optional
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from std_msgs.msg import Bool
 from visualization_msgs.msg import MarkerArray
 
 from bioplan_safety import ros_common as rc
@@ -53,7 +58,8 @@ from bioplan_executor.operator_gui_core import (NOT_CONNECTED_STYLE, STATE_STYLE
                                                 bag_relative_path, generate_token, safe_bag_file,
                                                 scene_shapes, token_matches)
 
-__all__ = ['GuiBackend', 'Snapshot', 'OperatorPage', 'create_app', 'main', 'SCENE_MARKERS_TOPIC']
+__all__ = ['GuiBackend', 'Snapshot', 'OperatorPage', 'create_app', 'main', 'SCENE_MARKERS_TOPIC',
+           'FRAME_JS']
 
 SCENE_MARKERS_TOPIC = rc.SCENE_MARKERS_TOPIC
 # BEST_EFFORT matches a reliable or a best-effort publisher, and a slow station is never sent
@@ -61,6 +67,10 @@ SCENE_MARKERS_TOPIC = rc.SCENE_MARKERS_TOPIC
 SCENE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 ANALYSIS_PLOTS = ('forces_models.png', 'measured_vs_predicted.png')
+# The recovery actions: button name -> OperatorClient method (bioplan_msgs/action/Recover).
+RECOVERY_ACTIONS = {'Resume': 'resume', 'Retreat': 'retreat', 'Recover': 'recover', 'Release': 'release'}
+# The round trip after each frame (the comment names it for NiceGUI's simulated browser rules).
+FRAME_JS = '1 /* bioplan frame */'
 
 
 @dataclass
@@ -90,6 +100,23 @@ class Snapshot:
     plan: Optional[dict] = None
     robot_plan: Optional[dict] = None
     runs_version: int = 0
+    holding: Optional[bool] = None        # /panda/grasp_state: the hand holds the limb (None: unknown)
+    ground_supported: bool = False        # the monitor: the limb rests on the ground
+    interrupted: bool = False             # this station's last motion ended before its goal
+
+    def recovery_allowed(self) -> dict:
+        """Which recovery buttons the graph's state allows now: {button name: bool}.
+
+        Every one needs the graph connected, the hand holding the limb and no call running;
+        Resume also an interrupted motion and no latch (it goes on towards the goal under the
+        plain limits: Reset first); Release the limb resting on the ground (the executor
+        refuses it held up). Retreat and Recover run under the monitor's recovery rule, so a
+        latched STOP allows them.
+        """
+        base = self.connected and bool(self.holding) and not self.busy
+        return {'Resume': base and self.interrupted and not self.latched,
+                'Retreat': base, 'Recover': base,
+                'Release': base and self.ground_supported}
 
 
 def _norm(v) -> float:
@@ -121,6 +148,7 @@ class GuiBackend:
         self._lock = threading.Lock()
         self._history = ForceHistory(config.history)
         self._status = None
+        self._holding: Optional[bool] = None
         self._markers_raw: bytes | None = None
         self._markers_seq = 0
         self._shapes: dict = {}
@@ -131,6 +159,8 @@ class GuiBackend:
         self.client.add_status_listener(self._on_status)
         self.client.node.create_subscription(MarkerArray, SCENE_MARKERS_TOPIC, self._on_markers,
                                              SCENE_QOS, raw=True)
+        self.client.node.create_subscription(Bool, rc.GRASP_STATE_TOPIC, self._on_grasp,
+                                             rc.LATCHED_QOS)
 
     def close(self) -> None:
         self.client.close()
@@ -144,6 +174,10 @@ class GuiBackend:
             self._status = (msg, m, p, lim)
             self._history.add(time.monotonic(), fractions)
 
+    def _on_grasp(self, msg: Bool) -> None:
+        with self._lock:
+            self._holding = bool(msg.data)
+
     def _on_markers(self, raw: bytes) -> None:
         with self._lock:
             self._markers_raw = raw
@@ -156,6 +190,7 @@ class GuiBackend:
         with self._lock:
             snap = Snapshot(**self._snap.__dict__)
             status = self._status
+            snap.holding = self._holding
         snap.heartbeat_age = age
         snap.connected = age <= self.config.connected_timeout
         if status is not None:
@@ -165,6 +200,7 @@ class GuiBackend:
             snap.plan_id, snap.waypoint, snap.margin = msg.plan_id, int(msg.waypoint), float(msg.margin)
             snap.measured, snap.predicted, snap.limits = m, p, lim
             snap.warn_fraction = float(msg.limits.warn_fraction)
+            snap.ground_supported = bool(msg.measured.ground_supported)
             if snap.connected:
                 snap.state_name, snap.color = STATE_STYLE.get(int(msg.state), ('?', '#000000'))
         return snap
@@ -294,7 +330,54 @@ class GuiBackend:
         finally:
             record.bag_rel = bag_relative_path(self.config.bags_dir, record.bag_path)
             self._end(f'run {record.run_id or "-"}: {record.outcome}: {record.message}',
-                      executing=False, owner='', progress_text=record.outcome)
+                      executing=False, owner='', progress_text=record.outcome,
+                      interrupted=record.outcome not in ('SUCCESS', 'REJECTED', 'NOT_CONNECTED'))
+            with self._lock:
+                self._snap.runs_version += 1
+        return record
+
+    def recovery(self, button: str, to: str = '') -> Optional[RunRecord]:
+        """One recovery motion (``button`` of :data:`RECOVERY_ACTIONS`; ``to``: Recover's
+        named goal pose) through OperatorClient, as a run of this session."""
+        method = RECOVERY_ACTIONS[button]
+        if method == 'recover' and not to:
+            self._update(message='recover: choose the pose to recover to')
+            return None
+        self._begin(button.lower())
+        record = RunRecord(plan_id='', action=button.lower())
+        self._update(executing=True, progress=0.0, progress_text=f'{button.lower()}: starting')
+        with self._lock:
+            self.runs.insert(0, record)
+            self._snap.runs_version += 1
+
+        def on_feedback(fb) -> None:
+            self._update(progress=float(fb.progress),
+                         progress_text=f'{button.lower()}: {100 * fb.progress:.0f} %  waypoint '
+                                       f'{fb.waypoint + 1}/{fb.waypoint_count}')
+        kwargs = {'to': to} if method == 'recover' else {}
+        try:
+            outcome = getattr(self.client, method)(on_feedback=on_feedback, **kwargs)
+            r = outcome.result
+            if r is None:
+                record.outcome, record.message = 'REJECTED', 'goal rejected by the executor'
+            else:
+                record.outcome = 'SUCCESS' if r.success else rc.code_name(r.error_code)
+                record.message, record.run_id, record.bag_path = r.message, r.run_id, r.bag_path
+                record.duration, record.min_margin = r.duration, r.min_margin
+                record.plan_id = r.plan_id
+        except OperatorError as exc:
+            record.outcome, record.message = 'NOT_CONNECTED', str(exc)
+        finally:
+            record.bag_rel = bag_relative_path(self.config.bags_dir, record.bag_path)
+            # Is there still a plan to resume? Not after a resume or a recovery reached its goal
+            # or a release; yes after a retreat (back at the start) or a motion cut short.
+            changes = {}
+            if record.outcome == 'SUCCESS':
+                changes['interrupted'] = method == 'retreat'
+            elif record.outcome not in ('REJECTED', 'NOT_CONNECTED') and method in ('retreat', 'recover'):
+                changes['interrupted'] = True
+            self._end(f'{button.lower()} {record.run_id or "-"}: {record.outcome}: {record.message}',
+                      executing=False, progress_text=f'{button.lower()}: {record.outcome}', **changes)
             with self._lock:
                 self._snap.runs_version += 1
         return record
@@ -371,8 +454,9 @@ class OperatorPage:
     """One browser tab's view: built once, refreshed from the backend's snapshot by timers."""
 
     def __init__(self, backend: GuiBackend):
-        from nicegui import ui
+        from nicegui import background_tasks, ui
         self.ui = ui
+        self._background = background_tasks
         self.backend = backend
         self.config = backend.config
         self.client = ui.context.client
@@ -382,12 +466,12 @@ class OperatorPage:
         self._scene_objects: dict = {}   # shape key -> (kind, args, Object3D)
         self._runs_version = -1
         self._present = True
+        self._frame_sent: float | None = None   # monotonic time of the unanswered frame
+        self.frames = FrameStats()
         self.client.on_disconnect(self._on_disconnect)
         self._build()
-        ui.timer(1.0 / self.config.update_rate, self.refresh)
-        ui.timer(1.0 / self.config.plot_rate, self.refresh_plot)
-        self._presence_timer = ui.timer(1.0 / self.config.presence_rate, self._presence_tick,
-                                        active=False)
+        ui.timer(1.0 / self.config.update_rate, self.tick)
+        ui.timer(1.0 / self.config.plot_rate, self.tick_plot)
         ui.timer(0.1, self._load_scenarios, once=True)
 
     # --- layout ---------------------------------------------------------------------------------
@@ -409,14 +493,16 @@ class OperatorPage:
                 with ui.card().classes('p-2'):
                     ui.label('Scene').classes('font-bold')
                     self.scene = ui.scene(width=640, height=440, grid=(4, 40),
-                                          background_color='#f4f6f8', fps=15)
+                                          background_color='#f4f6f8', fps=self.config.scene_fps)
                     self.scene.move_camera(x=0.9, y=-2.0, z=1.4, look_at_x=0.0, look_at_y=-0.3,
                                            look_at_z=0.2, duration=0)
                     self.scene_note = ui.label('no scene data yet (scene publisher: '
                                                f'{SCENE_MARKERS_TOPIC})').classes('text-xs text-gray-500')
                 with ui.card().classes('p-2 w-full'):
                     ui.label('Execution').classes('font-bold')
-                    self.progress = ui.linear_progress(value=0.0, show_value=False).classes('w-full')
+                    # instant-feedback: no CSS transition, which would repaint the bar at every frame
+                    self.progress = ui.linear_progress(value=0.0, show_value=False) \
+                        .props('instant-feedback').classes('w-full')
                     self.progress_text = ui.label('idle').classes('text-sm progress-text')
             with ui.column().classes('gap-2 grow'):
                 self._build_forces()
@@ -434,7 +520,7 @@ class OperatorPage:
                 with ui.row().classes('w-full items-center no-wrap'):
                     ui.label(name).classes('w-28 text-sm')
                     self.bars.append(ui.linear_progress(value=0.0, show_value=False, size='18px')
-                                     .classes('grow'))
+                                     .props('instant-feedback').classes('grow'))
                     self.bar_labels.append(ui.label('-').classes('w-72 text-sm font-mono'))
             series = []
             for i, (name, _) in enumerate(_LOADS):
@@ -492,25 +578,28 @@ class OperatorPage:
                     ui.button('Cancel', on_click=self.confirm.close).props('no-caps')
 
     def _build_recovery(self) -> None:
-        """The place of the recovery actions ("Resume", "Retreat", "Recover", "Release").
-
-        They arrive with the recovery feature (OperatorClient.resume/retreat/recover/release);
-        until then a latched STOP is cleared with Reset once the robot is safe.
-        """
+        """The recovery actions after a STOP or an interrupted run, the arm still held."""
         ui = self.ui
         with ui.card().classes('p-2 w-full'):
-            ui.label('Recovery').classes('font-bold')
-            self.recovery_row = ui.row().classes('gap-2')
-            ui.label('Resume, Retreat, Recover and Release are not part of this build (they come '
-                     'with the recovery feature). After a STOP the robot holds; Reset clears the '
-                     'latch.').classes('text-sm text-gray-600')
+            ui.label('Recovery (the arm still held, the base fixed)').classes('font-bold')
+            with ui.row().classes('gap-2 items-end'):
+                self.recovery_buttons = {}
+                for name in RECOVERY_ACTIONS:
+                    self.recovery_buttons[name] = ui.button(
+                        name, on_click=lambda _, n=name: self._recover(n), color='teal') \
+                        .props('no-caps').classes(f'recovery-{name.lower()}')
+                self.recover_to = ui.select([], value=None, label='recover to').classes('w-40 recover-to')
+            ui.label('Resume: on to the goal (after Reset). Retreat: back along the executed path. '
+                     'Recover: a new limb path to the chosen pose. Release: open the hand (the arm '
+                     'resting on the ground). Enabled when the graph\'s state allows them.') \
+                .classes('text-xs text-gray-600')
 
     def _build_runs(self) -> None:
         ui = self.ui
         with ui.card().classes('p-2 w-full'):
             ui.label('Runs of this session').classes('font-bold')
             columns = [{'name': k, 'label': label, 'field': k, 'align': 'left'} for k, label in (
-                ('run_id', 'run'), ('plan_id', 'plan'), ('outcome', 'outcome'), ('duration', 'duration [s]'),
+                ('run_id', 'run'), ('action', 'action'), ('plan_id', 'plan'), ('outcome', 'outcome'), ('duration', 'duration [s]'),
                 ('min_margin', 'min margin'), ('bag', 'bag'), ('analysis', 'analysis'))]
             self.runs_table = ui.table(columns=columns, rows=[], row_key='key').classes('w-full')
             self.plots_row = ui.row().classes('gap-2')
@@ -531,6 +620,26 @@ class OperatorPage:
         if self._shown.get(key) != value:
             self._shown[key] = value
             element.props(f'{name}={value}')
+
+    def _frame_in_flight(self) -> bool:
+        sent = self._frame_sent
+        return sent is not None and time.monotonic() - sent < self.config.frame_timeout
+
+    def tick(self) -> None:
+        """One frame unless the browser has not applied the last one yet."""
+        if self._frame_in_flight():
+            self.frames.skipped += 1
+            return
+        self.refresh()
+        if self.client.has_socket_connection:
+            self._present = True
+            self._frame_sent = time.monotonic()
+            self.frames.sent += 1
+            self._background.create(self._frame_answer(self._frame_sent), name='bioplan frame')
+
+    def tick_plot(self) -> None:
+        if not self._frame_in_flight():
+            self.refresh_plot()
 
     def refresh(self) -> None:
         """Push what changed since the last tick: state, forces, progress, scene, runs."""
@@ -561,10 +670,13 @@ class OperatorPage:
         self._set_text(self.progress_text, snap.progress_text or 'idle')
         self._set_text(self.message, snap.message)
         busy = bool(snap.busy)
-        for button in (self.plan_button, self.robot_button, self.execute_button):
-            if self._shown.get((id(button), 'enabled')) != (not busy):
-                self._shown[(id(button), 'enabled')] = not busy
-                button.set_enabled(not busy)
+        enabled = {button: not busy for button in (self.plan_button, self.robot_button, self.execute_button)}
+        allowed = snap.recovery_allowed()
+        enabled.update({self.recovery_buttons[name]: allowed[name] for name in RECOVERY_ACTIONS})
+        for button, on in enabled.items():
+            if self._shown.get((id(button), 'enabled')) != on:
+                self._shown[(id(button), 'enabled')] = on
+                button.set_enabled(on)
         self._refresh_scene()
         if snap.runs_version != self._runs_version:
             self._runs_version = snap.runs_version
@@ -610,7 +722,8 @@ class OperatorPage:
     def _refresh_runs(self) -> None:
         rows = []
         for i, r in enumerate(self.backend.runs):
-            rows.append({'key': i, 'run_id': r.run_id or '-', 'plan_id': r.plan_id, 'outcome': r.outcome,
+            rows.append({'key': i, 'run_id': r.run_id or '-', 'action': r.action,
+                         'plan_id': r.plan_id or '-', 'outcome': r.outcome,
                          'duration': _fmt(r.duration), 'min_margin': _fmt(r.min_margin, 3),
                          'bag': r.bag_path or '-', 'analysis': r.analysis or '-'})
         self.runs_table.rows = rows
@@ -639,6 +752,8 @@ class OperatorPage:
         self.goal.set_options(sorted(self._poses))
         self.model.set_options(list(response.force_models))
         self.planner.set_options(list(response.planners))
+        self.recover_to.set_options(sorted(self._poses),
+                                    value='rest' if 'rest' in self._poses else None)
         self._scenario_chosen()
 
     def _scenario_chosen(self, *_) -> None:
@@ -736,12 +851,19 @@ class OperatorPage:
         if not self._authorized():
             return
         self._present = True
-        self._presence_timer.activate()
-        try:
-            record = await self._run(self.backend.execute, self.deadman_id)
-        finally:
-            if not self.client.is_deleted:
-                self._presence_timer.deactivate()
+        record = await self._run(self.backend.execute, self.deadman_id)
+        if record is not None and self.config.analyse and record.bag_path:
+            await self._run(self.backend.analyse, record)
+
+    async def _recover(self, name: str) -> None:
+        if not self._authorized():
+            return
+        # The graph's state is checked again here (the button may have been clicked just
+        # before it was disabled); the executor checks it once more.
+        if not self.backend.snapshot().recovery_allowed()[name]:
+            self.ui.notify(f'{name}: not possible in this state', type='warning')
+            return
+        record = await self._run(self.backend.recovery, name, self.recover_to.value or '')
         if record is not None and self.config.analyse and record.bag_path:
             await self._run(self.backend.analyse, record)
 
@@ -763,18 +885,47 @@ class OperatorPage:
     # --- operator presence ---------------------------------------------------------------------------
     def _on_disconnect(self) -> None:
         self._present = False    # no beats until this tab is back (a reconnect within the timeout)
+        self._frame_sent = None
 
-    async def _presence_tick(self) -> None:
-        """A round trip to this tab's browser; one heartbeat per answer."""
-        if not self.client.has_socket_connection:
-            return
-        self._present = True
+    async def _frame_answer(self, sent: float) -> None:
+        """Wait for the browser to answer a frame's round trip; one heartbeat per answer."""
         try:
-            answer = await asyncio.wait_for(self.client.run_javascript('1', timeout=0.6), timeout=0.7)
-        except (TimeoutError, asyncio.TimeoutError):
+            # Awaited where it is made (NiceGUI's AwaitableResponse, handed to asyncio.wait_for,
+            # is fired and forgotten first, and awaiting it then raises).
+            answer = await self.client.run_javascript(FRAME_JS, timeout=self.config.frame_timeout)
+        except TimeoutError:
+            answer = None
+        finally:
+            if self._frame_sent == sent:
+                self._frame_sent = None
+        if answer != 1:
+            self.frames.lost += 1
             return
-        if answer == 1 and self._present and self.client.has_socket_connection:
+        rtt = time.monotonic() - sent
+        self.frames.round_trip(rtt)
+        if rtt > 0.5 * self.config.deadman_timeout:
+            print(f'operator_gui: page {self.client.id[:8]}: the browser took {1e3 * rtt:.0f} ms '
+                  f'to apply a frame (deadman {self.config.deadman_timeout:g} s)', flush=True)
+        if self._present and self.client.has_socket_connection:
             self.backend.beat(self.deadman_id)
+
+
+@dataclass
+class FrameStats:
+    """One page's frames: sent, skipped (the browser was still applying one), lost (no answer
+    within ``frame_timeout``), and the round trips' mean and max [s]."""
+
+    sent: int = 0
+    skipped: int = 0
+    lost: int = 0
+    answered: int = 0
+    mean_round_trip: float = 0.0
+    max_round_trip: float = 0.0
+
+    def round_trip(self, seconds: float) -> None:
+        self.answered += 1
+        self.mean_round_trip += (seconds - self.mean_round_trip) / self.answered
+        self.max_round_trip = max(self.max_round_trip, seconds)
 
 
 def create_app(backend: GuiBackend):
@@ -822,6 +973,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='a run started from a page holds when the page is gone this long [s]')
     parser.add_argument('--update-rate', type=float, default=GuiConfig.update_rate,
                         help='page refreshes per second')
+    parser.add_argument('--scene-fps', type=float, default=GuiConfig.scene_fps,
+                        help='frames per second the browser renders the 3D scene at (its main cost '
+                             'on a machine without a GPU)')
     parser.add_argument('--no-analysis', action='store_true', help='do not run analyze_bag after a run')
     return parser
 
@@ -836,6 +990,7 @@ def main(argv=None) -> int:
         config = GuiConfig(host=args.host, port=args.port, token=token,
                            bags_dir=Path(args.bags_dir or default_bags_dir()),
                            deadman_timeout=args.deadman_timeout, update_rate=args.update_rate,
+                           scene_fps=args.scene_fps,
                            analyse=not args.no_analysis).validate()
     except GuiConfigError as exc:
         print(f'operator_gui: {exc}', file=sys.stderr)

@@ -74,12 +74,15 @@ class GuiConfig:
     bags_dir : the only directory whose files (analysis PNGs) the page may show.
     update_rate : page refreshes per second [Hz] (state, forces, scene).
     plot_rate : force plot refreshes per second [Hz] (the plot is the page's heaviest update).
+    scene_fps : frames per second [Hz] the browser renders the 3D scene at (three.js redraws
+        at this rate whether or not anything moved; without a GPU it is the page's main cost).
     history : seconds of force history in the plot.
     connected_timeout : a safety status older than this [s] shows "not connected".
     deadman_timeout : an execution started from a page holds when that page's presence has
         not been confirmed for this long [s] (sent with the goal; the executor enforces it).
-    presence_rate : how often [Hz] the station checks that the page that started a run is
-        there (a round trip to the browser), sending one heartbeat per answer.
+    frame_timeout : a page's next frame waits at most this long [s] for the browser to answer
+        the last one (a round trip after each frame; each answer of the page that started a run
+        is one heartbeat of its deadman).
     service_timeout : timeout [s] of the quick calls (scenarios, stop, reset).
     plan_timeout : timeout [s] of planning calls.
     analyse : run ``analyze_bag`` on a finished run's bag when it is readable here.
@@ -91,10 +94,11 @@ class GuiConfig:
     bags_dir: Path = Path('bags')
     update_rate: float = 12.5
     plot_rate: float = 4.0
+    scene_fps: float = 15.0
     history: float = 20.0
     connected_timeout: float = 1.0
     deadman_timeout: float = 1.0
-    presence_rate: float = 5.0
+    frame_timeout: float = 1.0
     service_timeout: float = 5.0
     plan_timeout: float = 120.0
     analyse: bool = True
@@ -103,14 +107,14 @@ class GuiConfig:
         """Check every value and the bind rule; raise GuiConfigError naming the first problem."""
         if not 1 <= int(self.port) <= 65535:
             raise GuiConfigError(f'port must be in 1..65535, got {self.port}')
-        for name in ('update_rate', 'plot_rate', 'history', 'connected_timeout', 'deadman_timeout',
-                     'presence_rate', 'service_timeout', 'plan_timeout'):
+        for name in ('update_rate', 'plot_rate', 'scene_fps', 'history', 'connected_timeout', 'deadman_timeout',
+                     'frame_timeout', 'service_timeout', 'plan_timeout'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise GuiConfigError(f'{name} must be > 0, got {value}')
-        if self.presence_rate * self.deadman_timeout < 2.0:
-            raise GuiConfigError('presence_rate * deadman_timeout must be >= 2 (at least two '
-                                 'presence checks per deadman timeout)')
+        if self.update_rate * self.deadman_timeout < 2.0:
+            raise GuiConfigError('update_rate * deadman_timeout must be >= 2 (at least two '
+                                 'frames, each a presence check, per deadman timeout)')
         if self.token and len(self.token) < MIN_TOKEN_LENGTH:
             raise GuiConfigError(f'the token must have at least {MIN_TOKEN_LENGTH} characters')
         if self.token and not _TOKEN_CHARS.issuperset(self.token):
@@ -395,9 +399,10 @@ def scene_shapes(markers: Iterable, current: dict) -> dict:
 # --- runs of this session ----------------------------------------------------------------------------
 @dataclass
 class RunRecord:
-    """One execution started from this station."""
+    """One execution or recovery motion started from this station."""
 
     plan_id: str
+    action: str = 'execute'           # execute | resume | retreat | recover | release
     started: float = field(default_factory=time.time)   # wall clock [s]
     run_id: str = ''
     outcome: str = 'running'          # ErrorCodes name once finished

@@ -30,7 +30,7 @@ def test_non_loopback_bind_needs_a_token_and_tokens_are_checked():
     GuiConfig(host='0.0.0.0', token=TOKEN).validate()
     for bad in (dict(host='0.0.0.0'), dict(host='10.0.0.5', token=''), dict(token='short'),
                 dict(token='sixteen chars but ; a cookie breaker'), dict(port=0),
-                dict(deadman_timeout=0.2, presence_rate=5.0), dict(update_rate=math.nan)):
+                dict(deadman_timeout=0.1, update_rate=12.5), dict(frame_timeout=0.0), dict(update_rate=math.nan)):
         with pytest.raises(GuiConfigError):
             GuiConfig(**bad).validate()
     token = generate_token()
