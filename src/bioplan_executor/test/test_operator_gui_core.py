@@ -199,3 +199,26 @@ def test_only_pngs_inside_the_bags_directory_are_served(tmp_path):
     assert bag_relative_path(bags, str(tmp_path / 'elsewhere' / 'x.mcap')) is None
     assert bag_relative_path(bags, '') is None
     assert bag_relative_path(Path(bags), str(bags)) is None
+
+
+def test_recovery_buttons_follow_the_graph_state():
+    """Which recovery buttons a snapshot of the graph allows (the page enables exactly those)."""
+    from bioplan_executor.operator_gui import RECOVERY_ACTIONS, Snapshot
+
+    def allowed(**state):
+        base = dict(connected=True, holding=True, busy='', latched=False, interrupted=False,
+                    ground_supported=False)
+        base.update(state)
+        return {k for k, v in Snapshot(**base).recovery_allowed().items() if v}
+
+    assert set(RECOVERY_ACTIONS) == {'Resume', 'Retreat', 'Recover', 'Release'}
+    assert set(RECOVERY_ACTIONS.values()) == {'resume', 'retreat', 'recover', 'release'}
+    # Nothing without the graph, without the limb in the hand, or while a call runs.
+    for state in (dict(connected=False), dict(holding=False), dict(holding=None), dict(busy='executing')):
+        assert allowed(latched=True, interrupted=True, ground_supported=True, **state) == set(), state
+    # STOP latched mid-lift: back or elsewhere under the recovery rule; Resume only after Reset.
+    assert allowed(latched=True, interrupted=True) == {'Retreat', 'Recover'}
+    assert allowed(latched=False, interrupted=True) == {'Resume', 'Retreat', 'Recover'}
+    # A finished plan: nothing to resume; Release only with the arm on the ground.
+    assert allowed() == {'Retreat', 'Recover'}
+    assert allowed(ground_supported=True) == {'Retreat', 'Recover', 'Release'}
