@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import re
 import time
 from contextlib import asynccontextmanager
 
@@ -20,14 +21,17 @@ def anyio_backend():
 
 
 @asynccontextmanager
-async def station(**config):
+async def station(browser_answers: bool = True, **config):
     from nicegui.testing import user_simulation
 
-    from bioplan_executor.operator_gui import GuiBackend, OperatorPage
+    from bioplan_executor.operator_gui import FRAME_JS, GuiBackend, OperatorPage
     from bioplan_executor.operator_gui_core import GuiConfig
     backend = GuiBackend(GuiConfig(**config).validate())
     try:
         async with user_simulation(root=lambda: OperatorPage(backend)) as user:
+            if browser_answers:
+                # the simulated browser applies every frame at once: it answers their round trips
+                user.javascript_rules[re.compile(re.escape(FRAME_JS))] = lambda _: 1
             yield user, backend
     finally:
         backend.close()
