@@ -470,8 +470,8 @@ class OperatorPage:
         self.frames = FrameStats()
         self.client.on_disconnect(self._on_disconnect)
         self._build()
+        self._plot_shown = -math.inf     # monotonic time of the last plot refresh
         ui.timer(1.0 / self.config.update_rate, self.tick)
-        ui.timer(1.0 / self.config.plot_rate, self.tick_plot)
         ui.timer(0.1, self._load_scenarios, once=True)
 
     # --- layout ---------------------------------------------------------------------------------
@@ -631,15 +631,16 @@ class OperatorPage:
             self.frames.skipped += 1
             return
         self.refresh()
+        now = time.monotonic()
+        if now - self._plot_shown >= 1.0 / self.config.plot_rate:
+            # part of a frame (a timer of its own would almost always find a frame in flight)
+            self._plot_shown = now
+            self.refresh_plot()
         if self.client.has_socket_connection:
             self._present = True
             self._frame_sent = time.monotonic()
             self.frames.sent += 1
             self._background.create(self._frame_answer(self._frame_sent), name='bioplan frame')
-
-    def tick_plot(self) -> None:
-        if not self._frame_in_flight():
-            self.refresh_plot()
 
     def refresh(self) -> None:
         """Push what changed since the last tick: state, forces, progress, scene, runs."""
