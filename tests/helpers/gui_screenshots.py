@@ -57,7 +57,7 @@ def main(out: Path) -> None:
             page.screenshot(path=str(out / 'station_running.png'))
             page.get_by_role('button', name='STOP', exact=True).click()
             expect(page.locator('.safety-reason')).to_contain_text('latched', timeout=30_000)
-            expect(message).to_contain_text('SAFETY_STOP', timeout=60_000)
+            expect(page.locator('.progress-text')).to_have_text('SAFETY_STOP', timeout=60_000)
             time.sleep(1.0)
             page.screenshot(path=str(out / 'station_stopped.png'))
             browser.close()
