@@ -43,7 +43,7 @@ def set_parameters(node, target_node: str, values: dict, timeout: float = 10.0):
         return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
 
     request = SetParameters.Request(parameters=[Parameter(name=k, value=value(v)) for k, v in values.items()])
-    # Setting the same values twice is harmless: retry a lost answer (ros_common.call_service).
+    # Setting the same values twice is harmless: retry a lost answer (bioplan_safety.ros.common.call_service).
     return call_service(node, SetParameters, f'/{target_node}/set_parameters', request, timeout,
                         client_cache=_clients_of(node), retries=2).results
 

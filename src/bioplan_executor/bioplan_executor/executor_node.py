@@ -135,7 +135,7 @@ class ExecutorNode(RecoveryActions, Node):
         self._action_group = ReentrantCallbackGroup()
         self._client_group = ReentrantCallbackGroup()
 
-        # canonical CDR on the wire and in the bag (ros_common.CanonicalPublisher)
+        # canonical CDR on the wire and in the bag (bioplan_safety.ros.common.CanonicalPublisher)
         self._limb_pub = rc.create_publisher(self, LimbTrajectory, rc.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
         self._robot_plan_pub = rc.create_publisher(self, RobotPlan, rc.ROBOT_PLAN_TOPIC,
                                                    rc.LATCHED_QOS)

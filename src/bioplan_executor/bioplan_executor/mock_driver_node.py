@@ -270,7 +270,7 @@ class MockFrankaDriver(Node):
         self._waiting_placement = None
 
         self._make_messages()
-        # Canonical CDR on every topic (ros_common.CanonicalPublisher): the 1 kHz ones publish
+        # Canonical CDR on every topic (bioplan_safety.ros.common.CanonicalPublisher): the 1 kHz ones publish
         # their checked templates' bytes, the others are serialised by bioplan_safety.robot.cdr.
         pub = lambda *a: rc.create_publisher(self, *a)  # noqa: E731
         self.state_pub = pub(FrankaRobotState, rc.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)

@@ -94,7 +94,7 @@ class OperatorClient:
     # --- services -------------------------------------------------------------------------------------
     def _call(self, srv_type, name: str, request, timeout: float, idempotent: bool = False):
         """A service call; an idempotent one is sent again when an attempt goes unanswered
-        (a fresh client's first answer can be lost, see ros_common.call_service)."""
+        (a fresh client's first answer can be lost, see bioplan_safety.ros.common.call_service)."""
         try:
             return rc.call_service(self.node, srv_type, name, request, timeout=timeout,
                                    client_cache=self._clients, retries=2 if idempotent else 0)

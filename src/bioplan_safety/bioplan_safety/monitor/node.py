@@ -16,7 +16,7 @@ Interfaces
   /safety_monitor/start_recovery and /safety_monitor/end_recovery (std_srvs/Trigger): the
   recovery rule of monitor_core (the executor's recovery motions call them).
 
-Every message leaves as canonical CDR (ros_common.CanonicalPublisher).
+Every message leaves as canonical CDR (bioplan_safety.ros.common.CanonicalPublisher).
 
 Parameters: every field of :class:`~bioplan_safety.monitor.core.MonitorParams` under its name,
 the limits as ``shoulder_force_max``, ``elbow_force_max``, ``elbow_torque_max``,
