@@ -47,7 +47,8 @@ from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, 
                               SafetyStatus, ZeroJacobian)
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.params import parameter_descriptor
-from bioplan_safety.robot.cdr import CdrTemplate
+from bioplan_safety.robot.franka_cdr import (fill_jacobian_template, fill_state_template,
+                                             jacobian_template, state_template)
 from bioplan_safety.biomech import FORCE_MODELS, JOINT_NAMES as LIMB_JOINT_NAMES
 
 from bioplan_executor import driver as ds
@@ -121,119 +122,6 @@ def _param_value(value):
     if isinstance(value, tuple):
         return [float(v) for v in value]
     return value
-
-
-def state_template() -> tuple:
-    """(CdrTemplate of FrankaRobotState, offset of robot_mode), names and frames filled in.
-
-    Canonical CDR (bioplan_safety.robot.cdr), checked once here; the per-cycle patches write only
-    numbers at fixed offsets, so every published sample stays canonical.
-    """
-    m = FrankaRobotState()
-    m.header.frame_id = rc.BASE_FRAME
-    names = list(ds.ARM_JOINT_NAMES)
-    for js in (m.measured_joint_state, m.desired_joint_state, m.tau_ext_hat_filtered):
-        js.name = names
-    for stamped in (m.o_f_ext_hat_k, m.o_t_ee, m.o_t_ee_d):
-        stamped.header.frame_id = rc.BASE_FRAME
-
-    def stamp(get):
-        def setter(msg, v):
-            get(msg).sec, get(msg).nanosec = v
-        return setter
-
-    def floats(obj, attr):
-        def setter(msg, v):
-            setattr(obj(msg), attr, [float(x) for x in v])
-        return setter
-
-    def pose(get):
-        def setter(msg, v):
-            p = get(msg)
-            p.position.x, p.position.y, p.position.z = (float(x) for x in v[:3])
-            p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(x) for x in v[3:])
-        return setter
-
-    def wrench(msg, v):
-        w = msg.o_f_ext_hat_k.wrench
-        w.force.x, w.force.y, w.force.z = (float(x) for x in v[:3])
-        w.torque.x, w.torque.y, w.torque.z = (float(x) for x in v[3:])
-
-    def scalars(msg, v):
-        msg.time, msg.control_command_success_rate = float(v[0]), float(v[1])
-
-    def mode(msg, v):
-        msg.robot_mode = int(v)
-
-    fields = {
-        'stamp': (stamp(lambda x: x.header.stamp), 'stamp'),
-        'stamp_mjs': (stamp(lambda x: x.measured_joint_state.header.stamp), 'stamp'),
-        'stamp_djs': (stamp(lambda x: x.desired_joint_state.header.stamp), 'stamp'),
-        'stamp_ext': (stamp(lambda x: x.tau_ext_hat_filtered.header.stamp), 'stamp'),
-        'stamp_wrench': (stamp(lambda x: x.o_f_ext_hat_k.header.stamp), 'stamp'),
-        'stamp_ee': (stamp(lambda x: x.o_t_ee.header.stamp), 'stamp'),
-        'stamp_ee_d': (stamp(lambda x: x.o_t_ee_d.header.stamp), 'stamp'),
-        'q': (floats(lambda x: x.measured_joint_state, 'position'), 7),
-        'dq': (floats(lambda x: x.measured_joint_state, 'velocity'), 7),
-        'tau_J': (floats(lambda x: x.measured_joint_state, 'effort'), 7),
-        'q_d': (floats(lambda x: x.desired_joint_state, 'position'), 7),
-        'dq_d': (floats(lambda x: x.desired_joint_state, 'velocity'), 7),
-        'tau_J_d': (floats(lambda x: x.desired_joint_state, 'effort'), 7),
-        'tau_ext': (floats(lambda x: x.tau_ext_hat_filtered, 'effort'), 7),
-        'o_f_ext': (wrench, 6),
-        'o_t_ee': (pose(lambda x: x.o_t_ee.pose), 7),
-        'o_t_ee_d': (pose(lambda x: x.o_t_ee_d.pose), 7),
-        'time': (scalars, 2),
-        'robot_mode': (mode, 'uint8'),
-    }
-    t = CdrTemplate(m, fields)
-    return t, t.offsets['robot_mode']
-
-
-def jacobian_template() -> CdrTemplate:
-    """CdrTemplate of ZeroJacobian (base frame, TCP end-effector frame)."""
-    m = ZeroJacobian()
-    m.header.frame_id = rc.BASE_FRAME
-    m.end_effector_frame = TCP_FRAME
-
-    def stamp(msg, v):
-        msg.header.stamp.sec, msg.header.stamp.nanosec = v
-
-    def q(msg, v):
-        msg.q = np.asarray(v, dtype=float)
-
-    def jac(msg, v):
-        msg.zero_jacobian = np.asarray(v, dtype=float)
-    return CdrTemplate(m, {'stamp': (stamp, 'stamp'), 'q': (q, 7), 'J': (jac, 42)})
-
-
-def fill_state_template(t: CdrTemplate, mode_offset: int, s: 'ds.RobotSample', stamp_ns: int,
-                        success_rate: float = 1.0) -> bytes:
-    """Serialized FrankaRobotState of a sample (see :class:`CdrTemplate`)."""
-    for name in ('stamp', 'stamp_mjs', 'stamp_djs', 'stamp_ext', 'stamp_wrench', 'stamp_ee',
-                 'stamp_ee_d'):
-        t.set_stamp(name, stamp_ns)
-    t.set_floats('q', s.q)
-    t.set_floats('dq', s.dq)
-    t.set_floats('tau_J', s.tau_J)
-    t.set_floats('q_d', s.q_d)
-    t.set_floats('dq_d', s.dq_d)
-    t.set_floats('tau_J_d', s.tau_J_d)
-    t.set_floats('tau_ext', s.tau_ext)
-    t.set_floats('o_f_ext', s.o_f_ext)
-    t.set_floats('o_t_ee', s.ee_pose)
-    t.set_floats('o_t_ee_d', s.ee_pose_d)
-    t.set_floats('time', np.array([s.time_s, success_rate]))
-    t.set_byte(mode_offset, s.robot_mode)
-    return t.bytes()
-
-
-def fill_jacobian_template(t: CdrTemplate, s: 'ds.RobotSample', stamp_ns: int) -> bytes:
-    """Serialized ZeroJacobian of a sample (column-major, libfranka's layout)."""
-    t.set_stamp('stamp', stamp_ns)
-    t.set_floats('q', s.q)
-    t.set_floats('J', s.J.ravel(order='F'))
-    return t.bytes()
 
 
 class MockFrankaDriver(Node):
@@ -313,8 +201,9 @@ class MockFrankaDriver(Node):
 
     # ---------------------------------------------------------------- messages (reused)
     def _make_messages(self) -> None:
-        self.state_cdr, self._mode_offset = state_template()
-        self.jac_cdr = jacobian_template()
+        self.state_cdr, self._mode_offset = state_template(FrankaRobotState(), ds.ARM_JOINT_NAMES,
+                                                           rc.BASE_FRAME)
+        self.jac_cdr = jacobian_template(ZeroJacobian(), rc.BASE_FRAME, TCP_FRAME)
         self.wrench_msg = WrenchStamped()
         self.wrench_msg.header.frame_id = rc.BASE_FRAME
 

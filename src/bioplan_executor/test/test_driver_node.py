@@ -456,7 +456,7 @@ def test_cdr_templates_equal_ordinary_serialisation(panda):
         s = sim.step(k * 1_000_000)
     s.robot_mode = FrankaRobotState.ROBOT_MODE_REFLEX
     s.tau_J[4] = np.nan
-    tmpl, mode_at = mdn.state_template()
+    tmpl, mode_at = mdn.state_template(FrankaRobotState(), ARM_JOINT_NAMES, 'panda_link0')
     stamp = 1_700_000_123_456_789_012
     raw = mdn.fill_state_template(tmpl, mode_at, s, stamp, 0.5)
     m = deserialize_message(raw, FrankaRobotState)
@@ -484,7 +484,7 @@ def test_cdr_templates_equal_ordinary_serialisation(panda):
     assert not np.allclose(s.bMe, s.bMe_d)   # the lag makes them differ: both really written
     assert m.time == s.time_s and m.control_command_success_rate == 0.5
     assert m.robot_mode == FrankaRobotState.ROBOT_MODE_REFLEX
-    jt = mdn.jacobian_template()
+    jt = mdn.jacobian_template(ZeroJacobian(), 'panda_link0', 'panda_hand_tcp')
     raw = mdn.fill_jacobian_template(jt, s, stamp + 5)
     j = deserialize_message(raw, ZeroJacobian)
     assert cdr.serialize(j) == raw
@@ -505,3 +505,17 @@ def test_invalid_parameter_exits_with_a_message(node_process, param):
     assert 'mock_franka_driver: invalid configuration' in log
     assert param.split(':=')[0].split('.')[-1] in log  # names the parameter
     assert 'Traceback' not in log
+
+
+def test_every_driver_parameter_has_a_description_and_a_constraint_where_numeric():
+    """A DriverParams field without a PARAM_DOCS entry would be declared without description or
+    range: refuse that here instead of losing them silently."""
+    from bioplan_executor import driver as ds
+    from bioplan_executor import mock_driver_node as mdn
+    flat = ds.DriverParams.flat_defaults()
+    assert set(flat) == set(mdn.PARAM_DOCS), set(flat) ^ set(mdn.PARAM_DOCS)
+    for name, value in flat.items():
+        text, constraint = mdn.PARAM_DOCS[name]
+        assert text, name
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            assert constraint is not None, f'{name}: a number needs a range'
