@@ -63,7 +63,7 @@ def _shoulder_profile(arm, thetas, model):
 
 
 def test_heavier_casualty_is_stopped_before_the_late_crossing(graph_with, operator):
-    from bioplan_safety import casualty
+    from bioplan_safety.biomech import casualty
     from bioplan_safety.bags.writer import DEFAULT_TOPICS
     graph_with({'planner': {'shoulder_force_max': LIMIT},
                 'safety_monitor': {'shoulder_force_max': LIMIT},
