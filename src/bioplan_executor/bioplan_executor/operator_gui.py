@@ -239,6 +239,36 @@ class GuiBackend:
     def _end(self, message: str, **changes) -> None:
         self._update(busy='', message=message, **changes)
 
+    def _start_run(self, record: 'RunRecord', **changes) -> None:
+        """A motion starts: show it executing and list its record first in the runs."""
+        self._update(executing=True, progress=0.0, **changes)
+        with self._lock:
+            self.runs.insert(0, record)
+            self._snap.runs_version += 1
+
+    def _progress(self, prefix: str):
+        """The action-feedback callback of a motion: progress bar and text."""
+        def on_feedback(fb) -> None:
+            self._update(progress=float(fb.progress),
+                         progress_text=f'{prefix}{100 * fb.progress:.0f} %  waypoint '
+                                       f'{fb.waypoint + 1}/{fb.waypoint_count}')
+        return on_feedback
+
+    @staticmethod
+    def _run_motion(record: 'RunRecord', call) -> None:
+        """Run an execute or recover goal (``call()`` -> OperatorClient's outcome); fill ``record``."""
+        try:
+            r = call().result
+            if r is None:
+                record.outcome, record.message = 'REJECTED', 'goal rejected by the executor'
+            else:
+                record.outcome = 'SUCCESS' if r.success else rc.code_name(r.error_code)
+                record.message, record.run_id, record.bag_path = r.message, r.run_id, r.bag_path
+                record.duration, record.min_margin = r.duration, r.min_margin
+                record.plan_id = getattr(r, 'plan_id', '') or record.plan_id
+        except OperatorError as exc:
+            record.outcome, record.message = 'NOT_CONNECTED', str(exc)
+
     # --- blocking calls (pages run them through run.io_bound) --------------------------------------
     def load_scenarios(self):
         """The planner's poses, scenarios, models and planners (None while it is not reachable)."""
@@ -304,29 +334,11 @@ class GuiBackend:
             return None
         self._begin('executing')
         record = RunRecord(plan_id=robot['plan_id'])
-        self._update(executing=True, owner=deadman_id, progress=0.0, progress_text='starting')
-        with self._lock:
-            self.runs.insert(0, record)
-            self._snap.runs_version += 1
-
-        def on_feedback(fb) -> None:
-            self._update(progress=float(fb.progress),
-                         progress_text=f'{100 * fb.progress:.0f} %  waypoint {fb.waypoint + 1}/'
-                                       f'{fb.waypoint_count}')
+        self._start_run(record, owner=deadman_id, progress_text='starting')
         try:
-            outcome = self.client.execute(robot['plan_id'], on_feedback=on_feedback,
-                                          deadman_id=deadman_id,
-                                          deadman_timeout=self.config.deadman_timeout,
-                                          heartbeat_rate=0.0)
-            r = outcome.result
-            if r is None:
-                record.outcome, record.message = 'REJECTED', 'goal rejected by the executor'
-            else:
-                record.outcome = 'SUCCESS' if r.success else rc.code_name(r.error_code)
-                record.message, record.run_id, record.bag_path = r.message, r.run_id, r.bag_path
-                record.duration, record.min_margin = r.duration, r.min_margin
-        except OperatorError as exc:
-            record.outcome, record.message = 'NOT_CONNECTED', str(exc)
+            self._run_motion(record, lambda: self.client.execute(
+                robot['plan_id'], on_feedback=self._progress(''), deadman_id=deadman_id,
+                deadman_timeout=self.config.deadman_timeout, heartbeat_rate=0.0))
         finally:
             record.bag_rel = bag_relative_path(self.config.bags_dir, record.bag_path)
             self._end(f'run {record.run_id or "-"}: {record.outcome}: {record.message}',
@@ -345,28 +357,11 @@ class GuiBackend:
             return None
         self._begin(button.lower())
         record = RunRecord(plan_id='', action=button.lower())
-        self._update(executing=True, progress=0.0, progress_text=f'{button.lower()}: starting')
-        with self._lock:
-            self.runs.insert(0, record)
-            self._snap.runs_version += 1
-
-        def on_feedback(fb) -> None:
-            self._update(progress=float(fb.progress),
-                         progress_text=f'{button.lower()}: {100 * fb.progress:.0f} %  waypoint '
-                                       f'{fb.waypoint + 1}/{fb.waypoint_count}')
+        self._start_run(record, progress_text=f'{button.lower()}: starting')
         kwargs = {'to': to} if method == 'recover' else {}
         try:
-            outcome = getattr(self.client, method)(on_feedback=on_feedback, **kwargs)
-            r = outcome.result
-            if r is None:
-                record.outcome, record.message = 'REJECTED', 'goal rejected by the executor'
-            else:
-                record.outcome = 'SUCCESS' if r.success else rc.code_name(r.error_code)
-                record.message, record.run_id, record.bag_path = r.message, r.run_id, r.bag_path
-                record.duration, record.min_margin = r.duration, r.min_margin
-                record.plan_id = r.plan_id
-        except OperatorError as exc:
-            record.outcome, record.message = 'NOT_CONNECTED', str(exc)
+            self._run_motion(record, lambda: getattr(self.client, method)(
+                on_feedback=self._progress(f'{button.lower()}: '), **kwargs))
         finally:
             record.bag_rel = bag_relative_path(self.config.bags_dir, record.bag_path)
             # Is there still a plan to resume? Not after a resume or a recovery reached its goal
