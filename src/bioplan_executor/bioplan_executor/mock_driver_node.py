@@ -19,22 +19,23 @@ Services
     ~/open_gripper (std_srvs/Trigger): the mock gripper opens and lets the arm go (the executor's
         release); the next limb plan closes it on the arm again
 Also publishes /panda/grasp_state (std_msgs/Bool, latched): true while the hand holds the arm
-Parameters: every field of driver.DriverParams under its name (``rate_hz``, ``load.model``,
-``faults.nan_tau`` ...), validated and changeable at run time, ``ground_truth_decimation``, and
-the read-only ``initial_positions`` and ``realtime_priority`` (SCHED_FIFO of the control thread;
-0 by default, 40 in config/mock_driver.yaml: on a loaded 2-core machine it is what keeps the p99
-period jitter under 1 ms, see driver_bench). config/mock_driver.yaml lists them all.
+Parameters: :class:`DriverNodeParams`, declared once (``bioplan_safety.ros.params.declare``):
+every field of driver.DriverParams under its name (``rate_hz``, ``load.model``,
+``faults.nan_tau`` ...), validated and changeable at run time (``ros2 param set`` is validated
+the same way, and refused with the reason), ``ground_truth_decimation``, and the read-only
+``initial_positions`` and ``realtime_priority``. config/mock_driver.yaml lists them all.
 """
 
 from __future__ import annotations
 
 import sys
 import traceback
+from dataclasses import dataclass
+from typing import Tuple
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -46,82 +47,33 @@ from trajectory_msgs.msg import JointTrajectory
 from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
                               SafetyStatus, ZeroJacobian)
 from bioplan_safety.ros import common as rc
-from bioplan_safety.ros.params import parameter_descriptor
+from bioplan_safety.params import group, param, values_of
+from bioplan_safety.ros.params import declare
 from bioplan_safety.robot.franka_cdr import (fill_jacobian_template, fill_state_template,
                                              jacobian_template, state_template)
-from bioplan_safety.biomech import FORCE_MODELS, JOINT_NAMES as LIMB_JOINT_NAMES
+from bioplan_safety.biomech import JOINT_NAMES as LIMB_JOINT_NAMES
+from bioplan_safety.robot.panda import Q_NEUTRAL
 
 from bioplan_executor import driver as ds
 
 NODE_NAME = 'mock_franka_driver'
 TCP_FRAME = 'panda_hand_tcp'
 
-# name -> (description, range or choices). Ranges mirror DriverParams.validate (which is the
-# authority: it also checks what a range cannot express, e.g. the filter below Nyquist).
-PARAM_DOCS = {
-    'rate_hz': ('control and publishing rate [Hz] (the Panda: 1000)', (10.0, 5000.0)),
-    'interpolation': ("'cubic' (Hermite where velocities are given, else linear) or 'linear'",
-                      ('cubic', 'linear')),
-    'tracking_time_constant': ('first-order lag of measured behind desired joints [s]; 0: ideal',
-                               (0.0, 1.0)),
-    'start_tolerance': ('largest jump to a first point at t = 0 [rad]', (0.0, 0.5)),
-    'tau_noise_std': ('Gaussian noise on tau_J, std per joint [N*m]', (0.0, 10.0)),
-    'tau_bias': ('constant bias on tau_J, 7 values [N*m]', None),
-    'tau_ext_filter_hz': ('cut-off of the tau_ext_hat_filtered low-pass [Hz]', (0.1, 2500.0)),
-    'seed': ('noise seed; -1: from the OS', (-1, 2**31 - 1)),
-    'monitor_timeout_ms': ('hold (REFLEX) when no safety status for this long [ms]; 0: off',
-                           (0.0, 60000.0)),
-    'start_at_plan': ("place the idle robot at a new robot plan's first configuration", None),
-    'load.enabled': ('simulate the casualty arm hanging from the grasp', None),
-    'load.model': ('true force distribution: ' + ' | '.join(FORCE_MODELS), tuple(FORCE_MODELS)),
-    'load.side': ("arm side: 'plan' (from /bioplan/limb_plan), 'right' or 'left'",
-                  ('plan', 'right', 'left')),
-    'load.upper_mass': ('upper-arm mass of the true arm [kg]', (0.1, 30.0)),
-    'load.fore_mass': ('forearm + hand mass of the true arm [kg]', (0.1, 30.0)),
-    'load.upper_length': ('upper-arm length (shoulder to elbow) of the true arm [m]', (0.1, 0.6)),
-    'load.fore_length': ('forearm length (elbow to wrist) of the true arm [m]; the grasp stays '
-                         'at 0.88 of it', (0.1, 0.6)),
-    'load.rate_hz': ('rate of the limb IK + reaction update [Hz]', (1.0, 1000.0)),
-    'load.attach_position_tolerance': ('the arm loads the hand only within this IK residual [m]',
-                                       (1e-5, 0.2)),
-    'load.attach_orientation_tolerance': ('... and this rotation residual [rad]', (1e-5, 1.0)),
-    'load.muscle_stiffness': ('passive joint stiffness k, 5 values [N*m/rad] (muscle tone)', None),
-    'load.muscle_rest': ('relaxed limb configuration of the muscle tone, 5 values [rad]', None),
-    'load.axial_push': ('robot push along the humerus towards the shoulder [N]; < 0: pull',
-                        (-2000.0, 2000.0)),
-    'load.initial_joints': ('where the arm lies before a limb plan arrives, 5 values [rad]', None),
-    'load.ground_tolerance': ('resting-contact tolerance of the ground support rule [m]',
-                              (0.0, 0.2)),
-    'load.ik_max_iterations': ('limb IK iterations per load update (warm-started)', (1, 100)),
-    'load.null_space_weight': ("straight arm: the IK's pull towards muscle_rest's rotation/"
-                               'pronation split (passive tissues) [m/rad]', (0.0, 1.0)),
-    'faults.nan_tau': ('inject NaN into tau_J', None),
-    'faults.nan_joint': ('joint that gets the NaN, 0..6; -1: all', (-1, 6)),
-    'faults.freeze_stamp': ('stamps stop advancing', None),
-    'faults.stamp_delay_ms': ('stamps lag the sample time [ms] (stale data)', (0.0, 60000.0)),
-    'faults.out_of_order': ('every other sample stamped two periods back', None),
-    'faults.jacobian_stamp_offset_ms': ('Jacobian stamp minus state stamp [ms] (mismatch)',
-                                        (-60000.0, 60000.0)),
-    'faults.drop_jacobian': ('stop publishing the zero Jacobian', None),
-    'faults.silence': ('publish nothing (a hung driver)', None),
-    'faults.user_stop': ('user stop pressed: hold, robot_mode USER_STOPPED', None),
-}
 
+@dataclass(frozen=True)
+class DriverNodeParams:
+    """The node's parameters: the simulator's (:class:`driver.DriverParams`, names unprefixed)
+    and the node's own."""
 
-def _descriptor(name: str, value, read_only: bool = False, doc=None) -> ParameterDescriptor:
-    text, rng = doc if doc is not None else PARAM_DOCS.get(name, ('', None))
-    choices = isinstance(rng, tuple) and all(isinstance(c, str) for c in rng)
-    d = parameter_descriptor(text, value, None if choices or isinstance(value, str) else rng,
-                                rng if choices else None, read_only)
-    d.name = name
-    return d
-
-
-def _param_value(value):
-    """DriverParams default -> a value ROS declares with the right type."""
-    if isinstance(value, tuple):
-        return [float(v) for v in value]
-    return value
+    driver: ds.DriverParams = group(ds.DriverParams)
+    ground_truth_decimation: int = param(10, 'publish ~/true_wrench every N-th cycle; 0: never',
+                                         range=(0, 100000))
+    initial_positions: Tuple[float, ...] = param(Q_NEUTRAL, 'joint positions at start-up, 7 '
+                                                 'values [rad]', read_only=True)
+    # 40 in config/mock_driver.yaml: on a loaded 2-core machine it is what keeps the p99 period
+    # jitter under 1 ms (driver_bench).
+    realtime_priority: int = param(0, 'SCHED_FIFO priority of the control thread (0: normal; '
+                                   'needs CAP_SYS_NICE)', range=(0, 99), read_only=True)
 
 
 class MockFrankaDriver(Node):
@@ -129,24 +81,11 @@ class MockFrankaDriver(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        defaults = ds.DriverParams.flat_defaults()
-        for name, value in defaults.items():
-            self.declare_parameter(name, _param_value(value), _descriptor(name, value))
-        panda = ds.PandaModel.load()
-        self.declare_parameter('initial_positions', [float(v) for v in panda.q_neutral],
-                               _descriptor('initial_positions', [], True,
-                                           ('joint positions at start-up, 7 values [rad]', None)))
-        self.declare_parameter('realtime_priority', 0, _descriptor(
-            'realtime_priority', 0, True,
-            ('SCHED_FIFO priority of the control thread (0: normal; needs CAP_SYS_NICE)', (0, 99))))
-        self.declare_parameter('ground_truth_decimation', 10, _descriptor(
-            'ground_truth_decimation', 10, False,
-            ('publish ~/true_wrench every N-th cycle; 0: never', (0, 100000))))
-        values = {name: self.get_parameter(name).value for name in defaults}
-        params = ds.DriverParams().with_flat(values).validate()
-        q0 = np.asarray(self.get_parameter('initial_positions').value, dtype=float)
-        self.sim = ds.DriverSim(panda, params, q0)
-        self._gt_decimation = int(self.get_parameter('ground_truth_decimation').value)
+        # Declared once; every later `ros2 param set` is re-validated and handed to _on_params.
+        node_params = declare(self, DriverNodeParams, on_change=self._on_params)
+        self.params = node_params
+        params = node_params.driver
+        self.sim = ds.DriverSim(ds.PandaModel.load(), params, node_params.initial_positions)
         self._cycle = 0
         self._last_mode = None
         self._plan_id = ''
@@ -179,11 +118,10 @@ class MockFrankaDriver(Node):
         self.create_service(Trigger, '~/open_gripper', self._on_open_gripper)
         self.grasp_pub = self.create_publisher(Bool, rc.GRASP_STATE_TOPIC, rc.LATCHED_QOS)
         self._grasped = None
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_timer(0.05, self._drain_events)
         self.create_timer(1.0, self._publish_diagnostics)
 
-        priority = int(self.get_parameter('realtime_priority').value)
+        priority = node_params.realtime_priority
         # The executor thread (this one) two steps below the control loop (see DriverRuntime).
         main_rt = ds.set_realtime_priority(max(1, priority - 2)) if priority > 0 else False
         clock = self.get_clock()
@@ -216,7 +154,8 @@ class MockFrankaDriver(Node):
         if plan.jacobian:
             self.jacobian_pub.publish(fill_jacobian_template(self.jac_cdr, s,
                                                              plan.jacobian_stamp_ns))
-        if plan.state and self._gt_decimation > 0 and self._cycle % self._gt_decimation == 0:
+        decimation = self.params.ground_truth_decimation
+        if plan.state and decimation > 0 and self._cycle % decimation == 0:
             g = self.wrench_msg
             g.header.stamp.sec = int(plan.state_stamp_ns // 1_000_000_000)
             g.header.stamp.nanosec = int(plan.state_stamp_ns % 1_000_000_000)
@@ -326,26 +265,13 @@ class MockFrankaDriver(Node):
         response.message = 'loop statistics reset'
         return response
 
-    def _on_set_parameters(self, parameters) -> SetParametersResult:
-        changes = {}
-        for p in parameters:
-            if p.name == 'ground_truth_decimation':
-                continue
-            if p.name in ('initial_positions', 'realtime_priority'):
-                continue  # read-only: rclpy refuses them before this callback
-            changes[p.name] = p.value
-        try:
-            new = self.sim.params.with_flat(changes).validate() if changes else None
-        except (ds.DriverSimError, ValueError, TypeError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        if new is not None:
-            self.sim.set_params(new)
-        for p in parameters:
-            if p.name == 'ground_truth_decimation':
-                self._gt_decimation = int(p.value)
-        self.get_logger().info('parameters set: ' + ', '.join(f'{p.name}={p.value}'
-                                                              for p in parameters))
-        return SetParametersResult(successful=True)
+    def _on_params(self, new: DriverNodeParams) -> None:
+        """A validated `ros2 param set` (ros.params.declare refused the invalid ones)."""
+        old, self.params = values_of(self.params), new
+        self.sim.set_params(new.driver)
+        changed = {k: v for k, v in values_of(new).items() if v != old[k]}
+        self.get_logger().info('parameters set: ' + (', '.join(f'{k}={v}' for k, v in changed.items())
+                                                     or 'nothing changed'))
 
     # ---------------------------------------------------------------- housekeeping
     def _on_loop_error(self, exc: Exception) -> None:
@@ -403,8 +329,7 @@ def main(args=None) -> int:
     # The control thread must get the GIL back promptly after its sleep: the default 5 ms switch
     # interval would let a busy executor callback delay a 1 ms cycle by up to 5 ms.
     sys.setswitchinterval(0.0002)
-    return rc.run_node('mock_franka_driver', MockFrankaDriver, SingleThreadedExecutor,
-                       (ds.DriverSimError,), args)
+    return rc.run_node('mock_franka_driver', MockFrankaDriver, SingleThreadedExecutor, args=args)
 
 
 if __name__ == '__main__':

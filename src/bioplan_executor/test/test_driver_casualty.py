@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from bioplan_executor import driver as ds
+from bioplan_safety.params import ParameterError, build, replace_values
 from bioplan_executor.robot_planner import RobotPlanner, interpolate_joint_path
 from bioplan_safety import biomech
 
@@ -34,7 +35,7 @@ def test_forearm_length_sets_the_moment_the_robot_carries(model):
     length (CoM distance), whatever the force distribution, and the upper arm's length drops out."""
     moments = {}
     for upper, fore in ((0.22, 0.25), (0.22, 0.32), (0.30, 0.32)):
-        load = ds.LoadParams(model=model, upper_length=upper, fore_length=fore).validate()
+        load = ds.LoadParams(model=model, upper_length=upper, fore_length=fore)
         limb = ds.LimbLoadModel(load, 'right', ELBOW_BENT_RAISED)
         assert (limb.arm.upper_length, limb.arm.fore_length) == (upper, fore)
         assert limb.arm.grasp_distance == pytest.approx(fore * 0.22 / 0.25)
@@ -49,14 +50,18 @@ def test_forearm_length_sets_the_moment_the_robot_carries(model):
 
 
 def test_length_parameters_are_validated_and_rebuild_the_arm(panda):
+    with pytest.raises(ParameterError, match='fore_length'):
+        build(ds.DriverParams, {'load.fore_length': 0.0})
+    with pytest.raises(ParameterError, match='upper_length'):
+        build(ds.DriverParams, {'load.upper_length': float('nan')})
     with pytest.raises(ds.InvalidArgumentError, match='fore_length'):
-        ds.DriverParams().with_flat({'load.fore_length': 0.0}).validate()
+        ds.LoadParams(fore_length=0.0)
     with pytest.raises(ds.InvalidArgumentError, match='upper_length'):
-        ds.DriverParams().with_flat({'load.upper_length': float('nan')}).validate()
-    sim = ds.DriverSim(panda, ds.DriverParams().with_flat({'tau_noise_std': 0.0}).validate())
+        ds.LoadParams(upper_length=float('nan'))
+    sim = ds.DriverSim(panda, build(ds.DriverParams, {'tau_noise_std': 0.0}))
     sim.set_limb_plan('right', ELBOW_BENT_RAISED)
     assert sim.limb.arm.fore_length == 0.25
-    sim.set_params(sim.params.with_flat({'load.fore_length': 0.30}))
+    sim.set_params(replace_values(sim.params, {'load.fore_length': 0.30}))
     assert sim.limb.arm.fore_length == 0.30 and sim.limb.arm.upper_length == 0.22
 
 
@@ -72,8 +77,8 @@ def test_placement_at_a_raised_start_loads_the_hand_at_once(panda, fore_length):
                                 np.array([0, 90, 0, 0, 0]) * DEG, 20)
     plan = RobotPlanner(panda).plan_limb(true, th, seed=3)   # the robot reaches the TRUE grasp
     q0 = plan.trajectory.positions[0]
-    sim = ds.DriverSim(panda, ds.DriverParams().with_flat(
-        {'tau_noise_std': 0.0, 'load.fore_length': fore_length}).validate())
+    sim = ds.DriverSim(panda, build(ds.DriverParams,
+                                    {'tau_noise_std': 0.0, 'load.fore_length': fore_length}))
     t = 1000 * MS
     s = sim.step(t)
     assert not s.load.attached

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from bioplan_executor import driver as ds
+from bioplan_safety.params import build, replace_values
 from bioplan_executor.driver import modes
 from bioplan_executor.driver.modes import Act, DriverMode as M, Event, Inputs, transition
 
@@ -209,7 +210,7 @@ def panda():
 def make_sim(panda, **flat):
     values = {'tau_noise_std': 0.0, 'seed': 7, 'load.enabled': False}
     values.update(flat)
-    return ds.DriverSim(panda, ds.DriverParams().with_flat(values).validate())
+    return ds.DriverSim(panda, build(ds.DriverParams, values))
 
 
 def cmd_to(q, duration):
@@ -224,10 +225,10 @@ def test_sim_user_stop_keeps_a_latched_stop(panda):
     sim.command(cmd_to(q0 + 0.2, 1.0), 0)
     sim.step(MS)
     sim.on_safety_status(ds.STATUS_STOP, 'elbow force', 2 * MS)
-    sim.set_params(sim.params.with_flat({'faults.user_stop': True}))
+    sim.set_params(replace_values(sim.params, {'faults.user_stop': True}))
     sim.step(3 * MS)
     assert sim.mode is M.STOPPED and sim.sample.robot_mode == ds.ROBOT_MODE_USER_STOPPED
-    sim.set_params(sim.params.with_flat({'faults.user_stop': False}))
+    sim.set_params(replace_values(sim.params, {'faults.user_stop': False}))
     held = sim.step(4 * MS).q.copy()
     assert sim.mode is M.STOPPED and sim.sample.robot_mode == ds.ROBOT_MODE_REFLEX
     with pytest.raises(ds.MotionLocked):
@@ -243,7 +244,7 @@ def test_sim_handed_over_trajectory_never_starts_under_a_user_stop(panda):
     sim.on_safety_status(ds.STATUS_OK, '', 0)
     assert sim.mode is M.REARMED
     sim.command(cmd_to(q0 + 0.2, 0.5), MS)
-    sim.set_params(sim.params.with_flat({'faults.user_stop': True}))
+    sim.set_params(replace_values(sim.params, {'faults.user_stop': True}))
     t = MS
     for _ in range(100):
         t += MS
@@ -257,10 +258,10 @@ def test_sim_places_at_a_new_plan_only_when_free_to_move(panda):
     sim = make_sim(panda)
     q0 = sim.sample.q.copy()
     wMb, eMg = np.eye(4), np.eye(4)
-    sim.set_params(sim.params.with_flat({'faults.user_stop': True}))
+    sim.set_params(replace_values(sim.params, {'faults.user_stop': True}))
     sim.step(MS)
     assert not sim.set_robot_plan(wMb, eMg, q0 + 0.1)
-    sim.set_params(sim.params.with_flat({'faults.user_stop': False}))
+    sim.set_params(replace_values(sim.params, {'faults.user_stop': False}))
     sim.step(2 * MS)
     assert sim.mode is M.IDLE and sim.set_robot_plan(wMb, eMg, q0 + 0.1)
     sim.step(3 * MS)

@@ -508,14 +508,34 @@ def test_invalid_parameter_exits_with_a_message(node_process, param):
 
 
 def test_every_driver_parameter_has_a_description_and_a_constraint_where_numeric():
-    """A DriverParams field without a PARAM_DOCS entry would be declared without description or
-    range: refuse that here instead of losing them silently."""
+    """Every field of the node's parameter dataclasses is a declared parameter (a field without
+    ``param`` would silently not be declared), with a description, a range where numeric, the
+    registry's force models as the choices of ``load.model``; the names are the flat ones that
+    config/mock_driver.yaml, the launcher and the tests use."""
+    import dataclasses
     from bioplan_executor import driver as ds
     from bioplan_executor import mock_driver_node as mdn
-    flat = ds.DriverParams.flat_defaults()
-    assert set(flat) == set(mdn.PARAM_DOCS), set(flat) ^ set(mdn.PARAM_DOCS)
-    for name, value in flat.items():
-        text, constraint = mdn.PARAM_DOCS[name]
-        assert text, name
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            assert constraint is not None, f'{name}: a number needs a range'
+    from bioplan_safety import params
+    from bioplan_safety.biomech import FORCE_MODELS
+    for cls in (mdn.DriverNodeParams, ds.DriverParams, ds.LoadParams, ds.FaultParams):
+        for f in dataclasses.fields(cls):
+            assert f.metadata, f'{cls.__name__}.{f.name} is neither a param nor a group'
+    specs = {s.name: s for s in params.specs(mdn.DriverNodeParams)}
+    for name, spec in specs.items():
+        assert spec.description, name
+        if isinstance(spec.default, (int, float)) and not isinstance(spec.default, bool):
+            assert spec.value_range is not None, f'{name}: a number needs a range'
+            assert spec.value_range[0] <= spec.default <= spec.value_range[1], name
+    assert specs['load.model'].choices == tuple(FORCE_MODELS)
+    assert {'rate_hz', 'load.upper_mass', 'faults.silence', 'faults.user_stop',
+            'monitor_timeout_ms', 'ground_truth_decimation'} <= set(specs)
+    assert specs['initial_positions'].read_only and specs['realtime_priority'].read_only
+    import pathlib
+    import yaml
+    config = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'mock_driver.yaml'
+    listed = yaml.safe_load(config.read_text())['mock_franka_driver']['ros__parameters']
+    for name, spec in specs.items():   # the config file lists them all, each with a valid value
+        value = listed
+        for key in name.split('.'):
+            value = value[key]
+        spec.check(value)

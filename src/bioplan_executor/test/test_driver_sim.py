@@ -8,6 +8,8 @@ import pytest
 
 from bioplan_safety import biomech
 from bioplan_executor import driver as ds
+from bioplan_safety.errors import BioplanError
+from bioplan_safety.params import ParameterError, build, replace_values, values_of
 from bioplan_safety.robot.panda import default_hand_to_grasp
 
 MS = 1_000_000
@@ -21,7 +23,7 @@ def panda():
 def make_sim(panda, **flat):
     values = {'tau_noise_std': 0.0, 'seed': 7}
     values.update(flat)
-    return ds.DriverSim(panda, ds.DriverParams().with_flat(values).validate())
+    return ds.DriverSim(panda, build(ds.DriverParams, values))
 
 
 def run(sim, t0_ns, seconds, rate=1000.0):
@@ -401,7 +403,7 @@ def test_user_stop(panda):
     sim = make_sim(panda, **{'load.enabled': False})
     sim.command(cmd_to(sim.sample.q + 0.2, 1.0), 0)
     t = run(sim, 0, 0.2)
-    sim.set_params(sim.params.with_flat({'faults.user_stop': True}))
+    sim.set_params(replace_values(sim.params, {'faults.user_stop': True}))
     t = run(sim, t, 0.01)
     held = sim.sample.q.copy()
     t = run(sim, t, 0.5)
@@ -409,7 +411,7 @@ def test_user_stop(panda):
     assert np.array_equal(sim.sample.q, held)
     with pytest.raises(ds.MotionLocked):
         sim.command(cmd_to(held, 1.0), t)
-    sim.set_params(sim.params.with_flat({'faults.user_stop': False}))
+    sim.set_params(replace_values(sim.params, {'faults.user_stop': False}))
     t = run(sim, t, 0.01)
     assert sim.sample.robot_mode == ds.ROBOT_MODE_IDLE and np.array_equal(sim.sample.q, held)
 
@@ -457,18 +459,25 @@ def test_fault_injector_stamps_drops_and_nan(panda):
     ('faults.nan_joint', 7), ('tau_ext_filter_hz', 900.0), ('load.upper_mass', 0.0),
 ])
 def test_bad_parameters_are_rejected(name, value):
-    with pytest.raises(ds.InvalidArgumentError):
-        ds.DriverParams().with_flat({name: value}).validate()
+    """Refused by the flat ROS names (what the node declares and re-validates) and by the
+    dataclass made directly (the ROS-free cores), each naming the parameter."""
+    group_name, _, key = name.rpartition('.')
+    with pytest.raises(BioplanError, match=key) as err:
+        build(ds.DriverParams, {name: value})
+    assert err.value.code in ('INVALID_ARGUMENT', 'UNKNOWN_MODEL', 'UNKNOWN_SIDE')
+    cls = {'': ds.DriverParams, 'load': ds.LoadParams, 'faults': ds.FaultParams}[group_name]
+    with pytest.raises(ds.InvalidArgumentError, match=key):
+        cls(**{key: value})
 
 
 def test_unknown_parameter_and_codes():
-    with pytest.raises(ds.InvalidArgumentError):
-        ds.DriverParams().with_flat({'load.nonsense': 1.0})
+    with pytest.raises(ParameterError, match='unknown parameter'):
+        build(ds.DriverParams, {'load.nonsense': 1.0})
     with pytest.raises(ds.InvalidArgumentError) as err:
-        ds.DriverParams().with_flat({'load.model': 'bogus'}).validate()
+        ds.LoadParams(model='bogus')
     assert err.value.code == 'UNKNOWN_MODEL'
-    flat = ds.DriverParams.flat_defaults()
-    assert ds.DriverParams().with_flat(flat) == ds.DriverParams()
+    flat = values_of(ds.DriverParams())
+    assert build(ds.DriverParams, flat) == ds.DriverParams()
     assert flat['load.model'] == 'min_reaction' and flat['rate_hz'] == 1000.0
 
 
@@ -476,7 +485,7 @@ def test_runtime_parameter_change_applies(panda):
     theta = np.radians([45.0, 10.0, 0.0, 30.0, 0.0])
     sim, arm, _ = holding_setup(panda, theta)
     f0 = sim.sample.wrench_true[:3].copy()
-    sim.set_params(sim.params.with_flat({'load.axial_push': 50.0}))
+    sim.set_params(replace_values(sim.params, {'load.axial_push': 50.0}))
     sim.update_load()
     sim.step(5 * MS)
     assert np.linalg.norm(sim.sample.wrench_true[:3] - f0) == pytest.approx(50.0, rel=1e-6)

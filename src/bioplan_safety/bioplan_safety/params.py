@@ -17,7 +17,8 @@ from typing import Any, Mapping, Optional, Sequence
 
 from bioplan_safety.errors import BioplanError
 
-__all__ = ['ParamSpec', 'ParameterError', 'param', 'group', 'specs', 'build', 'values_of']
+__all__ = ['ParamSpec', 'ParameterError', 'param', 'group', 'specs', 'build', 'values_of',
+           'replace_values', 'check_fields']
 
 _KEY = 'bioplan_param'
 _GROUP = 'bioplan_group'
@@ -99,17 +100,24 @@ def group(cls, prefix: str = ''):
     return dataclasses.field(default_factory=cls, metadata={_GROUP: prefix})
 
 
+def _default(f: dataclasses.Field) -> Any:
+    """A field's default, read from the field (not from ``cls()``, whose ``__post_init__`` may
+    itself list the specs: :func:`check_fields`)."""
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    return f.default_factory()
+
+
 def specs(cls, prefix: str = '', path: tuple = ()) -> list[ParamSpec]:
     """Every ROS parameter of the parameter dataclass ``cls`` (groups flattened, in field order)."""
     out = []
-    defaults = cls()
     for f in dataclasses.fields(cls):
         if _GROUP in f.metadata:
-            out += specs(type(getattr(defaults, f.name)), prefix + f.metadata[_GROUP], path + (f.name,))
+            out += specs(f.default_factory, prefix + f.metadata[_GROUP], path + (f.name,))
         elif _KEY in f.metadata:
             m = f.metadata[_KEY]
             out.append(ParamSpec(name=prefix + (m['name'] or f.name), path=path + (f.name,),
-                                 default=getattr(defaults, f.name), description=m['description'],
+                                 default=_default(f), description=m['description'],
                                  value_range=m['value_range'], choices=m['choices'],
                                  read_only=m['read_only']))
     return out
@@ -141,8 +149,7 @@ def _construct(cls, tree: dict):
         if f.name not in tree:
             continue
         if _GROUP in f.metadata:
-            sub = type(getattr(cls(), f.name))
-            kwargs[f.name] = _construct(sub, tree[f.name])
+            kwargs[f.name] = _construct(f.default_factory, tree[f.name])
         else:
             kwargs[f.name] = tree[f.name]
     return cls(**kwargs)
@@ -157,3 +164,29 @@ def values_of(instance, prefix: str = '') -> dict[str, Any]:
             value = getattr(value, key)
         out[spec.name] = value
     return out
+
+
+def replace_values(instance, values: Mapping[str, Any], prefix: str = ''):
+    """A copy of ``instance`` with the ROS parameters ``values`` changed, checked as by :func:`build`.
+
+    ``replace_values(p, {'load.axial_push': 50.0})``: what a ``ros2 param set`` does to a node's
+    parameters, for ROS-free code and tests.
+    """
+    return build(type(instance), {**values_of(instance, prefix), **values}, prefix)
+
+
+def check_fields(instance, error: type = ParameterError, prefix: str = '') -> None:
+    """Check the parameter fields of ``instance`` against their specs (type, range, choices).
+
+    For a dataclass's own validation (``__post_init__``): the range written on a field then also
+    holds for an instance made directly, not only for one made by :func:`build`, without writing
+    the range twice. Groups are not entered (each checks itself when it is made). Raises
+    ``error`` with the parameter's name (under ``prefix``) and the reason.
+    """
+    for spec in specs(type(instance), prefix):
+        if len(spec.path) == 1:
+            try:
+                spec.check(getattr(instance, spec.path[0]))
+            except (ParameterError, TypeError) as exc:   # TypeError: a scalar for a vector
+                raise error(f'{spec.name}: {exc}' if isinstance(exc, TypeError) else str(exc)) \
+                    from None

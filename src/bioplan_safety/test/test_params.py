@@ -66,6 +66,41 @@ def test_build_refuses_with_the_name_and_the_reason(values, words):
     assert words in str(err.value)
 
 
+def test_replace_values_changes_some_and_checks_like_build():
+    base = _Outer()
+    changed = params.replace_values(base, {'hi': 9.0, 'inner.inner_count': 4})
+    assert (changed.lo, changed.hi, changed.inner.count, changed.inner.gain) == (1.0, 9.0, 4, 2.0)
+    with pytest.raises(BioplanError, match='lo must be below hi'):
+        params.replace_values(base, {'hi': 0.5})
+    with pytest.raises(BioplanError, match='outside'):
+        params.replace_values(base, {'inner.gain': 11.0})
+
+
+@dataclass(frozen=True)
+class _Checked:
+    gain: float = params.param(1.0, 'a gain', range=(0.0, 2.0))
+    mode: str = params.param('a', 'a mode', choices=('a', 'b'))
+    weights: tuple = params.param((1.0, 2.0), 'two weights')
+
+    def __post_init__(self) -> None:   # the ranges on the fields hold for a direct instance too
+        params.check_fields(self, ValueError, 'x.')
+
+
+def test_check_fields_holds_a_directly_made_dataclass_to_its_field_specs():
+    assert _Checked(gain=2.0, mode='b').gain == 2.0
+    with pytest.raises(ValueError, match=r'x\.gain = 3\.0 is outside \[0\.0, 2\.0\]'):
+        _Checked(gain=3.0)
+    with pytest.raises(ValueError, match=r"x\.mode = 'c' is not one of"):
+        _Checked(mode='c')
+    with pytest.raises(ValueError, match='x.gain'):
+        _Checked(gain=math.nan)
+    with pytest.raises(ValueError, match='x.weights'):
+        _Checked(weights=1.0)           # a scalar for a vector
+    # specs reads the defaults from the fields: no instance (whose __post_init__ lists them)
+    assert [s.name for s in params.specs(_Checked, 'x.')] == ['x.gain', 'x.mode', 'x.weights']
+    assert params.build(_Checked, {'gain': 0.5}) == _Checked(gain=0.5)
+
+
 def test_the_monitor_parameters_carry_descriptions_ranges_and_the_registry_choices():
     specs = {s.name: s for s in params.specs(MonitorParams)}
     assert all(s.description for s in specs.values())

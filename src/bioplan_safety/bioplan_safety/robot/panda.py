@@ -52,10 +52,13 @@ __all__ = [
     'RobotCoreError', 'InvalidArgumentError', 'ModelUnavailableError',
     'Capsule', 'PandaModel', 'find_panda_urdf', 'pack_column_major', 'unpack_column_major',
     'default_hand_to_grasp', 'pose_from_xyz_rpy', 'xyz_rpy_from_pose', 'ARM_JOINT_NAMES',
+    'Q_NEUTRAL',
 ]
 
 ARM_JOINT_NAMES: Tuple[str, ...] = tuple(f'panda_joint{i}' for i in range(1, 8))
 FINGER_JOINT_NAMES: Tuple[str, ...] = ('panda_finger_joint1', 'panda_finger_joint2')
+# Franka's "ready" configuration (srdf default group state) [rad]
+Q_NEUTRAL: Tuple[float, ...] = (0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4)
 FLANGE_FRAME = 'panda_link8'
 HAND_FRAME = 'panda_hand'
 TCP_FRAME = 'panda_hand_tcp'
@@ -379,8 +382,8 @@ class PandaModel:
 
     @property
     def q_neutral(self) -> np.ndarray:
-        """Franka's "ready" configuration (srdf default group state)."""
-        return np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+        """Franka's "ready" configuration (srdf default group state): :data:`Q_NEUTRAL`."""
+        return np.array(Q_NEUTRAL)
 
     @property
     def q_mid(self) -> np.ndarray:

@@ -72,7 +72,7 @@ def declare(node, cls, prefix: str = '', on_change: Optional[Callable[[Any], Non
             if not mine:
                 return SetParametersResult(successful=True)
             try:
-                candidate = core.build(cls, {**core.values_of(current[0], prefix), **mine}, prefix)
+                candidate = core.replace_values(current[0], mine, prefix)
             except (BioplanError, TypeError, ValueError) as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
             current[0] = candidate
