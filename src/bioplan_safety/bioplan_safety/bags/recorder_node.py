@@ -136,16 +136,12 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('recorder', **kwargs)
-        v = declare(self, RecorderParams)
+        self.params = v = declare(self, RecorderParams)   # frozen, typed and validated
+        # What the parameters mean, resolved once: the default directory, and the patterns
+        # without the '' a string array needs to be declared empty.
         self.bags_dir = v.bags_dir or default_bags_dir()
         self.patterns: List[str] = [t for t in v.topics if t]
         self.excluded: List[str] = [t for t in v.exclude_topics if t]
-        self.flush_period = float(v.flush_period)
-        self.chunk_size = int(v.chunk_size)
-        self.compression = str(v.compression)
-        self.queue_limit = int(v.queue_limit)
-        self.depth = int(v.subscription_depth)
-        self.match_timeout = float(v.match_timeout)
 
         self.definitions = MessageDefinitionSource()
         self._topics: Dict[str, _Topic] = {}
@@ -167,7 +163,7 @@ class RecorderNode(Node):
         self._thread.start()
         self._reader = threading.Thread(target=self._reader_loop, name='bag_reader', daemon=True)
         self._reader.start()
-        priority = int(v.realtime_priority)
+        priority = v.realtime_priority
         if priority > 0 and not raise_process_threads(priority):
             self.get_logger().warn(f'realtime_priority {priority}: SCHED_FIFO not permitted, '
                                    'recording with normal scheduling')
@@ -177,7 +173,7 @@ class RecorderNode(Node):
         self.create_service(StopRecording, rc.RECORDER_STOP_SERVICE, self._on_stop,
                             callback_group=services)
         self._discover()
-        self.create_timer(float(v.discovery_period), self._discover)
+        self.create_timer(v.discovery_period, self._discover)
         run_id = v.record_on_start
         if run_id:
             ok, code, message, *_ = self.start_recording(run_id, [])
@@ -204,7 +200,7 @@ class RecorderNode(Node):
             reliable = all(o['reliability'] == 'reliable' for o in offered)
             latched = bool(offered) and all(o['durability'] == 'transient_local' for o in offered)
             qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=self.depth,
+                history=HistoryPolicy.KEEP_LAST, depth=self.params.subscription_depth,
                 reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
             try:
@@ -279,14 +275,14 @@ class RecorderNode(Node):
             self._enqueue(item)
 
     def _enqueue(self, item) -> None:
-        if self._queue.qsize() >= self.queue_limit:
+        if self._queue.qsize() >= self.params.queue_limit:
             self.dropped += 1
             return
         self._queue.put(item)
 
     # ---------------------------------------------------------------------------- writer thread
     def _writer_loop(self) -> None:
-        timeout = max(0.01, self.flush_period / 2.0)
+        timeout = max(0.01, self.params.flush_period / 2.0)
         while True:
             try:
                 item = self._queue.get(timeout=timeout)
@@ -353,7 +349,7 @@ class RecorderNode(Node):
     # ---------------------------------------------------------------------------- start / stop
     def _wait_matched(self, topics: List[_Topic]) -> List[str]:
         """Wait until every subscription sees all publishers of its topic; the late ones."""
-        deadline = time.monotonic() + self.match_timeout
+        deadline = time.monotonic() + self.params.match_timeout
         while True:
             late = [t.name for t in topics if t.subscription is not None and
                     t.subscription.get_publisher_count() < self.count_publishers(t.name)]
@@ -381,8 +377,9 @@ class RecorderNode(Node):
 
         def open_bag():
             self._writer = BagWriter(self.bags_dir, run_id, self.definitions,
-                                     chunk_size=self.chunk_size, compression=self.compression,
-                                     flush_period=self.flush_period)
+                                     chunk_size=self.params.chunk_size,
+                                     compression=self.params.compression,
+                                     flush_period=self.params.flush_period)
             for topic in list(self._topics.values()):
                 if topic_matches(topic.name, patterns) and not topic.failed:
                     self._add_channel(topic)
