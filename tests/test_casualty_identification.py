@@ -97,10 +97,9 @@ def test_muscle_tone_bias_is_reported(graph_with, operator):
           f'{ref.identification_residual:.4f}; tone: upper {tone.identified_upper_mass:.3f} +- '
           f'{tone.identified_upper_mass_se:.3f} fore {tone.identified_fore_mass:.3f} +- '
           f'{tone.identified_fore_mass_se:.3f} residual {tone.identification_residual:.4f}')
-    # measured here (k = 2 N*m/rad): upper -0.76 +- 0.23 kg, fore 4.89 +- 0.07 kg, residual
-    # 1.27 N*m against 0.15 without tone. The estimate is biased (even unphysical); what must not
-    # happen is that it looks as good as the clean one: the residual and the standard errors say
-    # the passive model does not fit.
+    # With k = 2 N*m/rad the estimate is biased, even unphysical (figures: docs/decisions.md,
+    # issue 11); what must not happen is that it looks as good as the clean one: the residual
+    # and the standard errors say the passive model does not fit.
     bias = max(abs(tone.identified_upper_mass - 5.0), abs(tone.identified_fore_mass - 3.0))
     assert bias > 0.5                                      # the tone does bias it
     assert tone.identification_residual > 3.0 * ref.identification_residual

@@ -108,10 +108,9 @@ class ExecutorParams:
     max_deadman_timeout : a goal's own deadman timeout must not exceed this [s].
     """
 
-    # Measured on the shared 2-core machine: the 1 kHz Python driver goes silent for up to
-    # ~110 ms (up to ~280 ms under a full test load); the monitor's 50 Hz heartbeat arrives at
-    # ~38 Hz during a run with gaps up to 336 ms (p99 127 ms). Timeout + two ticks + the hold
-    # (0.1 s) must stay inside the 500 ms reaction budget: 0.3 + 0.04 + 0.1 s.
+    # Timeout + two ticks + the hold (0.1 s) must stay inside the 500 ms reaction budget:
+    # 0.3 + 0.04 + 0.1 s. The silences of the Python driver and the gaps of the monitor's
+    # heartbeat that the timeouts were set against: docs/decisions.md.
     monitor_timeout: float = param(0.3,
         'a safety status older than this [s] means no live monitor (NO_MONITOR)', range=(0.0, 1e9))
     driver_timeout: float = param(0.25,

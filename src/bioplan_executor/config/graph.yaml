@@ -4,8 +4,9 @@
 # config/<node>.yaml and in the README's parameter table.
 mock_franka_driver:
   ros__parameters:
-    # SCHED_FIFO for the 1 kHz thread: p99 period jitter 0.84 ms instead of 5 ms on a loaded
-    # 2-core VM (driver_bench); falls back to normal scheduling with a warning without permission.
+    # SCHED_FIFO for the 1 kHz thread: what keeps the p99 period jitter under 1 ms on a loaded
+    # machine (driver_bench; figures in docs/decisions.md); falls back to normal scheduling with
+    # a warning without permission.
     realtime_priority: 40
     # Driver-side watchdog, a backstop behind the executor (which holds after 300 ms): hold when
     # the monitor's status (50 Hz heartbeat) is older than this.

@@ -40,9 +40,10 @@ from bioplan_executor.executor_node import code_name
 from bioplan_safety.robot.panda import PandaModel
 
 # Faster quasi-static limits than the paper's so that a run takes seconds, not minutes. Liveness
-# timeouts doubled: on a shared 2-core machine under a full test load the Python driver can
-# go silent for ~0.3 s while alive, and these tests are about codes and holds; the reaction with
-# the default timeouts is proven in test_executor_core.py and measured by the fault drills.
+# timeouts doubled: on a shared machine under a full test load the Python driver can go silent
+# while alive for about the default timeout (docs/decisions.md), and these tests are about codes
+# and holds; the reaction with the default timeouts is proven in test_executor_core.py and
+# measured by the fault drills.
 EXECUTOR_ARGS = [
     '--ros-args', '-p', 'startup_wait:=0.5', '-p', 'plan_fetch_timeout:=2.0', '-p', 'service_timeout:=1.0',
     '-p', 'driver_timeout:=0.5', '-p', 'monitor_timeout:=0.4',

@@ -2,8 +2,8 @@
 
 Everything the planner multiplies is tiny (SLSQP's ~100-variable least-squares subproblem,
 3x3 and Nx3 arrays).  OpenBLAS's worker threads only add synchronisation for such sizes, and on
-the shared two-core machine, where other processes compete for the cores, they spin: measured on
-the same TO problem, 1 thread took 0.24 s of CPU / 0.50 s wall, 2 threads 1.04 s / 2.36 s.
+a shared machine, where other processes compete for the cores, they spin and cost several times
+the CPU and the wall time of one thread (figures: docs/decisions.md).
 
 The process owners (the planner node, the benchmark) call :func:`limit_blas_threads` once at
 start; the library code never changes a caller's threading behind its back.  ``threadpoolctl``

@@ -164,8 +164,8 @@ class PlanWorker:
         A request's deadline is ``(mp_time_budget + to_time_budget) * deadline_factor +
         deadline_grace`` [s] (the checks before and after the two stages, a loaded machine).
     start_timeout : float
-        How long a new worker may take to import and say ready [s] (~0.8 s on an idle machine;
-        with the graph starting on a saturated 2-core machine a 30 s limit was exceeded).
+        How long a new worker may take to import and say ready [s]: generous, for a worker
+        started with the whole graph on a saturated machine (docs/decisions.md, issue 16).
     fault : str
         Fault drill, see :func:`parse_fault` ("" in production).
     env : dict, optional

@@ -218,8 +218,8 @@ def test_warm_limb_ik_stops_when_the_grasp_no_longer_moves(monkeypatch):
     # Near-straight arm, a noisy grasp target (no exact fit, as on measured data): the fit
     # converges in a few iterations, after which the damped steps only creep along
     # rotation = -pronation, more than tol per step while the grasp does not move. The solver
-    # must stop there, not run to max_iter (it did: 30 iterations on 20 % of the monitor's
-    # samples), and fit as well as the long run.
+    # must stop there, not run to max_iter (as it once did: docs/decisions.md), and fit as well
+    # as the long run.
     import bioplan_safety.biomech.ik as ik_module
     arm = ArmModel.default('right')
     rng = np.random.default_rng(1)

@@ -371,10 +371,10 @@ def test_one_late_stream_is_judged_by_staleness_not_as_a_mismatch(scene):
 
 
 def test_lost_states_with_a_straggler_are_loss_not_a_mismatch(scene):
-    # Seen in CI on a loaded VM, robot at rest: the state reader lost ~180 ms of samples while
-    # the Jacobians kept coming, and one late state arrived whose Jacobian had been lost. One
-    # unpaired state against ~180 unpaired Jacobians is loss (judged by the staleness limit, at
-    # rest rest_timeout), not two clocks. Then pairing resumes.
+    # A CI run's case (docs/decisions.md), robot at rest: the state reader loses ~180 ms of
+    # samples while the Jacobians keep coming, and one late state arrives whose Jacobian was
+    # lost. One unpaired state against ~180 unpaired Jacobians is loss (judged by the staleness
+    # limit, at rest rest_timeout), not two clocks. Then pairing resumes.
     params = MonitorParams()
     core = make_core(scene)
     s0 = scene.samples[0]

@@ -65,8 +65,8 @@ def test_overload_stops_within_10_ms_of_the_offending_sample(node_process, ros_n
 
     Exact: every STOP is computed from the first overloaded sample of its episode (N = 1).
     Timed: the median of the five STOP latencies (status stamp - sample stamp) is <= 10 ms; a
-    median, because this shared 2-core VM stalls any process for up to ~0.1 s now and then
-    (a plain 1 ms sleep loop sees 60 ms oversleeps), which a single event cannot tell apart.
+    median, because a shared host stalls any process now and then for far longer than that
+    (docs/decisions.md), which a single event cannot tell apart.
     """
     monitor = start_monitor(node_process, *RELAXED)
     log = StatusLog(ros_node)

@@ -16,8 +16,8 @@ from bioplan_safety.ros.processes import wait_until
 
 # Fewer pairs than the depth of the monitor's 1 kHz reader queues and of the replayed writers'
 # history (100, ROBOT_STATE_QOS): a host stall during the 90 ms replay then delays the samples
-# but cannot overflow a queue (CI once stalled ~300 ms here and 22 of 150 states were dropped, by
-# design, as the oldest of a full queue). Loss under overload is the monitor tests' subject.
+# but cannot overflow a queue (with more pairs a stalled CI run dropped states, by design, as the
+# oldest of a full queue: docs/decisions.md). Loss under overload is the monitor tests' subject.
 N = 90
 
 
@@ -26,8 +26,8 @@ def scene():
     return SyntheticScene(model='balanced', period=0.2, amplitude_deg=5.0)
 
 
-# Fails in the full suite but not alone (2026-12-15, cause not found yet: something an earlier
-# test leaves on the domain is the suspect); reruns after a pause, the assertions unchanged.
+# Reruns after a pause, the assertions unchanged: it has failed in the full suite but not alone
+# (open, docs/decisions.md).
 @pytest.mark.flaky(reruns=2, reruns_delay=10)
 @pytest.mark.parametrize('legacy_cdr', [False, True], ids=['canonical', 'legacy'])
 def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ros_node, tmp_path,

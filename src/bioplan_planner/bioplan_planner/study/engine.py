@@ -68,8 +68,8 @@ def connect(address: Optional[str], workers: Optional[int]) -> dict:
     kw = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
               runtime_env={'env_vars': dict(_WORKER_ENV)})
     # Ray Client: the proxy forks a session server per client, and that fork sometimes dies at
-    # once here ("SpecificServer startup failed" after gRPC's "skipping fork() handlers";
-    # 1 of 3 runs on this VM); a second connection gets a new one.
+    # once ("SpecificServer startup failed" after gRPC's "skipping fork() handlers"; how often:
+    # docs/decisions.md); a second connection gets a new one.
     attempts = 2 if address is not None and address.startswith('ray://') else 1
     for attempt in range(attempts):
         try:

@@ -96,7 +96,7 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
         straight, shoulder rotation and forearm pronation share one axis, J^T W J is (nearly)
         singular along rotation = -pronation, and an undamped warm-started solve lets sensor
         noise walk both joints to their range-of-motion bounds, where the grasp can no longer
-        be tracked (seen: the mock driver dropped the arm at ~60 % of the Fig. 4 lift).
+        be tracked (the mock driver dropped the arm that way: docs/decisions.md).
     theta_ref : (5,) reference configuration that resolves the null space (e.g. the executed
         plan's configuration at this grasp): each step minimises
         ``|J d - e|_W^2 + ref_weight^2 |theta + d - theta_ref|^2``. Where the grasp fixes the
@@ -174,8 +174,7 @@ def limb_ik(arm: ArmModel, wMg_target, theta0: Optional[Sequence[float]] = None,
         # Also stop when the step no longer moves the grasp (weighted, as the error): with the
         # arm (nearly) straight the damped solve creeps along the rotation = -pronation null
         # space by more than ``tol`` per iteration while the fit does not change, and would run
-        # to max_iter (seen on 20 % of the monitor's samples of the Fig. 4 lift, 30 iterations
-        # each).
+        # to max_iter (how often it did: docs/decisions.md).
         pose_moved2 = float(np.dot(wvec, pose_step * pose_step))
         if moved < tol or pose_moved2 < pose_tol2:
             g, R, axes, S, E = _fk(arm, th)

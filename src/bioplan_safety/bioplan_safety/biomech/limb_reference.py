@@ -2,8 +2,8 @@
 
 With the arm straight (elbow flexion ~ 0) shoulder rotation and forearm pronation turn about one
 axis, so the grasp pose fixes only their sum: a warm-started IK on measured (noisy) grasps walks
-along rotation = -pronation (seen: ~0.55 deg/s while the robot held still, up to the 70 deg
-bound). :func:`bioplan_safety.biomech.limb_ik` resolves that freedom towards ``theta_ref``;
+along rotation = -pronation, while the robot holds still, up to the range-of-motion bound
+(docs/decisions.md, issue 15). :func:`bioplan_safety.biomech.limb_ik` resolves that freedom towards ``theta_ref``;
 :class:`LimbReference` says which configuration that is, in this order:
 
 1. the executed limb plan's configuration at the measured grasp: the plan waypoint nearest to it

@@ -31,9 +31,9 @@ skips a timer tick) and ``scene_force_scale`` (0.005 m/N, the force arrow's leng
 Defaults and their reasons in config/safety_monitor.yaml.
 
 Why the samples bypass the executor: at 2 x 1 kHz on a 2-core machine, rclpy's cost per message
-decides whether the monitor keeps up. Measured on this machine: converting a deserialized
-FrankaRobotState into Python objects alone costs ~200 us, and each executor dispatch ~100 us
-more. So the two 1 kHz topics are raw subscriptions of a second, executor-less node, drained by
+decides whether the monitor keeps up: converting a deserialized FrankaRobotState into Python
+objects and each executor dispatch together take a large part of the 1 ms period (figures:
+docs/decisions.md). So the two 1 kHz topics are raw subscriptions of a second, executor-less node, drained by
 one thread that waits on exactly those two subscriptions, takes every queued message per wake-up
 (alternating between the two so a backlog stays paired) and reads the few fields it needs
 straight from the CDR bytes (:func:`parse_robot_state`, :func:`parse_zero_jacobian`; any other

@@ -270,9 +270,9 @@ def init_node_process(args: Sequence[str] | None = None) -> threading.Event:
     SIGINT and SIGTERM only set the returned event; the main thread polls it between bounded
     ``spin_once`` calls (:func:`spin_until_stopped`) and then shuts its node down with the context
     still alive. Two reasons: rclpy 7.1 ends ``spin`` on SIGTERM only through a guard condition,
-    and on this 2-core VM that wake-up was lost in 2 of 29 tries under load (the process never
-    exited); and a node that must publish a hold or close a bag on shutdown needs a live context,
-    which rclpy's handler shuts down first.
+    whose wake-up can be lost under load (the process then never exits; docs/decisions.md); and
+    a node that must publish a hold or close a bag on shutdown needs a live context, which
+    rclpy's handler shuts down first.
 
     Returns
     -------

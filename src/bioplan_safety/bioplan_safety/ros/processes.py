@@ -176,10 +176,10 @@ def raise_process_threads(priority: int) -> int:
     Used by the monitor and the recorder, whose receiving must keep up at 1-5 kHz on a loaded
     machine. All threads, not only the receiving one: Fast DDS's receive threads put the samples
     into the reader queue, and a normal-priority Python thread preempted while it holds the GIL
-    (or a lock) stalls a SCHED_FIFO thread waiting for it (priority inversion; measured in the
-    monitor: 124 ms callbacks with only its sample thread raised). Both nodes need well under one
-    core, and the kernel's RT throttling caps SCHED_FIFO anyway. Threads started later inherit
-    the policy from their creator.
+    (or a lock) stalls a SCHED_FIFO thread waiting for it (priority inversion: with only its
+    sample thread raised the monitor's callbacks stalled, docs/decisions.md). Both nodes need
+    well under one core, and the kernel's RT throttling caps SCHED_FIFO anyway. Threads started
+    later inherit the policy from their creator.
     """
     raised = 0
     try:
