@@ -12,6 +12,7 @@ modules define their parameter dataclasses with it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional, Sequence
 
@@ -175,6 +176,12 @@ def replace_values(instance, values: Mapping[str, Any], prefix: str = ''):
     return build(type(instance), {**values_of(instance, prefix), **values}, prefix)
 
 
+@functools.lru_cache(maxsize=None)
+def _own_specs(cls, prefix: str) -> tuple:
+    """The specs of ``cls``'s own parameter fields (not its groups'), cached per class."""
+    return tuple(spec for spec in specs(cls, prefix) if len(spec.path) == 1)
+
+
 def check_fields(instance, error: type = ParameterError, prefix: str = '') -> None:
     """Check the parameter fields of ``instance`` against their specs (type, range, choices).
 
@@ -183,10 +190,9 @@ def check_fields(instance, error: type = ParameterError, prefix: str = '') -> No
     the range twice. Groups are not entered (each checks itself when it is made). Raises
     ``error`` with the parameter's name (under ``prefix``) and the reason.
     """
-    for spec in specs(type(instance), prefix):
-        if len(spec.path) == 1:
-            try:
-                spec.check(getattr(instance, spec.path[0]))
-            except (ParameterError, TypeError) as exc:   # TypeError: a scalar for a vector
-                raise error(f'{spec.name}: {exc}' if isinstance(exc, TypeError) else str(exc)) \
-                    from None
+    for spec in _own_specs(type(instance), prefix):
+        try:
+            spec.check(getattr(instance, spec.path[0]))
+        except (ParameterError, TypeError) as exc:   # TypeError: a scalar for a vector
+            raise error(f'{spec.name}: {exc}' if isinstance(exc, TypeError) else str(exc)) \
+                from None
