@@ -36,7 +36,8 @@ bench: build browser
 	  && ros2 run bioplan_executor robot_bench --json bench/robot.json --driver \
 	  && ros2 run bioplan_safety monitor_bench --json bench/monitor.json \
 	  && ros2 run bioplan_planner study_bench --json bench/study.json \
-	  && ros2 run bioplan_executor gui_bench --json bench/gui.json
+	  && ros2 run bioplan_executor gui_bench --json bench/gui.json \
+	  && ros2 run bioplan_executor graph_bench --json bench/graph.json
 
 clean:
 	rm -rf $(WS)/build $(WS)/install $(WS)/log

@@ -29,6 +29,7 @@ setup(
             'operator = bioplan_executor.operator_cli:main',
             'operator_gui = bioplan_executor.operator_gui:main',
             'gui_bench = bioplan_executor.gui_bench:main',
+            'graph_bench = bioplan_executor.graph_bench:main',
             'launch_graph = bioplan_executor.launcher:main',
         ],
     },
