@@ -20,14 +20,17 @@ The page can show files inside the bags directory only, and runs no command but
 ``analyze_bag`` on a bag the executor reported.
 
 Frames and operator presence: each refresh tick pushes what changed and then asks the browser
-for a round trip (:data:`FRAME_JS`); the browser handles its socket messages in order, so the
-answer means it has applied that frame. The next frame waits for it (at most
-``frame_timeout``): a browser slower than the update rate gets fewer, fresher frames instead
-of a growing backlog (the page stays responsive, clicks and dialogs are not queued behind
-stale updates). An execution started from a page carries a deadman (ExecutePlan's
-``deadman_*`` fields), and each answered round trip of that page sends one heartbeat: a closed
-tab, a lost network or a browser too far behind to show the live state stop the beats, and the
-executor holds the robot ``deadman_timeout`` later (OPERATOR_LOST), as a STOP would.
+for a round trip (:func:`frame_js`); the browser handles its socket messages in order, so the
+answer means it has applied that frame (and rendered the 3D scene if the frame changed it).
+The next frame waits for it (at most ``frame_timeout``): a browser slower than the update rate
+gets fewer, fresher frames instead of a growing backlog (the page stays responsive, clicks and
+dialogs are not queued behind stale updates). An execution started from a page carries a
+deadman (ExecutePlan's and Recover's ``deadman_*`` fields). Presence is its own tiny round
+trip (:data:`BEAT_JS`, ``beat_rate`` a second), not a frame's: each answer of that page, while
+its last frame was applied less than ``stale_timeout`` ago, sends one heartbeat. A closed tab,
+a lost network, a frozen station or a browser too far behind to show the live state stop the
+beats, and the executor holds the robot ``deadman_timeout`` later (OPERATOR_LOST), as a STOP
+would.
 """
 from __future__ import annotations
 
@@ -59,7 +62,7 @@ from bioplan_executor.operator_gui_core import (NOT_CONNECTED_STYLE, STATE_STYLE
                                                 scene_shapes, token_matches)
 
 __all__ = ['GuiBackend', 'Snapshot', 'OperatorPage', 'create_app', 'main', 'SCENE_MARKERS_TOPIC',
-           'FRAME_JS']
+           'FRAME_JS', 'BEAT_JS', 'frame_js']
 
 SCENE_MARKERS_TOPIC = rc.SCENE_MARKERS_TOPIC
 # BEST_EFFORT matches a reliable or a best-effort publisher, and a slow station is never sent
@@ -69,8 +72,26 @@ SCENE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 ANALYSIS_PLOTS = ('forces_models.png', 'measured_vs_predicted.png')
 # The recovery actions: button name -> OperatorClient method (bioplan_msgs/action/Recover).
 RECOVERY_ACTIONS = {'Resume': 'resume', 'Retreat': 'retreat', 'Recover': 'recover', 'Release': 'release'}
-# The round trip after each frame (the comment names it for NiceGUI's simulated browser rules).
+# The round trips (their comments name them for NiceGUI's simulated browser rules): after each
+# frame, and the presence check.
 FRAME_JS = '1 /* bioplan frame */'
+BEAT_JS = '2 /* bioplan beat */'
+# Without a change the 3D scene is redrawn this often (three.js' own loop) [Hz].
+IDLE_SCENE_FPS = 1.0
+# At most this many new 3D objects per frame: the robot's capsules appear at once when a run
+# starts, and a browser without a GPU takes long to build and draw them (the frame would hold
+# up the presence checks queued behind it).
+MAX_NEW_OBJECTS_PER_FRAME = 8
+MAX_BEATS_IN_FLIGHT = 8
+
+
+def frame_js(scene_id: int | None) -> str:
+    """The frame's round trip; with ``scene_id``, render that scene first (it changed)."""
+    if scene_id is None:
+        return FRAME_JS
+    return (f'(() => {{ const s = getElement({int(scene_id)}); '
+            f'if (s && s.renderer) s.renderer.render(s.scene, s.camera); '
+            f'return {FRAME_JS}; }})()')
 
 
 @dataclass
@@ -459,14 +480,21 @@ class OperatorPage:
         self._shown: dict = {}           # element -> last text/value pushed (send only changes)
         self._scene_seq = -1
         self._scene_objects: dict = {}   # shape key -> (kind, args, Object3D)
+        self._scene_poses: dict = {}     # shape key -> the pose and colour last sent
         self._runs_version = -1
         self._present = True
         self._frame_sent: float | None = None   # monotonic time of the unanswered frame
+        self._frame_applied = -math.inf  # monotonic time the browser answered the last frame
+        self._beats_in_flight = 0        # presence checks sent, not yet answered or timed out
+        self._scene_dirty = False        # the scene changed since its last render
+        self._scene_rendered = -math.inf
         self.frames = FrameStats()
+        self.beats = FrameStats()
         self.client.on_disconnect(self._on_disconnect)
         self._build()
         self._plot_shown = -math.inf     # monotonic time of the last plot refresh
         ui.timer(1.0 / self.config.update_rate, self.tick)
+        ui.timer(1.0 / self.config.beat_rate, self._beat)
         ui.timer(0.1, self._load_scenarios, once=True)
 
     # --- layout ---------------------------------------------------------------------------------
@@ -487,10 +515,12 @@ class OperatorPage:
             with ui.column().classes('gap-2'):
                 with ui.card().classes('p-2'):
                     ui.label('Scene').classes('font-bold')
-                    self.scene = ui.scene(width=640, height=440, grid=(4, 40),
-                                          background_color='#f4f6f8', fps=self.config.scene_fps)
-                    self.scene.move_camera(x=0.9, y=-2.0, z=1.4, look_at_x=0.0, look_at_y=-0.3,
-                                           look_at_z=0.2, duration=0)
+                    self.scene = None
+                    if self.config.scene:
+                        self.scene = ui.scene(width=640, height=440, grid=(4, 40),
+                                              background_color='#f4f6f8', fps=IDLE_SCENE_FPS)
+                        self.scene.move_camera(x=0.9, y=-2.0, z=1.4, look_at_x=0.0, look_at_y=-0.3,
+                                               look_at_z=0.2, duration=0)
                     self.scene_note = ui.label('no scene data yet (scene publisher: '
                                                f'{SCENE_MARKERS_TOPIC})').classes('text-xs text-gray-500')
                 with ui.card().classes('p-2 w-full'):
@@ -635,7 +665,11 @@ class OperatorPage:
             self._present = True
             self._frame_sent = time.monotonic()
             self.frames.sent += 1
-            self._background.create(self._frame_answer(self._frame_sent), name='bioplan frame')
+            scene = None
+            if self._scene_dirty and now - self._scene_rendered >= 1.0 / self.config.scene_fps:
+                scene, self._scene_dirty, self._scene_rendered = self.scene.id, False, now
+            self._background.create(self._frame_answer(self._frame_sent, frame_js(scene)),
+                                    name='bioplan frame')
 
     def refresh(self) -> None:
         """Push what changed since the last tick: state, forces, progress, scene, runs."""
@@ -688,30 +722,44 @@ class OperatorPage:
 
     def _refresh_scene(self) -> None:
         seq, shapes = self.backend.scene()
-        if seq == self._scene_seq:
+        if seq == self._scene_seq or self.scene is None:
             return
-        self._scene_seq = seq
         wanted = {s.key: s for group in shapes.values() for s in group}
+        created, changed, pending = 0, 0, False
         scene = self.scene
         # One websocket message for the whole update, not one per object and property.
         with scene._batch_calls():  # noqa: SLF001 - NiceGUI 3.18's own batching (pinned)
             for key in [k for k in self._scene_objects if k not in wanted]:
                 self._scene_objects.pop(key)[2].delete()
+                self._scene_poses.pop(key, None)
+                changed += 1
             for key, s in wanted.items():
                 known = self._scene_objects.get(key)
                 if known is not None and (known[0], known[1]) != (s.kind, s.args):
                     known[2].delete()
+                    self._scene_poses.pop(key, None)
                     known = None
                 if known is None:
+                    if created >= MAX_NEW_OBJECTS_PER_FRAME:
+                        pending = True             # the rest in the next frames
+                        continue
+                    created += 1
                     factory = {'sphere': scene.sphere, 'box': scene.box, 'cylinder': scene.cylinder,
                                'line': scene.line}[s.kind]
                     obj = factory(*s.args)
                     known = (s.kind, s.args, obj)
                     self._scene_objects[key] = known
                 obj = known[2]
+                pose = (s.position, s.rotation, s.scale, s.color, s.opacity)
+                if self._scene_poses.get(key) == pose:
+                    continue                       # unchanged: nothing to send, nothing to draw
+                self._scene_poses[key] = pose
+                changed += 1
                 if s.kind != 'line':
                     obj.move(*s.position).rotate_R(s.rotation).scale(*s.scale)
                 obj.material(s.color, s.opacity)
+        self._scene_seq = -1 if pending else seq        # pending: again at the next frame
+        self._scene_dirty = self._scene_dirty or changed > 0
         self._set_text(self.scene_note, f'{len(shapes)} markers, {len(wanted)} objects from '
                                         f'{SCENE_MARKERS_TOPIC}')
 
@@ -882,13 +930,15 @@ class OperatorPage:
     def _on_disconnect(self) -> None:
         self._present = False    # no beats until this tab is back (a reconnect within the timeout)
         self._frame_sent = None
+        print(f'operator_gui: page {self.client.id[:8]} disconnected: frames {self.frames}; '
+              f'presence checks {self.beats}', flush=True)
 
-    async def _frame_answer(self, sent: float) -> None:
-        """Wait for the browser to answer a frame's round trip; one heartbeat per answer."""
+    async def _frame_answer(self, sent: float, code: str) -> None:
+        """Wait for the browser to answer a frame's round trip (``code``, :func:`frame_js`)."""
         try:
             # Awaited where it is made (NiceGUI's AwaitableResponse, handed to asyncio.wait_for,
             # is fired and forgotten first, and awaiting it then raises).
-            answer = await self.client.run_javascript(FRAME_JS, timeout=self.config.frame_timeout)
+            answer = await self.client.run_javascript(code, timeout=self.config.frame_timeout)
         except TimeoutError:
             answer = None
         finally:
@@ -897,12 +947,38 @@ class OperatorPage:
         if answer != 1:
             self.frames.lost += 1
             return
-        rtt = time.monotonic() - sent
+        self._frame_applied = time.monotonic()
+        rtt = self._frame_applied - sent
         self.frames.round_trip(rtt)
-        if rtt > 0.5 * self.config.deadman_timeout:
+        if rtt > 0.5 * self.config.stale_timeout:
             print(f'operator_gui: page {self.client.id[:8]}: the browser took {1e3 * rtt:.0f} ms '
-                  f'to apply a frame (deadman {self.config.deadman_timeout:g} s)', flush=True)
-        if self._present and self.client.has_socket_connection:
+                  f'to apply a frame (stale after {self.config.stale_timeout:g} s)', flush=True)
+
+    def _beat(self) -> None:
+        """Send a presence check (``beat_rate`` a second). They overlap: the browser answers them
+        in order as soon as it gets to them, so two beats are never further apart than the
+        browser's longest pause (plus one period), not its round trip plus a period."""
+        if self._beats_in_flight >= MAX_BEATS_IN_FLIGHT or not self.client.has_socket_connection:
+            self.beats.skipped += 1
+            return
+        self._beats_in_flight += 1
+        self.beats.sent += 1
+        self._background.create(self._beat_answer(time.monotonic()), name='bioplan beat')
+
+    async def _beat_answer(self, sent: float) -> None:
+        """One heartbeat per answered presence check of a page that shows the live state."""
+        try:
+            answer = await self.client.run_javascript(BEAT_JS, timeout=self.config.deadman_timeout)
+        except TimeoutError:
+            answer = None
+        finally:
+            self._beats_in_flight -= 1
+        if answer != 2:
+            self.beats.lost += 1
+            return
+        self.beats.round_trip(time.monotonic() - sent)
+        fresh = time.monotonic() - self._frame_applied <= self.config.stale_timeout
+        if answer == 2 and fresh and self._present and self.client.has_socket_connection:
             self.backend.beat(self.deadman_id)
 
 
@@ -922,6 +998,10 @@ class FrameStats:
         self.answered += 1
         self.mean_round_trip += (seconds - self.mean_round_trip) / self.answered
         self.max_round_trip = max(self.max_round_trip, seconds)
+
+    def __str__(self) -> str:
+        return (f'sent {self.sent} answered {self.answered} lost {self.lost} skipped {self.skipped}, '
+                f'round trip mean {1e3 * self.mean_round_trip:.0f} ms max {1e3 * self.max_round_trip:.0f} ms')
 
 
 def create_app(backend: GuiBackend):
@@ -972,6 +1052,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--scene-fps', type=float, default=GuiConfig.scene_fps,
                         help='frames per second the browser renders the 3D scene at (its main cost '
                              'on a machine without a GPU)')
+    parser.add_argument('--no-scene', action='store_true',
+                        help='leave the 3D scene out of the page (a slow browser, or a benchmark baseline)')
     parser.add_argument('--no-analysis', action='store_true', help='do not run analyze_bag after a run')
     return parser
 
@@ -986,7 +1068,7 @@ def main(argv=None) -> int:
         config = GuiConfig(host=args.host, port=args.port, token=token,
                            bags_dir=Path(args.bags_dir or default_bags_dir()),
                            deadman_timeout=args.deadman_timeout, update_rate=args.update_rate,
-                           scene_fps=args.scene_fps,
+                           scene_fps=args.scene_fps, scene=not args.no_scene,
                            analyse=not args.no_analysis).validate()
     except GuiConfigError as exc:
         print(f'operator_gui: {exc}', file=sys.stderr)

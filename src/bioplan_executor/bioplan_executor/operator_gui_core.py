@@ -75,15 +75,20 @@ class GuiConfig:
     bags_dir : the only directory whose files (analysis PNGs) the page may show.
     update_rate : page refreshes per second [Hz] (state, forces, scene).
     plot_rate : force plot refreshes per second [Hz] (the plot is the page's heaviest update).
-    scene_fps : frames per second [Hz] the browser renders the 3D scene at (three.js redraws
-        at this rate whether or not anything moved; without a GPU it is the page's main cost).
+    scene_fps : at most this many 3D scene renders per second [Hz]; the page renders the scene
+        after a frame that changed it (without a GPU a render is the page's main cost), and
+        redraws it once a second otherwise.
+    scene : show the live 3D scene (False: the page without it).
     history : seconds of force history in the plot.
     connected_timeout : a safety status older than this [s] shows "not connected".
     deadman_timeout : an execution started from a page holds when that page's presence has
         not been confirmed for this long [s] (sent with the goal; the executor enforces it).
     frame_timeout : a page's next frame waits at most this long [s] for the browser to answer
-        the last one (a round trip after each frame; each answer of the page that started a run
-        is one heartbeat of its deadman).
+        the last one (a round trip after each frame).
+    beat_rate : presence checks per second [Hz]: a tiny round trip to the browser, apart from the
+        frames; each answer of the page that started a run is one heartbeat of its deadman.
+    stale_timeout : a page whose last frame was applied longer ago than this [s] shows a stale
+        robot: its heartbeats stop (and the run holds ``deadman_timeout`` later).
     service_timeout : timeout [s] of the quick calls (scenarios, stop, reset).
     plan_timeout : timeout [s] of planning calls.
     analyse : run ``analyze_bag`` on a finished run's bag when it is readable here.
@@ -94,12 +99,15 @@ class GuiConfig:
     token: str = ''
     bags_dir: Path = Path('bags')
     update_rate: float = 12.5
-    plot_rate: float = 4.0
+    plot_rate: float = 2.0
     scene_fps: float = 15.0
+    scene: bool = True
     history: float = 20.0
     connected_timeout: float = 1.0
     deadman_timeout: float = 1.0
     frame_timeout: float = 1.0
+    beat_rate: float = 5.0
+    stale_timeout: float = 2.0
     service_timeout: float = 5.0
     plan_timeout: float = 120.0
     analyse: bool = True
@@ -109,13 +117,13 @@ class GuiConfig:
         if not 1 <= int(self.port) <= 65535:
             raise GuiConfigError(f'port must be in 1..65535, got {self.port}')
         for name in ('update_rate', 'plot_rate', 'scene_fps', 'history', 'connected_timeout', 'deadman_timeout',
-                     'frame_timeout', 'service_timeout', 'plan_timeout'):
+                     'frame_timeout', 'beat_rate', 'stale_timeout', 'service_timeout', 'plan_timeout'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise GuiConfigError(f'{name} must be > 0, got {value}')
-        if self.update_rate * self.deadman_timeout < 2.0:
-            raise GuiConfigError('update_rate * deadman_timeout must be >= 2 (at least two '
-                                 'frames, each a presence check, per deadman timeout)')
+        if self.beat_rate * self.deadman_timeout < 2.0:
+            raise GuiConfigError('beat_rate * deadman_timeout must be >= 2 (at least two '
+                                 'presence checks per deadman timeout)')
         if self.token and len(self.token) < MIN_TOKEN_LENGTH:
             raise GuiConfigError(f'the token must have at least {MIN_TOKEN_LENGTH} characters')
         if self.token and not _TOKEN_CHARS.issuperset(self.token):
@@ -268,10 +276,10 @@ MARKER_ARROW, MARKER_CUBE, MARKER_SPHERE, MARKER_CYLINDER = 0, 1, 2, 3
 MARKER_LINE_STRIP, MARKER_LINE_LIST = 4, 5
 ACTION_ADD, ACTION_DELETE, ACTION_DELETEALL = 0, 2, 3
 
-_SPHERE_ARGS = (0.5, 16, 12)
+_SPHERE_ARGS = (0.5, 12, 8)    # few triangles: a browser without a GPU draws them in software
 _BOX_ARGS = (1.0, 1.0, 1.0)
-_CYLINDER_ARGS = (0.5, 0.5, 1.0, 16, 1)
-_CONE_ARGS = (0.0, 0.5, 1.0, 16, 1)
+_CYLINDER_ARGS = (0.5, 0.5, 1.0, 12, 1)
+_CONE_ARGS = (0.0, 0.5, 1.0, 12, 1)
 _IDENTITY = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 _MAX_LINE_SEGMENTS = 200
 

@@ -222,3 +222,20 @@ def test_recovery_buttons_follow_the_graph_state():
     # A finished plan: nothing to resume; Release only with the arm on the ground.
     assert allowed() == {'Retreat', 'Recover'}
     assert allowed(ground_supported=True) == {'Retreat', 'Recover', 'Release'}
+
+
+def test_presence_checks_must_fit_twice_into_the_deadman_timeout():
+    GuiConfig(beat_rate=2.0, deadman_timeout=1.0).validate()
+    for bad in (dict(beat_rate=1.5, deadman_timeout=1.0), dict(beat_rate=0.0),
+                dict(stale_timeout=-1.0), dict(beat_rate=math.inf)):
+        with pytest.raises(GuiConfigError):
+            GuiConfig(**bad).validate()
+
+
+def test_a_frame_renders_the_scene_only_when_asked_and_always_answers():
+    from bioplan_executor.operator_gui import BEAT_JS, FRAME_JS, frame_js
+    assert frame_js(None) == FRAME_JS
+    code = frame_js(42)
+    assert 'getElement(42)' in code and 'renderer.render' in code
+    assert code.rstrip().endswith(f'return {FRAME_JS}; }})()')
+    assert BEAT_JS != FRAME_JS and 'bioplan frame' not in BEAT_JS   # the rules tell them apart
