@@ -24,14 +24,16 @@ def anyio_backend():
 async def station(browser_answers: bool = True, **config):
     from nicegui.testing import user_simulation
 
-    from bioplan_executor.operator_gui import FRAME_JS, GuiBackend, OperatorPage
+    from bioplan_executor.operator_gui import BEAT_JS, FRAME_JS, GuiBackend, OperatorPage
     from bioplan_executor.operator_gui_core import GuiConfig
     backend = GuiBackend(GuiConfig(**config).validate())
     try:
         async with user_simulation(root=lambda: OperatorPage(backend)) as user:
             if browser_answers:
                 # the simulated browser applies every frame at once: it answers their round trips
-                user.javascript_rules[re.compile(re.escape(FRAME_JS))] = lambda _: 1
+                # (a frame that changed the scene renders it first) and the presence checks
+                user.javascript_rules[re.compile(f'.*{re.escape(FRAME_JS)}', re.S)] = lambda _: 1
+                user.javascript_rules[re.compile(re.escape(BEAT_JS))] = lambda _: 2
             yield user, backend
     finally:
         backend.close()
