@@ -1,17 +1,22 @@
 """Benchmark of the operator station (``ros2 run bioplan_executor gui_bench --json FILE``).
 
-Starts the graph (the launcher's five nodes), one ``operator_gui`` process and a headless
-Chromium (Debian's ``chromium`` through Playwright), opens the page, plans the default scenario
-and executes it from the page (with its confirmation and deadman), and measures in the browser:
+For each variant of the station (default: ``--scene-fps 15``, the default page, against
+``--scene-fps 5``; ``--variant NAME='ARGS'`` picks others) it starts the graph (the launcher's
+five nodes), one ``operator_gui`` process and a headless Chromium (Debian's ``chromium``
+through Playwright), opens the page, plans the default scenario and executes it from the page
+(with its confirmation and deadman), and measures while the run is live:
 
 - the page's update rate: new safety-status stamps painted per second, and 3D scene updates
-  (websocket frames carrying scene calls) per second, while the run is live;
+  (websocket frames carrying scene calls) per second;
 - the latency from a safety status's header stamp (the monitor's clock) to the frame that shows
   it (``performance.timeOrigin + performance.now()`` at the next animation frame after the
   stamp's text changed): both clocks are this machine's, so the figure includes the monitor ->
   GUI DDS hop, the GUI's tick phase, the websocket and the paint;
-- the GUI process's CPU (psutil, 1 s samples) in three phases, side by side: no page open
-  (baseline), page open with the graph idle, and during the live run.
+- the GUI process's CPU (psutil, 1 s samples): no page open, page open with the graph idle,
+  during the live run; and the browser's: its renderer main thread busy (CDP
+  ``Performance.getMetrics`` TaskDuration) and all Chromium processes' CPU;
+- the frames' round trips as the station saw them (its log), and the run's outcome (a run held
+  by the deadman shows as OPERATOR_LOST).
 
 Aim of issue 13: >= 10 Hz, p95 latency <= 200 ms, <= 15 % of a core. Prints a table and writes
 JSON; no pass/fail (benchmarks are not tests).
@@ -23,6 +28,7 @@ import json
 import os
 import platform
 import re
+import shlex
 import socket
 import statistics
 import sys
@@ -33,11 +39,17 @@ from pathlib import Path
 
 CHROMIUM_ARGS = ['--no-sandbox', '--enable-unsafe-swiftshader', '--disable-dev-shm-usage',
                  '--disable-background-networking', '--disable-component-update', '--no-first-run']
+DEFAULT_VARIANTS = (('scene-fps 15 (default)', ''), ('scene-fps 5', '--scene-fps 5'))
 
 # Runs in the page: every change of the status-stamp label is timed at the next painted frame.
 _PROBE_JS = """
 () => {
-  window.__bp = {paints: [], frames: 0};
+  window.__bp = {paints: [], lag: [], long: [], all_long: []};
+  new PerformanceObserver((list) => list.getEntries().forEach((e) => {
+      window.__bp.long.push(e.duration);
+      window.__bp.all_long.push([performance.timeOrigin + e.startTime, e.duration]); })).observe({type: 'longtask'});
+  let last = performance.now();
+  setInterval(() => { const now = performance.now(); window.__bp.lag.push(now - last - 50); last = now; }, 50);
   const target = () => document.querySelector('.status-stamp');
   const watch = (el) => new MutationObserver(() => {
     const m = /status stamp ([0-9.]+)/.exec(el.textContent);
@@ -49,6 +61,7 @@ _PROBE_JS = """
   wait();
 }
 """
+_ROUND_TRIP = re.compile(r'round trips: n (\d+) mean (\d+) ms max (\d+) ms')
 
 
 def _free_port() -> int:
@@ -92,7 +105,25 @@ def _summary(values) -> dict:
             'max': max(values) if values else float('nan')}
 
 
-def run(chromium: str, idle_seconds: float, screenshot: str | None) -> dict:
+def _chromium_processes(psutil) -> list:
+    return [c for c in psutil.Process().children(recursive=True)
+            if 'chrom' in (c.name() or '').lower()]
+
+
+def _cpu_seconds(processes) -> float:
+    total = 0.0
+    for p in processes:
+        try:
+            t = p.cpu_times()
+            total += t.user + t.system
+        except Exception:  # noqa: BLE001 - a helper process that ended
+            pass
+    return total
+
+
+def run_variant(chromium: str, gui_args: list[str], idle_seconds: float,
+                screenshot: str | None) -> dict:
+    """One graph, one station started with ``gui_args``, one browser: the figures of a live run."""
     import psutil
     from playwright.sync_api import expect, sync_playwright
 
@@ -109,7 +140,8 @@ def run(chromium: str, idle_seconds: float, screenshot: str | None) -> dict:
         if missing:
             raise RuntimeError(f'graph not ready: {missing}')
         port = _free_port()
-        gui = NodeProcess('bioplan_executor', 'operator_gui', args=['--port', str(port), '--no-analysis'],
+        gui = NodeProcess('bioplan_executor', 'operator_gui',
+                          args=['--port', str(port), '--no-analysis', *gui_args],
                           log_path=root / 'operator_gui.log').start()
         url = f'http://127.0.0.1:{port}/'
         _wait_http(url)
@@ -118,6 +150,8 @@ def run(chromium: str, idle_seconds: float, screenshot: str | None) -> dict:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={'width': 1400, 'height': 1150})
+            cdp = page.context.new_cdp_session(page)
+            cdp.send('Performance.enable')
             scene_frames = []
             page.on('websocket', lambda ws: ws.on(
                 'framereceived', lambda f: scene_frames.append(time.monotonic())
@@ -134,11 +168,17 @@ def run(chromium: str, idle_seconds: float, screenshot: str | None) -> dict:
             expect(message).to_have_text(re.compile(r'^robot plan for'), timeout=90_000)
             page.evaluate(_PROBE_JS)
             page.get_by_role('button', name='Execute', exact=True).click()
+            t_click = time.time()
             page.get_by_role('button', name='Move the robot', exact=True).click()
-            expect(page.locator('.progress-text')).to_have_text(re.compile(r'^\d+ %'), timeout=30_000)
+            # progress, or already an outcome (a run held at its start)
+            expect(page.locator('.progress-text')).to_have_text(re.compile(r'^(\d+ %|[A-Z_]+$)'),
+                                                                timeout=30_000)
             t_live = time.monotonic()
-            page.evaluate('() => { window.__bp.paints = []; }')
+            page.evaluate('() => { window.__bp.paints = []; window.__bp.lag = []; window.__bp.long = []; }')
             scene_frames.clear()
+            browsers = _chromium_processes(psutil)
+            browser_cpu0 = _cpu_seconds(browsers)
+            task0 = _task_duration(cdp)
             cpu_live = []
             proc.cpu_percent(None)
             shot_taken = False
@@ -151,19 +191,34 @@ def run(chromium: str, idle_seconds: float, screenshot: str | None) -> dict:
                 if time.monotonic() - t_live > 300:
                     break
             live = time.monotonic() - t_live
+            main_busy = (_task_duration(cdp) - task0) / live
+            browser_cpu = (_cpu_seconds(browsers) - browser_cpu0) / live
             paints = page.evaluate('() => window.__bp.paints')
+            lag = page.evaluate('() => window.__bp.lag')
+            long_tasks = page.evaluate('() => window.__bp.long')
+            start_tasks = [(round(t / 1e3 - t_click, 2), round(d)) for t, d in
+                           page.evaluate('() => window.__bp.all_long') if d > 150]
             outcome = page.locator('.progress-text').inner_text()
             browser.close()
+        time.sleep(1.0)                    # the station logs the page's round trips on disconnect
         frames = [t for t in scene_frames if t >= t_live]
         latencies = [paint - stamp for paint, stamp in paints]
         stamps = sorted({stamp for _, stamp in paints})
+        slow = [int(m) for m in re.findall(r'took (\d+) ms to apply a frame', gui.log_text())]
         return {
-            'live_seconds': live, 'outcome': outcome,
+            'gui_args': gui_args, 'live_seconds': live, 'outcome': outcome,
             'status_updates_hz': len(stamps) / live if live > 0 else float('nan'),
             'scene_updates_hz': len(frames) / live if live > 0 else float('nan'),
             'latency_ms': _summary(latencies),
             'cpu_percent': {'no_page': _summary(cpu_no_page), 'page_idle': _summary(cpu_page_idle),
                             'live_run': _summary(cpu_live[1:] or cpu_live)},
+            'browser_main_thread_busy_percent': 100.0 * main_busy,
+            'browser_cpu_percent': 100.0 * browser_cpu,
+            'browser_event_loop_lag_ms': _summary(lag),
+            'browser_long_tasks_ms': _summary(long_tasks),
+            'browser_long_tasks_from_execute': start_tasks,
+            'station_round_trips': [line for line in gui.log_text().splitlines() if 'disconnected' in line],
+            'slow_frames_ms': slow,
         }
     finally:
         if gui is not None:
@@ -171,27 +226,65 @@ def run(chromium: str, idle_seconds: float, screenshot: str | None) -> dict:
         graph.stop()
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='gui_bench', description=__doc__.split('\n\n')[0])
-    ap.add_argument('--json', help='write the figures to this file')
-    ap.add_argument('--chromium', default=os.environ.get('BIOPLAN_CHROMIUM', '/usr/bin/chromium'))
-    ap.add_argument('--idle', type=float, default=5.0, help='seconds of each baseline phase')
-    ap.add_argument('--screenshot', help='save a full-page screenshot taken during the run')
-    args = ap.parse_args(argv)
-    if not Path(args.chromium).exists():
-        print(f'gui_bench: {args.chromium} is missing (apt-get install -y chromium)', file=sys.stderr)
-        return 2
-    result = run(args.chromium, args.idle, args.screenshot)
-    result['host'] = {'machine': platform.machine(), 'cpus': os.cpu_count(), 'python': platform.python_version()}
-    lat, cpu = result['latency_ms'], result['cpu_percent']
-    print(f'operator station, live run {result["live_seconds"]:.1f} s ({result["outcome"]})')
-    print(f'  status painted      {result["status_updates_hz"]:6.1f} Hz   (aim >= 10)')
-    print(f'  3D scene updates    {result["scene_updates_hz"]:6.1f} Hz')
+def _task_duration(cdp) -> float:
+    metrics = {m['name']: m['value'] for m in cdp.send('Performance.getMetrics')['metrics']}
+    return float(metrics.get('TaskDuration', float('nan')))
+
+
+def _variant(text: str) -> tuple[str, str]:
+    name, sep, args = text.partition('=')
+    if not sep:
+        raise argparse.ArgumentTypeError(f'--variant NAME=ARGS, got {text!r}')
+    return name, args
+
+
+def _print(name: str, r: dict) -> None:
+    lat, cpu = r['latency_ms'], r['cpu_percent']
+    print(f'{name}: operator_gui {" ".join(r["gui_args"]) or "(defaults)"}, live run '
+          f'{r["live_seconds"]:.1f} s ({r["outcome"]})')
+    print(f'  status painted      {r["status_updates_hz"]:6.1f} Hz   (aim >= 10)')
+    print(f'  3D scene updates    {r["scene_updates_hz"]:6.1f} Hz')
     print(f'  stamp -> pixels     p50 {lat["p50"]:.0f} ms  p95 {lat["p95"]:.0f} ms  max {lat["max"]:.0f} ms '
           f'(n {lat["n"]}, aim p95 <= 200)')
     for phase in ('no_page', 'page_idle', 'live_run'):
         c = cpu[phase]
         print(f'  GUI CPU {phase:<10}  mean {c["mean"]:5.1f} %  p95 {c["p95"]:5.1f} %  (aim live <= 15 %)')
+    print(f'  browser             main thread busy {r["browser_main_thread_busy_percent"]:5.1f} %, '
+          f'all processes {r["browser_cpu_percent"]:5.1f} % of a core')
+    lag = r['browser_event_loop_lag_ms']
+    print(f'  browser event loop lag p50 {lag["p50"]:.0f} ms  p95 {lag["p95"]:.0f} ms  max {lag["max"]:.0f} ms')
+    lt = r['browser_long_tasks_ms']
+    print(f'  browser long tasks (> 50 ms) n {lt["n"]}  p50 {lt["p50"]:.0f} ms  max {lt["max"]:.0f} ms')
+    print(f'  browser tasks > 150 ms since the Execute click [(s, ms)]: {r["browser_long_tasks_from_execute"][:12]}')
+    for line in r['station_round_trips']:
+        print(f'  {line}')
+    print(f'  frames slower than half the stale limit: {len(r["slow_frames_ms"])}'
+          + (f' (max {max(r["slow_frames_ms"])} ms)' if r['slow_frames_ms'] else ''))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='gui_bench', description=__doc__.split('\n\n')[0])
+    ap.add_argument('--json', help='write the figures to this file')
+    ap.add_argument('--chromium', default=os.environ.get('BIOPLAN_CHROMIUM', '/usr/bin/chromium'))
+    ap.add_argument('--idle', type=float, default=5.0, help='seconds of each baseline phase')
+    ap.add_argument('--variant', action='append', type=_variant, default=None,
+                    metavar="NAME='ARGS'",
+                    help='a station variant (its operator_gui arguments); repeat for a side-by-side '
+                         'comparison (default: --scene-fps 15 and --scene-fps 5)')
+    ap.add_argument('--screenshot', help='save a full-page screenshot of the first variant\'s run')
+    args = ap.parse_args(argv)
+    if not Path(args.chromium).exists():
+        print(f'gui_bench: {args.chromium} is missing (apt-get install -y chromium)', file=sys.stderr)
+        return 2
+    result = {'host': {'machine': platform.machine(), 'cpus': os.cpu_count(),
+                       'python': platform.python_version(), 'loadavg_start': os.getloadavg()},
+              'variants': {}}
+    for i, (name, gui_args) in enumerate(args.variant or DEFAULT_VARIANTS):
+        r = run_variant(args.chromium, shlex.split(gui_args), args.idle,
+                        args.screenshot if i == 0 else None)
+        result['variants'][name] = r
+        _print(name, r)
+    result['host']['loadavg_end'] = os.getloadavg()
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))
     return 0
