@@ -99,6 +99,7 @@ class RecoveryActions:
         held = self._held
         names = held.joint_names if held is not None else tuple(self.panda.joint_names)
         run['names'] = names
+        self._start_deadman(goal)      # the goal's operator deadman, as for execute
         obs = self._recovery_observation(names)
         target = None
         if mode in ('resume', 'retreat') and goal.plan_id and (held is None or goal.plan_id != held.plan_id):
@@ -160,7 +161,7 @@ class RecoveryActions:
         if float(np.max(np.abs(obs2.q - q_now))) > self.recovery_params.path_tolerance:
             raise ExecutionError('LIMB_MISMATCH', 'the robot moved while the recovery was planned')
         trajectory = build_execution_trajectory(obs2.q, motion.trajectory, scale, self.panda.dq_max, p)
-        supervisor = ExecutionSupervisor(trajectory, p)
+        supervisor = ExecutionSupervisor(trajectory, p, self._deadman_timeout)
         run['supervisor'] = supervisor
         code, message = self._supervise(goal_handle, trajectory, supervisor, run)
         result.message = f'{mode}: {message}'

@@ -83,11 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     execute.add_argument('--speed', type=float, default=1.0, help='speed scale in (0, 1]')
     execute.add_argument('--dry-run', action='store_true')
     execute.add_argument('--no-record', action='store_true')
-    execute.add_argument('--deadman', action='store_true',
-                         help='operator presence: the robot holds (OPERATOR_LOST) when this '
-                              'command stops beating (killed, frozen, link lost)')
-    execute.add_argument('--deadman-timeout', type=float, default=0.0,
-                         help='seconds without a heartbeat before the hold (0: the executor\'s, 1 s)')
+    _deadman_arguments(execute)
     for name, text in (('resume', 'continue the interrupted plan (reset the monitor first)'),
                        ('retreat', 'go back along the executed path to the plan start'),
                        ('release', 'the arm rests on the ground: open the gripper, back away')):
@@ -97,16 +93,31 @@ def build_parser() -> argparse.ArgumentParser:
                                 help='the plan (default: the last executed one)')
         motion.add_argument('--speed', type=float, default=1.0, help='speed scale in (0, 1]')
         motion.add_argument('--no-record', action='store_true')
+        _deadman_arguments(motion)
     recover = sub.add_parser('recover', help='new limb path from where the arm is, base fixed')
     target = recover.add_mutually_exclusive_group(required=True)
     target.add_argument('--to', default='', help='a named pose (see `operator scenarios`)')
     target.add_argument('--joints', type=_joints, default=[], help='limb joints [rad], "a,b,c,d,e"')
     recover.add_argument('--speed', type=float, default=1.0, help='speed scale in (0, 1]')
     recover.add_argument('--no-record', action='store_true')
+    _deadman_arguments(recover)
     sub.add_parser('status', help='the latest safety status')
     sub.add_parser('stop', help='operator stop (latched until reset)')
     sub.add_parser('reset', help='clear a latched STOP/FAULT')
     return parser
+
+
+def _deadman_arguments(parser) -> None:
+    """--deadman and --deadman-timeout of the commands that move the robot."""
+    parser.add_argument('--deadman', action='store_true',
+                        help='operator presence: the robot holds (OPERATOR_LOST) when this '
+                             'command stops beating (killed, frozen, link lost)')
+    parser.add_argument('--deadman-timeout', type=float, default=0.0,
+                        help='seconds without a heartbeat before the hold (0: the executor\'s, 1 s)')
+
+
+def _deadman_id(args) -> str:
+    return f'cli-{socket.gethostname()}-{os.getpid()}' if args.deadman else ''
 
 
 def casualty_from_args(args):
@@ -228,10 +239,9 @@ def _run(args, client: OperatorClient) -> int:
                       f'{SafetyState.name_of(fb.safety_state)}  margin {fb.margin:.3f}',
                       flush=True)
 
-        deadman_id = f'cli-{socket.gethostname()}-{os.getpid()}' if args.deadman else ''
         outcome = client.execute(args.plan_id, speed_scale=args.speed, dry_run=args.dry_run,
                                  record=not args.no_record, on_feedback=on_feedback,
-                                 timeout=max(args.timeout, 600.0), deadman_id=deadman_id,
+                                 timeout=max(args.timeout, 600.0), deadman_id=_deadman_id(args),
                                  deadman_timeout=args.deadman_timeout)
         if not outcome.accepted:
             print('error: goal rejected by the executor')
@@ -251,7 +261,8 @@ def _run(args, client: OperatorClient) -> int:
                       f'{SafetyState.name_of(fb.safety_state)}  margin {fb.margin:.3f}',
                       flush=True)
         common = dict(speed_scale=args.speed, record=not args.no_record,
-                      on_feedback=on_motion_feedback, timeout=max(args.timeout, 600.0))
+                      on_feedback=on_motion_feedback, timeout=max(args.timeout, 600.0),
+                      deadman_id=_deadman_id(args), deadman_timeout=args.deadman_timeout)
         if args.command == 'recover':
             outcome = client.recover(to=args.to, joints=args.joints, **common)
         elif args.command == 'release':

@@ -220,6 +220,14 @@ class OperatorClient:
         """
         goal = ExecutePlan.Goal(plan_id=plan_id, speed_scale=float(speed_scale),
                                 dry_run=bool(dry_run), record=bool(record))
+        return self._with_deadman(goal, deadman_id, deadman_timeout, heartbeat_rate,
+                                  lambda: self._run_action(self._execute_client, rc.EXECUTE_ACTION,
+                                                           goal, on_feedback, timeout, cancel_after))
+
+    def _with_deadman(self, goal, deadman_id: str, deadman_timeout: float, heartbeat_rate: float,
+                      run: Callable[[], ExecutionOutcome]) -> ExecutionOutcome:
+        """Fill the goal's ``deadman_*`` fields (when ``deadman_id``) and, with ``heartbeat_rate``
+        > 0, beat from this client's node while ``run()`` waits for the result."""
         beat_timer = None
         if deadman_id:
             goal.deadman_topic, goal.deadman_id = rc.OPERATOR_HEARTBEAT_TOPIC, deadman_id
@@ -229,8 +237,7 @@ class OperatorClient:
                 beat_timer = self.node.create_timer(1.0 / heartbeat_rate,
                                                     lambda: self.send_heartbeat(deadman_id))
         try:
-            return self._run_action(self._execute_client, rc.EXECUTE_ACTION, goal, on_feedback,
-                                    timeout, cancel_after)
+            return run()
         finally:
             if beat_timer is not None:
                 beat_timer.cancel()
@@ -261,13 +268,18 @@ class OperatorClient:
                        goal_joints: Sequence[float] = (), speed_scale: float = 1.0,
                        record: bool = True,
                        on_feedback: Callable[[Recover.Feedback], None] | None = None,
-                       timeout: float = 600.0, cancel_after: float | None = None) -> ExecutionOutcome:
-        """One Recover goal (bioplan_msgs/action/Recover: RESUME, RETREAT, RECOVER, RELEASE)."""
+                       timeout: float = 600.0, cancel_after: float | None = None,
+                       deadman_id: str = '', deadman_timeout: float = 0.0,
+                       heartbeat_rate: float = 10.0) -> ExecutionOutcome:
+        """One Recover goal (bioplan_msgs/action/Recover: RESUME, RETREAT, RECOVER, RELEASE).
+        ``deadman_id``, ``deadman_timeout``, ``heartbeat_rate``: the operator deadman, as for
+        :meth:`execute` (none by default)."""
         goal = Recover.Goal(mode=int(mode), plan_id=plan_id, goal_pose=goal_pose,
                             speed_scale=float(speed_scale), record=bool(record))
         goal.goal_joints = [float(v) for v in goal_joints]
-        return self._run_action(self._recover_client, rc.RECOVER_ACTION, goal, on_feedback, timeout,
-                                cancel_after)
+        return self._with_deadman(goal, deadman_id, deadman_timeout, heartbeat_rate,
+                                  lambda: self._run_action(self._recover_client, rc.RECOVER_ACTION,
+                                                           goal, on_feedback, timeout, cancel_after))
 
     def _run_action(self, client, name: str, goal, on_feedback, timeout: float,
                     cancel_after: float | None) -> ExecutionOutcome:

@@ -369,17 +369,21 @@ class GuiBackend:
                 self._snap.runs_version += 1
         return record
 
-    def recovery(self, button: str, to: str = '') -> Optional[RunRecord]:
+    def recovery(self, button: str, to: str = '', deadman_id: str = '') -> Optional[RunRecord]:
         """One recovery motion (``button`` of :data:`RECOVERY_ACTIONS`; ``to``: Recover's
-        named goal pose) through OperatorClient, as a run of this session."""
+        named goal pose) through OperatorClient, as a run of this session, with the deadman of
+        the page ``deadman_id`` (as for :meth:`execute`)."""
         method = RECOVERY_ACTIONS[button]
         if method == 'recover' and not to:
             self._update(message='recover: choose the pose to recover to')
             return None
         self._begin(button.lower())
         record = RunRecord(plan_id='', action=button.lower())
-        self._start_run(record, progress_text=f'{button.lower()}: starting')
+        self._start_run(record, owner=deadman_id, progress_text=f'{button.lower()}: starting')
         kwargs = {'to': to} if method == 'recover' else {}
+        if deadman_id:
+            kwargs.update(deadman_id=deadman_id, deadman_timeout=self.config.deadman_timeout,
+                          heartbeat_rate=0.0)
         try:
             self._run_motion(record, lambda: getattr(self.client, method)(
                 on_feedback=self._progress(f'{button.lower()}: '), **kwargs))
@@ -393,7 +397,7 @@ class GuiBackend:
             elif record.outcome not in ('REJECTED', 'NOT_CONNECTED') and method in ('retreat', 'recover'):
                 changes['interrupted'] = True
             self._end(f'{button.lower()} {record.run_id or "-"}: {record.outcome}: {record.message}',
-                      executing=False, progress_text=f'{button.lower()}: {record.outcome}', **changes)
+                      executing=False, owner='', progress_text=f'{button.lower()}: {record.outcome}', **changes)
             with self._lock:
                 self._snap.runs_version += 1
         return record
@@ -907,7 +911,9 @@ class OperatorPage:
         if not self.backend.snapshot().recovery_allowed()[name]:
             self.ui.notify(f'{name}: not possible in this state', type='warning')
             return
-        record = await self._run(self.backend.recovery, name, self.recover_to.value or '')
+        self._present = True
+        record = await self._run(self.backend.recovery, name, self.recover_to.value or '',
+                                 self.deadman_id)
         if record is not None and self.config.analyse and record.bag_path:
             await self._run(self.backend.analyse, record)
 
