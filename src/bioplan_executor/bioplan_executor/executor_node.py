@@ -39,7 +39,8 @@ Interfaces (names in :mod:`bioplan_safety.ros.common`):
 
 - action ``/executor/recover`` (Recover): resume / retreat / recover / release with the arm held
   and the base fixed (:mod:`recovery_core`: admission rules and trajectories); accepted and
-  answered like execute (one motion at a time, shared with execute). Retreat and recover run
+  answered like execute (one motion at a time, shared with execute; the same operator deadman
+  when the goal has one). Retreat and recover run
   under the monitor's recovery rule (``/safety_monitor/start_recovery`` .. ``end_recovery``);
   release opens the mock gripper (``/mock_franka_driver/open_gripper``) and waits for
   ``/panda/grasp_state`` false before backing away.
