@@ -15,9 +15,7 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / 'src'
 MAX_LINES = 750   # about 700 (issue 10): a file this long holds several jobs
 # Files still over the limit, each with the open issue that splits it; the list may only shrink.
-KNOWN_LONG = {
-    'bioplan_executor/bioplan_executor/operator_gui.py': 'issue 13: page layout apart from the station',
-}
+KNOWN_LONG: dict = {}
 
 PRIVATE_HOME = SRC / 'bioplan_safety' / 'bioplan_safety' / 'ros' / 'rclpy_private.py'
 NAMES_HOME = SRC / 'bioplan_safety' / 'bioplan_safety' / 'ros' / 'names.py'
