@@ -14,7 +14,7 @@ Examples::
     operator robot-plan PLAN_ID --seed 1
     operator execute PLAN_ID --speed 1.0 [--deadman]
     operator status | stop | reset
-    operator resume | retreat | release        # after a stop, with the arm still held
+    operator resume | retreat | release [--deadman]   # after a stop, with the arm still held
     operator recover --to rest | --joints 0,0,0,0,0
 """
 
