@@ -19,20 +19,16 @@ file, websocket and action checks (:class:`~bioplan_executor.operator_gui_core.T
 The page can show files inside the bags directory only, and runs no command but
 ``analyze_bag`` on a bag the executor reported.
 
-Frames and operator presence: each refresh tick pushes what changed and then asks the browser
-for a round trip (:data:`FRAME_JS`); the browser handles its socket messages in order, so the
-answer means it has applied that frame. The next frame waits for it (at most
-``frame_timeout``): a browser slower than the update rate gets fewer, fresher frames instead
-of a growing backlog (the page stays responsive, clicks and dialogs are not queued behind
-stale updates). An execution started from a page carries a deadman (ExecutePlan's
-``deadman_*`` fields), and each answered round trip of that page sends one heartbeat: a closed
-tab, a lost network or a browser too far behind to show the live state stop the beats, and the
-executor holds the robot ``deadman_timeout`` later (OPERATOR_LOST), as a STOP would.
+Frames and operator presence: the page (:mod:`operator_gui_page`) pushes what changed after a
+round trip per frame and sends its own presence checks; an execution or recovery motion started
+from a page carries a deadman (ExecutePlan's and Recover's ``deadman_*`` fields), and each
+answered presence check of that page sends one heartbeat (:meth:`GuiBackend.beat`). A closed
+tab, a lost network, a frozen station or a browser too far behind to show the live state stop
+the beats, and the executor holds the robot ``deadman_timeout`` later (OPERATOR_LOST).
 """
 from __future__ import annotations
 
 import argparse
-import asyncio
 import math
 import os
 import socket
@@ -53,13 +49,15 @@ from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.processes import find_executable
 
 from bioplan_executor.operator_client import OperatorClient, OperatorError
-from bioplan_executor.operator_gui_core import (NOT_CONNECTED_STYLE, STATE_STYLE, TOKEN_COOKIE,
-                                                ForceHistory, GuiConfig, GuiConfigError, RunRecord,
+from bioplan_executor.operator_gui_page import (BEAT_JS, FRAME_JS, RECOVERY_ACTIONS, BusyError,  # noqa: F401
+                                                OperatorPage, frame_js)
+from bioplan_executor.operator_gui_core import (NOT_CONNECTED_STYLE, STATE_STYLE, ForceHistory,
+                                                GuiConfig, GuiConfigError, RunRecord,
                                                 bag_relative_path, generate_token, safe_bag_file,
-                                                scene_shapes, token_matches)
+                                                scene_shapes)
 
 __all__ = ['GuiBackend', 'Snapshot', 'OperatorPage', 'create_app', 'main', 'SCENE_MARKERS_TOPIC',
-           'FRAME_JS']
+           'FRAME_JS', 'BEAT_JS', 'frame_js']
 
 SCENE_MARKERS_TOPIC = rc.SCENE_MARKERS_TOPIC
 # BEST_EFFORT matches a reliable or a best-effort publisher, and a slow station is never sent
@@ -67,12 +65,6 @@ SCENE_MARKERS_TOPIC = rc.SCENE_MARKERS_TOPIC
 SCENE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 ANALYSIS_PLOTS = ('forces_models.png', 'measured_vs_predicted.png')
-# The recovery actions: button name -> OperatorClient method (bioplan_msgs/action/Recover).
-RECOVERY_ACTIONS = {'Resume': 'resume', 'Retreat': 'retreat', 'Recover': 'recover', 'Release': 'release'}
-# The round trip after each frame (the comment names it for NiceGUI's simulated browser rules).
-FRAME_JS = '1 /* bioplan frame */'
-
-
 @dataclass
 class Snapshot:
     """What a page shows, copied under the backend's lock (never a live ROS message)."""
@@ -125,10 +117,6 @@ def _norm(v) -> float:
 
 def _loads(forces) -> tuple:
     return (_norm(forces.shoulder_force), _norm(forces.elbow_force), abs(float(forces.elbow_torque)))
-
-
-class BusyError(RuntimeError):
-    """Another planning or execution request of this station is running."""
 
 
 class GuiBackend:
@@ -348,17 +336,21 @@ class GuiBackend:
                 self._snap.runs_version += 1
         return record
 
-    def recovery(self, button: str, to: str = '') -> Optional[RunRecord]:
+    def recovery(self, button: str, to: str = '', deadman_id: str = '') -> Optional[RunRecord]:
         """One recovery motion (``button`` of :data:`RECOVERY_ACTIONS`; ``to``: Recover's
-        named goal pose) through OperatorClient, as a run of this session."""
+        named goal pose) through OperatorClient, as a run of this session, with the deadman of
+        the page ``deadman_id`` (as for :meth:`execute`)."""
         method = RECOVERY_ACTIONS[button]
         if method == 'recover' and not to:
             self._update(message='recover: choose the pose to recover to')
             return None
         self._begin(button.lower())
         record = RunRecord(plan_id='', action=button.lower())
-        self._start_run(record, progress_text=f'{button.lower()}: starting')
+        self._start_run(record, owner=deadman_id, progress_text=f'{button.lower()}: starting')
         kwargs = {'to': to} if method == 'recover' else {}
+        if deadman_id:
+            kwargs.update(deadman_id=deadman_id, deadman_timeout=self.config.deadman_timeout,
+                          heartbeat_rate=0.0)
         try:
             self._run_motion(record, lambda: getattr(self.client, method)(
                 on_feedback=self._progress(f'{button.lower()}: '), **kwargs))
@@ -372,7 +364,7 @@ class GuiBackend:
             elif record.outcome not in ('REJECTED', 'NOT_CONNECTED') and method in ('retreat', 'recover'):
                 changes['interrupted'] = True
             self._end(f'{button.lower()} {record.run_id or "-"}: {record.outcome}: {record.message}',
-                      executing=False, progress_text=f'{button.lower()}: {record.outcome}', **changes)
+                      executing=False, owner='', progress_text=f'{button.lower()}: {record.outcome}', **changes)
             with self._lock:
                 self._snap.runs_version += 1
         return record
@@ -431,499 +423,6 @@ class GuiBackend:
             self.client.send_heartbeat(deadman_id)
 
 
-def _fmt(v: float, digits: int = 1) -> str:
-    return '-' if not math.isfinite(v) else f'{v:.{digits}f}'
-
-
-def _bar_color(fraction: float, warn: float) -> str:
-    if not math.isfinite(fraction):
-        return 'grey'
-    return 'negative' if fraction >= 1.0 else 'warning' if fraction >= warn else 'positive'
-
-
-_LOADS = (('shoulder force', 'N'), ('elbow force', 'N'), ('elbow torque', 'N·m'))
-_SERIES_COLORS = ('#1565c0', '#2e7d32', '#ef6c00')
-
-
-class OperatorPage:
-    """One browser tab's view: built once, refreshed from the backend's snapshot by timers."""
-
-    def __init__(self, backend: GuiBackend):
-        from nicegui import background_tasks, ui
-        self.ui = ui
-        self._background = background_tasks
-        self.backend = backend
-        self.config = backend.config
-        self.client = ui.context.client
-        self.deadman_id = f'{backend.station_id}-{self.client.id[:8]}'
-        self._shown: dict = {}           # element -> last text/value pushed (send only changes)
-        self._scene_seq = -1
-        self._scene_objects: dict = {}   # shape key -> (kind, args, Object3D)
-        self._runs_version = -1
-        self._present = True
-        self._frame_sent: float | None = None   # monotonic time of the unanswered frame
-        self.frames = FrameStats()
-        self.client.on_disconnect(self._on_disconnect)
-        self._build()
-        self._plot_shown = -math.inf     # monotonic time of the last plot refresh
-        ui.timer(1.0 / self.config.update_rate, self.tick)
-        ui.timer(0.1, self._load_scenarios, once=True)
-
-    # --- layout ---------------------------------------------------------------------------------
-    def _build(self) -> None:
-        ui = self.ui
-        ui.page_title('bioplan operator station')
-        with ui.header().classes('items-center gap-4 bg-white text-black shadow'):
-            self.state_badge = ui.label(NOT_CONNECTED_STYLE[0]) \
-                .classes('text-4xl font-bold text-white px-6 py-2 rounded safety-state') \
-                .style(f'background-color: {NOT_CONNECTED_STYLE[1]}; min-width: 14rem; text-align: center')
-            with ui.column().classes('gap-0 grow'):
-                self.reason = ui.label('waiting for the safety monitor').classes('text-lg safety-reason')
-                self.heartbeat = ui.label('').classes('text-sm text-gray-600')
-                self.stamp = ui.label('').classes('text-xs text-gray-400 status-stamp')
-            self.stop_button = ui.button('STOP', on_click=self._stop, color='red') \
-                .classes('text-3xl font-bold px-10 py-4').props('aria-label=STOP')
-        with ui.row().classes('w-full no-wrap items-start gap-4'):
-            with ui.column().classes('gap-2'):
-                with ui.card().classes('p-2'):
-                    ui.label('Scene').classes('font-bold')
-                    self.scene = ui.scene(width=640, height=440, grid=(4, 40),
-                                          background_color='#f4f6f8', fps=self.config.scene_fps)
-                    self.scene.move_camera(x=0.9, y=-2.0, z=1.4, look_at_x=0.0, look_at_y=-0.3,
-                                           look_at_z=0.2, duration=0)
-                    self.scene_note = ui.label('no scene data yet (scene publisher: '
-                                               f'{SCENE_MARKERS_TOPIC})').classes('text-xs text-gray-500')
-                with ui.card().classes('p-2 w-full'):
-                    ui.label('Execution').classes('font-bold')
-                    # instant-feedback: no CSS transition, which would repaint the bar at every frame
-                    self.progress = ui.linear_progress(value=0.0, show_value=False) \
-                        .props('instant-feedback').classes('w-full')
-                    self.progress_text = ui.label('idle').classes('text-sm progress-text')
-            with ui.column().classes('gap-2 grow'):
-                self._build_forces()
-                self._build_workflow()
-                self._build_recovery()
-        self._build_runs()
-
-    def _build_forces(self) -> None:
-        ui = self.ui
-        with ui.card().classes('p-2 w-full'):
-            ui.label('Loads against their limits: measured (solid), predicted by the plan\'s '
-                     'model (dashed)').classes('font-bold')
-            self.bars, self.bar_labels = [], []
-            for name, _ in _LOADS:
-                with ui.row().classes('w-full items-center no-wrap'):
-                    ui.label(name).classes('w-28 text-sm')
-                    self.bars.append(ui.linear_progress(value=0.0, show_value=False, size='18px')
-                                     .props('instant-feedback').classes('grow'))
-                    self.bar_labels.append(ui.label('-').classes('w-72 text-sm font-mono'))
-            series = []
-            for i, (name, _) in enumerate(_LOADS):
-                series.append({'name': name, 'type': 'line', 'showSymbol': False, 'data': [],
-                               'lineStyle': {'color': _SERIES_COLORS[i]}, 'itemStyle': {'color': _SERIES_COLORS[i]}})
-            for i, (name, _) in enumerate(_LOADS):
-                series.append({'name': f'{name} (predicted)', 'type': 'line', 'showSymbol': False,
-                               'data': [], 'lineStyle': {'type': 'dashed', 'color': _SERIES_COLORS[i]},
-                               'itemStyle': {'color': _SERIES_COLORS[i]}})
-            series[0]['markLine'] = {'silent': True, 'symbol': 'none', 'data': [
-                {'yAxis': 100, 'label': {'formatter': 'limit'}, 'lineStyle': {'color': '#c62828'}},
-                {'yAxis': 80, 'label': {'formatter': 'warn'}, 'lineStyle': {'color': '#b7791f'}}]}
-            self.plot = ui.echart({
-                'animation': False, 'grid': {'left': 45, 'right': 20, 'top': 30, 'bottom': 30},
-                'legend': {'top': 0, 'textStyle': {'fontSize': 10},
-                           'data': [name for name, _ in _LOADS]},
-                'xAxis': {'type': 'value', 'min': -self.config.history, 'max': 0, 'name': 's'},
-                'yAxis': {'type': 'value', 'min': 0, 'max': 120, 'name': '% of limit'},
-                'series': series,
-            }).classes('w-full h-56')
-
-    def _build_workflow(self) -> None:
-        ui = self.ui
-        with ui.card().classes('p-2 w-full'):
-            ui.label('Workflow').classes('font-bold')
-            with ui.row().classes('items-end gap-2'):
-                self.scenario = ui.select([], label='scenario', on_change=self._scenario_chosen) \
-                    .classes('w-56')
-                self.start = ui.select([], label='start pose').classes('w-48 start-select')
-                self.goal = ui.select([], label='goal pose').classes('w-48 goal-select')
-            with ui.row().classes('items-end gap-2'):
-                self.side = ui.select(['right', 'left'], value='right', label='side',
-                                      on_change=self._side_chosen).classes('w-28')
-                self.model = ui.select([], label='force model').classes('w-40')
-                self.planner = ui.select([], label='planner').classes('w-36')
-                self.seed = ui.number('seed (-1: random)', value=1, min=-1, format='%d') \
-                    .classes('w-36 seed-input')
-                self.use_joints = ui.switch('joint values', on_change=self._joints_toggled)
-            self.joint_box = ui.column().classes('w-full gap-0')
-            self.joint_box.set_visibility(False)
-            self.sliders = {'start': [], 'goal': []}
-            with ui.row().classes('gap-2 items-center'):
-                self.plan_button = ui.button('Plan', on_click=self._plan).props('no-caps')
-                self.robot_button = ui.button('Robot plan', on_click=self._plan_robot).props('no-caps')
-                self.execute_button = ui.button('Execute', on_click=self._confirm_execute,
-                                                color='orange').props('no-caps')
-                self.reset_button = ui.button('Reset', on_click=self._reset, color='grey').props('no-caps')
-            self.message = ui.label('').classes('text-sm op-message')
-            with ui.dialog() as self.confirm, ui.card():
-                self.confirm_text = ui.label('')
-                ui.label(f'The robot holds if this page closes or loses its connection for more than '
-                         f'{self.config.deadman_timeout:g} s.').classes('text-sm text-gray-600')
-                with ui.row():
-                    ui.button('Move the robot', on_click=self._execute, color='orange').props('no-caps')
-                    ui.button('Cancel', on_click=self.confirm.close).props('no-caps')
-
-    def _build_recovery(self) -> None:
-        """The recovery actions after a STOP or an interrupted run, the arm still held."""
-        ui = self.ui
-        with ui.card().classes('p-2 w-full'):
-            ui.label('Recovery (the arm still held, the base fixed)').classes('font-bold')
-            with ui.row().classes('gap-2 items-end'):
-                self.recovery_buttons = {}
-                for name in RECOVERY_ACTIONS:
-                    self.recovery_buttons[name] = ui.button(
-                        name, on_click=lambda _, n=name: self._recover(n), color='teal') \
-                        .props('no-caps').classes(f'recovery-{name.lower()}')
-                self.recover_to = ui.select([], value=None, label='recover to').classes('w-40 recover-to')
-            ui.label('Resume: on to the goal (after Reset). Retreat: back along the executed path. '
-                     'Recover: a new limb path to the chosen pose. Release: open the hand (the arm '
-                     'resting on the ground). Enabled when the graph\'s state allows them.') \
-                .classes('text-xs text-gray-600')
-
-    def _build_runs(self) -> None:
-        ui = self.ui
-        with ui.card().classes('p-2 w-full'):
-            ui.label('Runs of this session').classes('font-bold')
-            columns = [{'name': k, 'label': label, 'field': k, 'align': 'left'} for k, label in (
-                ('run_id', 'run'), ('action', 'action'), ('plan_id', 'plan'), ('outcome', 'outcome'), ('duration', 'duration [s]'),
-                ('min_margin', 'min margin'), ('bag', 'bag'), ('analysis', 'analysis'))]
-            self.runs_table = ui.table(columns=columns, rows=[], row_key='key').classes('w-full')
-            self.plots_row = ui.row().classes('gap-2')
-
-    # --- periodic refresh ------------------------------------------------------------------------
-    def _set_text(self, element, text: str) -> None:
-        if self._shown.get(id(element)) != text:
-            self._shown[id(element)] = text
-            element.set_text(text)
-
-    def _set_value(self, element, value) -> None:
-        if self._shown.get(id(element)) != value:
-            self._shown[id(element)] = value
-            element.set_value(value)
-
-    def _set_prop(self, element, name: str, value) -> None:
-        key = (id(element), name)
-        if self._shown.get(key) != value:
-            self._shown[key] = value
-            element.props(f'{name}={value}')
-
-    def _frame_in_flight(self) -> bool:
-        sent = self._frame_sent
-        return sent is not None and time.monotonic() - sent < self.config.frame_timeout
-
-    def tick(self) -> None:
-        """One frame unless the browser has not applied the last one yet."""
-        if self._frame_in_flight():
-            self.frames.skipped += 1
-            return
-        self.refresh()
-        now = time.monotonic()
-        if now - self._plot_shown >= 1.0 / self.config.plot_rate:
-            # part of a frame (a timer of its own would almost always find a frame in flight)
-            self._plot_shown = now
-            self.refresh_plot()
-        if self.client.has_socket_connection:
-            self._present = True
-            self._frame_sent = time.monotonic()
-            self.frames.sent += 1
-            self._background.create(self._frame_answer(self._frame_sent), name='bioplan frame')
-
-    def refresh(self) -> None:
-        """Push what changed since the last tick: state, forces, progress, scene, runs."""
-        snap = self.backend.snapshot()
-        if self._shown.get('badge') != (snap.state_name, snap.color):
-            self._shown['badge'] = (snap.state_name, snap.color)
-            self.state_badge.set_text(snap.state_name)
-            self.state_badge.style(f'background-color: {snap.color}')
-        if snap.connected:
-            reason = snap.reason or ('no limit near' if snap.state_name == 'OK' else '')
-            self._set_text(self.reason, reason + (' (latched until Reset)' if snap.latched else ''))
-            self._set_text(self.heartbeat, f'monitor heartbeat {1e3 * snap.heartbeat_age:.0f} ms ago · '
-                                           f'plan {snap.plan_id or "-"} · margin {_fmt(snap.margin, 2)}')
-        else:
-            age = 'never received' if math.isinf(snap.heartbeat_age) else \
-                f'last {snap.heartbeat_age:.1f} s ago'
-            self._set_text(self.reason, 'not connected: no safety status from the graph '
-                                        '(is it running, on the same ROS_DOMAIN_ID?)')
-            self._set_text(self.heartbeat, f'monitor heartbeat {age}')
-        self._set_text(self.stamp, f'status stamp {snap.stamp:.3f}' if math.isfinite(snap.stamp) else '')
-        for i, (name, unit) in enumerate(_LOADS):
-            m, p, lim = snap.measured[i], snap.predicted[i], snap.limits[i]
-            fraction = m / lim if lim > 0 and math.isfinite(m) else math.nan
-            self._set_value(self.bars[i], round(min(1.0, fraction), 3) if math.isfinite(fraction) else 0.0)
-            self._set_prop(self.bars[i], 'color', _bar_color(fraction, snap.warn_fraction))
-            self._set_text(self.bar_labels[i], f'{_fmt(m):>6} / {lim:g} {unit}   predicted {_fmt(p)}')
-        self._set_value(self.progress, round(snap.progress, 3))
-        self._set_text(self.progress_text, snap.progress_text or 'idle')
-        self._set_text(self.message, snap.message)
-        busy = bool(snap.busy)
-        enabled = {button: not busy for button in (self.plan_button, self.robot_button, self.execute_button)}
-        allowed = snap.recovery_allowed()
-        enabled.update({self.recovery_buttons[name]: allowed[name] for name in RECOVERY_ACTIONS})
-        for button, on in enabled.items():
-            if self._shown.get((id(button), 'enabled')) != on:
-                self._shown[(id(button), 'enabled')] = on
-                button.set_enabled(on)
-        self._refresh_scene()
-        if snap.runs_version != self._runs_version:
-            self._runs_version = snap.runs_version
-            self._refresh_runs()
-
-    def refresh_plot(self) -> None:
-        series = self.backend.force_series()
-        for i, data in enumerate(series):
-            self.plot.options['series'][i]['data'] = data
-        peak = max((v for s in series for _, v in s), default=0.0)
-        self.plot.options['yAxis']['max'] = 120 if peak <= 115 else int(peak * 1.1) + 1
-        self.plot.update()
-
-    def _refresh_scene(self) -> None:
-        seq, shapes = self.backend.scene()
-        if seq == self._scene_seq:
-            return
-        self._scene_seq = seq
-        wanted = {s.key: s for group in shapes.values() for s in group}
-        scene = self.scene
-        # One websocket message for the whole update, not one per object and property.
-        with scene._batch_calls():  # noqa: SLF001 - NiceGUI 3.18's own batching (pinned)
-            for key in [k for k in self._scene_objects if k not in wanted]:
-                self._scene_objects.pop(key)[2].delete()
-            for key, s in wanted.items():
-                known = self._scene_objects.get(key)
-                if known is not None and (known[0], known[1]) != (s.kind, s.args):
-                    known[2].delete()
-                    known = None
-                if known is None:
-                    factory = {'sphere': scene.sphere, 'box': scene.box, 'cylinder': scene.cylinder,
-                               'line': scene.line}[s.kind]
-                    obj = factory(*s.args)
-                    known = (s.kind, s.args, obj)
-                    self._scene_objects[key] = known
-                obj = known[2]
-                if s.kind != 'line':
-                    obj.move(*s.position).rotate_R(s.rotation).scale(*s.scale)
-                obj.material(s.color, s.opacity)
-        self._set_text(self.scene_note, f'{len(shapes)} markers, {len(wanted)} objects from '
-                                        f'{SCENE_MARKERS_TOPIC}')
-
-    def _refresh_runs(self) -> None:
-        rows = []
-        for i, r in enumerate(self.backend.runs):
-            rows.append({'key': i, 'run_id': r.run_id or '-', 'action': r.action,
-                         'plan_id': r.plan_id or '-', 'outcome': r.outcome,
-                         'duration': _fmt(r.duration), 'min_margin': _fmt(r.min_margin, 3),
-                         'bag': r.bag_path or '-', 'analysis': r.analysis or '-'})
-        self.runs_table.rows = rows
-        self.runs_table.update()
-        self.plots_row.clear()
-        latest = next((r for r in self.backend.runs if r.plots), None)
-        if latest is not None:
-            with self.plots_row:
-                for url in latest.plots:
-                    self.ui.image(url).classes('w-[36rem]').props(f'alt="{Path(url).name} of run {latest.run_id}"')
-
-    # --- workflow ----------------------------------------------------------------------------------
-    async def _load_scenarios(self) -> None:
-        from nicegui import run
-        while not self.client.is_deleted:
-            response = self.backend.scenarios or await run.io_bound(self.backend.load_scenarios)
-            if response is not None:
-                break
-            await asyncio.sleep(2.0)
-        else:
-            return
-        self._poses = {p.name: p for p in response.poses}
-        self._scenarios = {s.name: s for s in response.scenarios}
-        self.scenario.set_options(sorted(self._scenarios), value=response.default_scenario or None)
-        self.start.set_options(sorted(self._poses))
-        self.goal.set_options(sorted(self._poses))
-        self.model.set_options(list(response.force_models))
-        self.planner.set_options(list(response.planners))
-        self.recover_to.set_options(sorted(self._poses),
-                                    value='rest' if 'rest' in self._poses else None)
-        self._scenario_chosen()
-
-    def _scenario_chosen(self, *_) -> None:
-        scenario = getattr(self, '_scenarios', {}).get(self.scenario.value)
-        if scenario is not None:
-            self.start.set_value(scenario.start_pose)
-            self.goal.set_value(scenario.goal_pose)
-
-    def _side_chosen(self, *_) -> None:
-        if self.use_joints.value:
-            self._build_sliders()
-
-    def _joints_toggled(self, *_) -> None:
-        self.joint_box.set_visibility(bool(self.use_joints.value))
-        if self.use_joints.value:
-            self._build_sliders()
-
-    def _build_sliders(self) -> None:
-        """Sliders bounded by the arm's passive range of motion, from the chosen named poses."""
-        from bioplan_safety.biomech.model import ArmModel
-        arm = ArmModel.default(self.side.value or 'right')
-        poses = getattr(self, '_poses', {})
-        self.joint_box.clear()
-        self.sliders = {'start': [], 'goal': []}
-        with self.joint_box:
-            for which, select in (('start', self.start), ('goal', self.goal)):
-                pose = poses.get(select.value)
-                values = dict(zip(pose.joint_names, pose.positions)) if pose is not None else {}
-                self.ui.label(f'{which} joints [deg] (range of motion)').classes('text-sm font-bold')
-                for name, lo, hi in zip(arm.joint_names, arm.lower, arm.upper):
-                    value = min(max(math.degrees(values.get(name, 0.0)), math.degrees(lo)), math.degrees(hi))
-                    with self.ui.row().classes('w-full items-center no-wrap'):
-                        self.ui.label(name).classes('w-40 text-xs')
-                        slider = self.ui.slider(min=round(math.degrees(lo), 1), max=round(math.degrees(hi), 1),
-                                                step=0.5, value=round(value, 1)).props('label').classes('grow')
-                        self.sliders[which].append(slider)
-
-    def _authorized(self) -> bool:
-        """Every action checks the token again (the page's own request carried it)."""
-        token = self.config.token
-        if not token:
-            return True
-        try:
-            request = self.client.request
-        except RuntimeError:
-            return False
-        auth = request.headers.get('authorization', '')
-        presented = [request.cookies.get(TOKEN_COOKIE), auth[7:].strip() if auth.lower().startswith('bearer ') else None]
-        if any(token_matches(p, token) for p in presented if p is not None):
-            return True
-        self.ui.notify('not authorized', type='negative')
-        return False
-
-    def _plan_request(self) -> dict:
-        request = dict(side=self.side.value or '', force_model=self.model.value or '',
-                       planner=self.planner.value or '', seed=int(self.seed.value if self.seed.value is not None else -1))
-        if self.use_joints.value and self.sliders['start']:
-            request['start_joints'] = [math.radians(s.value) for s in self.sliders['start']]
-            request['goal_joints'] = [math.radians(s.value) for s in self.sliders['goal']]
-        else:
-            request['start_pose'] = self.start.value or ''
-            request['goal_pose'] = self.goal.value or ''
-        return request
-
-    async def _run(self, function, *args, **kwargs):
-        from nicegui import run
-        try:
-            return await run.io_bound(function, *args, **kwargs)
-        except BusyError as exc:
-            self.ui.notify(str(exc), type='warning')
-            return None
-
-    async def _plan(self) -> None:
-        if self._authorized():
-            await self._run(self.backend.plan, **self._plan_request())
-
-    async def _plan_robot(self) -> None:
-        if self._authorized():
-            seed = int(self.seed.value) if self.seed.value is not None else -1
-            await self._run(self.backend.plan_robot, seed)
-
-    def _confirm_execute(self) -> None:
-        if not self._authorized():
-            return
-        robot = self.backend.snapshot().robot_plan
-        if robot is None:
-            self.ui.notify('make a robot plan first', type='warning')
-            return
-        self.confirm_text.set_text(f'Move the robot: execute plan {robot["plan_id"]} '
-                                   f'({robot["duration"]:.0f} s)?')
-        self.confirm.open()
-
-    async def _execute(self) -> None:
-        self.confirm.close()
-        if not self._authorized():
-            return
-        self._present = True
-        record = await self._run(self.backend.execute, self.deadman_id)
-        if record is not None and self.config.analyse and record.bag_path:
-            await self._run(self.backend.analyse, record)
-
-    async def _recover(self, name: str) -> None:
-        if not self._authorized():
-            return
-        # The graph's state is checked again here (the button may have been clicked just
-        # before it was disabled); the executor checks it once more.
-        if not self.backend.snapshot().recovery_allowed()[name]:
-            self.ui.notify(f'{name}: not possible in this state', type='warning')
-            return
-        record = await self._run(self.backend.recovery, name, self.recover_to.value or '')
-        if record is not None and self.config.analyse and record.bag_path:
-            await self._run(self.backend.analyse, record)
-
-    async def _stop(self) -> None:
-        # Never refused as busy and never queued behind a plan or a run: its own worker thread.
-        from nicegui import run
-        if not self._authorized():
-            return
-        text = await run.io_bound(self.backend.stop)
-        if not self.client.is_deleted:
-            self.ui.notify(text, type='negative' if 'not' in text else 'warning')
-
-    async def _reset(self) -> None:
-        if self._authorized():
-            text = await self._run(self.backend.reset)
-            if text:
-                self.ui.notify(text)
-
-    # --- operator presence ---------------------------------------------------------------------------
-    def _on_disconnect(self) -> None:
-        self._present = False    # no beats until this tab is back (a reconnect within the timeout)
-        self._frame_sent = None
-
-    async def _frame_answer(self, sent: float) -> None:
-        """Wait for the browser to answer a frame's round trip; one heartbeat per answer."""
-        try:
-            # Awaited where it is made (NiceGUI's AwaitableResponse, handed to asyncio.wait_for,
-            # is fired and forgotten first, and awaiting it then raises).
-            answer = await self.client.run_javascript(FRAME_JS, timeout=self.config.frame_timeout)
-        except TimeoutError:
-            answer = None
-        finally:
-            if self._frame_sent == sent:
-                self._frame_sent = None
-        if answer != 1:
-            self.frames.lost += 1
-            return
-        rtt = time.monotonic() - sent
-        self.frames.round_trip(rtt)
-        if rtt > 0.5 * self.config.deadman_timeout:
-            print(f'operator_gui: page {self.client.id[:8]}: the browser took {1e3 * rtt:.0f} ms '
-                  f'to apply a frame (deadman {self.config.deadman_timeout:g} s)', flush=True)
-        if self._present and self.client.has_socket_connection:
-            self.backend.beat(self.deadman_id)
-
-
-@dataclass
-class FrameStats:
-    """One page's frames: sent, skipped (the browser was still applying one), lost (no answer
-    within ``frame_timeout``), and the round trips' mean and max [s]."""
-
-    sent: int = 0
-    skipped: int = 0
-    lost: int = 0
-    answered: int = 0
-    mean_round_trip: float = 0.0
-    max_round_trip: float = 0.0
-
-    def round_trip(self, seconds: float) -> None:
-        self.answered += 1
-        self.mean_round_trip += (seconds - self.mean_round_trip) / self.answered
-        self.max_round_trip = max(self.max_round_trip, seconds)
-
-
 def create_app(backend: GuiBackend):
     """Register the page, the bags route and the token gate on NiceGUI's app; return the root."""
     from fastapi import HTTPException
@@ -972,6 +471,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--scene-fps', type=float, default=GuiConfig.scene_fps,
                         help='frames per second the browser renders the 3D scene at (its main cost '
                              'on a machine without a GPU)')
+    parser.add_argument('--no-scene', action='store_true',
+                        help='leave the 3D scene out of the page (a slow browser, or a benchmark baseline)')
     parser.add_argument('--no-analysis', action='store_true', help='do not run analyze_bag after a run')
     return parser
 
@@ -986,7 +487,7 @@ def main(argv=None) -> int:
         config = GuiConfig(host=args.host, port=args.port, token=token,
                            bags_dir=Path(args.bags_dir or default_bags_dir()),
                            deadman_timeout=args.deadman_timeout, update_rate=args.update_rate,
-                           scene_fps=args.scene_fps,
+                           scene_fps=args.scene_fps, scene=not args.no_scene,
                            analyse=not args.no_analysis).validate()
     except GuiConfigError as exc:
         print(f'operator_gui: {exc}', file=sys.stderr)
