@@ -81,3 +81,27 @@ def changed_fraction(a: np.ndarray, b: np.ndarray, threshold: int = 24) -> float
 
 def distinct_colours(a: np.ndarray) -> int:
     return len(np.unique(a.reshape(-1, 3) // 8, axis=0))
+
+
+#: The mock driver's rate in the browser tests [Hz]. On this 2-core machine the 1 kHz driver and
+#: the monitor that follows it take ~1.3 cores, and a software-rendering Chromium beside them gets
+#: its main thread so rarely that single tasks last 1-2 s and the page's presence checks miss the
+#: product's 1 s deadman (docs/decisions.md, the operator station in real Chromium). What these
+#: tests check (the page, the workflow, the STOP, the deadman) does not depend on the robot's
+#: publishing rate; the 1 kHz graph is exercised by the rest of the suite.
+BROWSER_TEST_DRIVER_RATE_HZ = 250.0
+
+
+def browser_test_params(path) -> str:
+    """graph.yaml with the mock driver at :data:`BROWSER_TEST_DRIVER_RATE_HZ`, written to ``path``."""
+    import yaml
+
+    from bioplan_executor.launcher import default_params_file
+    with open(default_params_file()) as f:
+        params = yaml.safe_load(f)
+    section = params.setdefault('mock_franka_driver', {}).get('ros__parameters') or {}
+    section['rate_hz'] = BROWSER_TEST_DRIVER_RATE_HZ
+    params['mock_franka_driver']['ros__parameters'] = section
+    path = Path(path)
+    path.write_text(yaml.safe_dump(params))
+    return str(path)
