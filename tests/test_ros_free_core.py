@@ -54,6 +54,7 @@ ROS_MODULES: dict[str, dict[str, str]] = {
         'bioplan_executor.operator_client': 'ROS client of the operator tools',
         'bioplan_executor.operator_cli': 'operator tool (OperatorClient)',
         'bioplan_executor.operator_gui': 'operator tool (node in the web server)',
+        'bioplan_executor.operator_gui_page': 'operator tool (the station page, reads the node)',
         'bioplan_executor.launcher': 'starts the graph, probes it with a node',
         'bioplan_executor.main_job': 'starts the graph (launcher, OperatorClient)',
         'bioplan_executor.driver_bench': 'bench that starts nodes',
