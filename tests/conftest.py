@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 
 import pytest
-import yaml
 
 
 @pytest.fixture
@@ -30,20 +29,13 @@ def graph(tmp_path, monkeypatch):
 @pytest.fixture
 def graph_with(tmp_path, monkeypatch):
     """Factory: the five-node graph with ``{node: {param: value}}`` merged into graph.yaml."""
-    from bioplan_executor.launcher import Graph, default_params_file
+    from bioplan_executor.launcher import Graph, write_params
     monkeypatch.setenv('BIOPLAN_ROOT', str(tmp_path))
     started = []
 
     def start(overrides: dict) -> Graph:
-        with open(default_params_file()) as f:
-            params = yaml.safe_load(f)
-        for node, values in overrides.items():
-            section = params.setdefault(node, {}).get('ros__parameters') or {}
-            section.update(values)
-            params[node]['ros__parameters'] = section
-        path = tmp_path / 'graph.yaml'
-        path.write_text(yaml.safe_dump(params))
-        graph = Graph(params_file=str(path), log_dir=tmp_path / 'logs')
+        graph = Graph(params_file=write_params(tmp_path / 'graph.yaml', overrides),
+                      log_dir=tmp_path / 'logs')
         started.append(graph)
         graph.start()
         missing = graph.wait_ready(timeout=120.0, progress=lambda *_: None)

@@ -94,14 +94,5 @@ BROWSER_TEST_DRIVER_RATE_HZ = 250.0
 
 def browser_test_params(path) -> str:
     """graph.yaml with the mock driver at :data:`BROWSER_TEST_DRIVER_RATE_HZ`, written to ``path``."""
-    import yaml
-
-    from bioplan_executor.launcher import default_params_file
-    with open(default_params_file()) as f:
-        params = yaml.safe_load(f)
-    section = params.setdefault('mock_franka_driver', {}).get('ros__parameters') or {}
-    section['rate_hz'] = BROWSER_TEST_DRIVER_RATE_HZ
-    params['mock_franka_driver']['ros__parameters'] = section
-    path = Path(path)
-    path.write_text(yaml.safe_dump(params))
-    return str(path)
+    from bioplan_executor.launcher import write_params
+    return write_params(path, {'mock_franka_driver': {'rate_hz': BROWSER_TEST_DRIVER_RATE_HZ}})

@@ -122,17 +122,23 @@ def _cpu_seconds(processes) -> float:
 
 
 def run_variant(chromium: str, gui_args: list[str], idle_seconds: float,
-                screenshot: str | None) -> dict:
-    """One graph, one station started with ``gui_args``, one browser: the figures of a live run."""
+                screenshot: str | None, driver_rate_hz: float = 0.0) -> dict:
+    """One graph, one station started with ``gui_args``, one browser: the figures of a live run.
+
+    ``driver_rate_hz`` > 0 runs the mock driver at that rate instead of graph.yaml's.
+    """
     import psutil
     from playwright.sync_api import expect, sync_playwright
 
-    from bioplan_executor.launcher import Graph
+    from bioplan_executor.launcher import Graph, write_params
     from bioplan_safety.ros.processes import NodeProcess
 
     root = Path(tempfile.mkdtemp(prefix='gui_bench_'))
     os.environ['BIOPLAN_ROOT'] = str(root)
-    graph = Graph(log_dir=root / 'logs')
+    params = None
+    if driver_rate_hz > 0:
+        params = write_params(root / 'graph.yaml', {'mock_franka_driver': {'rate_hz': driver_rate_hz}})
+    graph = Graph(params_file=params, log_dir=root / 'logs')
     graph.start()
     gui = None
     try:
@@ -206,7 +212,8 @@ def run_variant(chromium: str, gui_args: list[str], idle_seconds: float,
         stamps = sorted({stamp for _, stamp in paints})
         slow = [int(m) for m in re.findall(r'took (\d+) ms to apply a frame', gui.log_text())]
         return {
-            'gui_args': gui_args, 'live_seconds': live, 'outcome': outcome,
+            'gui_args': gui_args, 'driver_rate_hz': driver_rate_hz or None,
+            'live_seconds': live, 'outcome': outcome,
             'status_updates_hz': len(stamps) / live if live > 0 else float('nan'),
             'scene_updates_hz': len(frames) / live if live > 0 else float('nan'),
             'latency_ms': _summary(latencies),
@@ -240,7 +247,8 @@ def _variant(text: str) -> tuple[str, str]:
 
 def _print(name: str, r: dict) -> None:
     lat, cpu = r['latency_ms'], r['cpu_percent']
-    print(f'{name}: operator_gui {" ".join(r["gui_args"]) or "(defaults)"}, live run '
+    rate = f', mock driver at {r["driver_rate_hz"]:g} Hz' if r.get('driver_rate_hz') else ''
+    print(f'{name}: operator_gui {" ".join(r["gui_args"]) or "(defaults)"}{rate}, live run '
           f'{r["live_seconds"]:.1f} s ({r["outcome"]})')
     print(f'  status painted      {r["status_updates_hz"]:6.1f} Hz   (aim >= 10)')
     print(f'  3D scene updates    {r["scene_updates_hz"]:6.1f} Hz')
@@ -272,16 +280,28 @@ def main(argv=None) -> int:
                     help='a station variant (its operator_gui arguments); repeat for a side-by-side '
                          'comparison (default: --scene-fps 15 and --scene-fps 5)')
     ap.add_argument('--screenshot', help='save a full-page screenshot of the first variant\'s run')
+    ap.add_argument('--driver-rates', default='', metavar='HZ[,HZ...]',
+                    help='run every variant with the mock driver at each of these rates (default: '
+                         "graph.yaml's, 1 kHz), e.g. 1000,250: how much of the page's figures is "
+                         'the CPU the real-time graph leaves the browser')
     args = ap.parse_args(argv)
+    try:
+        rates = [float(x) for x in args.driver_rates.split(',') if x.strip()] or [0.0]
+    except ValueError:
+        ap.error(f'--driver-rates: comma-separated numbers, got {args.driver_rates!r}')
+    if any(not 10.0 <= r <= 5000.0 for r in rates if r):
+        ap.error('--driver-rates: each rate in [10, 5000] Hz (the driver\'s rate_hz range)')
     if not Path(args.chromium).exists():
         print(f'gui_bench: {args.chromium} is missing (apt-get install -y chromium)', file=sys.stderr)
         return 2
     result = {'host': {'machine': platform.machine(), 'cpus': os.cpu_count(),
                        'python': platform.python_version(), 'loadavg_start': os.getloadavg()},
               'variants': {}}
-    for i, (name, gui_args) in enumerate(args.variant or DEFAULT_VARIANTS):
+    runs = [(f'{name} @ {rate:g} Hz' if rate else name, gui_args, rate)
+            for rate in rates for name, gui_args in (args.variant or DEFAULT_VARIANTS)]
+    for i, (name, gui_args, rate) in enumerate(runs):
         r = run_variant(args.chromium, shlex.split(gui_args), args.idle,
-                        args.screenshot if i == 0 else None)
+                        args.screenshot if i == 0 else None, rate)
         result['variants'][name] = r
         _print(name, r)
     result['host']['loadavg_end'] = os.getloadavg()

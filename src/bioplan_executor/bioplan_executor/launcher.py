@@ -50,6 +50,23 @@ def default_params_file() -> str:
     return str(Path(get_package_share_directory('bioplan_executor')) / 'config' / 'graph.yaml')
 
 
+def write_params(path: str | os.PathLike, overrides: dict) -> str:
+    """graph.yaml with ``{node: {parameter: value}}`` merged in, written to ``path``; returns it.
+
+    For a graph started with a few parameters changed (tests, benchmarks): the rest of the file
+    stays as installed.
+    """
+    import yaml
+    with open(default_params_file()) as f:
+        params = yaml.safe_load(f)
+    for node, values in overrides.items():
+        section = params.setdefault(node, {}).get('ros__parameters') or {}
+        section.update(values)
+        params[node]['ros__parameters'] = section
+    Path(path).write_text(yaml.safe_dump(params))
+    return str(path)
+
+
 def default_log_dir() -> Path:
     root = Path(os.environ.get('BIOPLAN_ROOT', Path.cwd()))
     return root / 'ros2_ws' / 'log' / 'graph' / time.strftime('%Y%m%d-%H%M%S')

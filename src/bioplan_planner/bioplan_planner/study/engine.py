@@ -34,6 +34,9 @@ from .task import run_task
 __all__ = ['EngineError', 'connect', 'run_tasks', 'Progress', 'check_address', 'cluster_cpus']
 
 _WORKER_ENV = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1'}
+#: Ray Client joins: connections tried (each gets a new session server) and the pause between
+_CLIENT_ATTEMPTS = 3
+_CLIENT_RETRY_DELAY = 1.0   # [s]
 _blas_limited = False
 
 
@@ -68,9 +71,10 @@ def connect(address: Optional[str], workers: Optional[int]) -> dict:
     kw = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
               runtime_env={'env_vars': dict(_WORKER_ENV)})
     # Ray Client: the proxy forks a session server per client, and that fork sometimes dies at
-    # once ("SpecificServer startup failed" after gRPC's "skipping fork() handlers"; how often:
-    # docs/decisions.md); a second connection gets a new one.
-    attempts = 2 if address is not None and address.startswith('ray://') else 1
+    # once ("SpecificServer startup failed" after gRPC's "skipping fork() handlers", or
+    # "Initialization failure from server"; how often: docs/decisions.md); each new connection
+    # gets a new one, so a few attempts, a second apart, make a join reliable.
+    attempts = _CLIENT_ATTEMPTS if address is not None and address.startswith('ray://') else 1
     for attempt in range(attempts):
         try:
             if address is None:
@@ -92,10 +96,12 @@ def connect(address: Optional[str], workers: Optional[int]) -> dict:
                     ray.shutdown()
                 except Exception:
                     pass
+                time.sleep(_CLIENT_RETRY_DELAY)
                 continue
             where = f'the Ray cluster at {address}' if address else 'a local Ray'
             text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise EngineError(f'cannot start or join {where}: {text}') from None
+            tries = f' ({attempts} attempts)' if attempts > 1 else ''
+            raise EngineError(f'cannot start or join {where}{tries}: {text}') from None
     return {'address': address or 'local', 'cpus': cluster_cpus()}
 
 
