@@ -34,8 +34,8 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
                                                           legacy_cdr):
     """On a bag as the recorder writes it and on one from before issue 12 (rclpy's buffers:
     slack and stray padding), which replay_bag sends as canonical CDR."""
-    from bioplan_msgs.msg import FrankaRobotState
-
+    from bioplan_safety.bags.reader import open_bag
+    from bioplan_safety.bags.replay import _import_type
     from bioplan_safety.robot import cdr
     bag, truth = write_scene_bag(tmp_path, scene, 'replayed', samples=N, period_ns=2_000_000,
                                  legacy_cdr=legacy_cdr)
@@ -55,17 +55,24 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
                 with lock:
                     diagnostics.update({kv.key: kv.value for kv in status.values})
 
-    raw_states = []
-    ros_node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC, raw_states.append,
-                                 rc.ROBOT_STATE_QOS, raw=True)
+    # The test takes every replayed topic raw, beside the monitor, to check what went out.
+    replayed = {name: topic.type for name, topic in open_bag(bag).topics.items()
+                if topic.message_count}
+    assert sorted(replayed) == sorted([rc.LIMB_PLAN_TOPIC, rc.ROBOT_PLAN_TOPIC,
+                                       rc.ROBOT_STATE_TOPIC, rc.ZERO_JACOBIAN_TOPIC])
+    raw = {name: [] for name in replayed}
+    for name, type_name in replayed.items():
+        qos = rc.ROBOT_STATE_QOS if name in (rc.ROBOT_STATE_TOPIC, rc.ZERO_JACOBIAN_TOPIC) \
+            else rc.LATCHED_QOS
+        ros_node.create_subscription(_import_type(type_name), name, raw[name].append, qos, raw=True)
     ros_node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, on_status, 100)
     ros_node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
     assert wait_until(lambda: ros_node.count_publishers(rc.SAFETY_STATUS_TOPIC) > 0, 30.0)
     t_start = time.time_ns()
-    # replay_bag starts once every topic has a subscriber (the monitor); the delay gives this
-    # test's own raw subscription the time to match too, or it misses the first states
+    # replay_bag starts once every topic has two subscribers: the monitor and this test (whose
+    # own subscriptions can match seconds after the monitor's: docs/decisions.md)
     replay = node_process('bioplan_safety', 'replay_bag', str(bag), '--rate', '2.0',
-                          '--wait-subscribers', '10', '--delay', '1.5')
+                          '--wait-subscribers', '20', '--subscribers', '2')
     assert wait_until(lambda: replay.returncode() is not None, 60.0)
     assert replay.returncode() == 0, replay.log_text()
     assert f'replayed {2 + 2 * N} messages' in replay.log_text()  # 2 plans + N pairs
@@ -87,13 +94,18 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
     expected = solve_reactions(scene.arm, theta, 'balanced')
     assert last.measured.elbow_force.z == pytest.approx(expected.elbow_force[2], abs=1e-5)
     assert monitor.alive()
+    assert 'fewer than' not in replay.log_text(), replay.log_text()
     # What went out is canonical CDR: apart from the transport's padding to 4 bytes (zeros
     # after the end), nothing to trim and no stray byte in the padding.
-    assert len(raw_states) == N
-    canonicalizer = cdr.Canonicalizer(FrankaRobotState)
-    for data in raw_states:
-        canonical = canonicalizer.canonical(data)
-        assert data[:len(canonical)] == canonical and data[len(canonical):] == b'\x00' * (-len(canonical) % 4)
+    assert wait_until(lambda: all(len(raw[name]) == (N if name in (rc.ROBOT_STATE_TOPIC, rc.ZERO_JACOBIAN_TOPIC)
+                                                      else 1) for name in raw), 5.0), \
+        ({name: len(m) for name, m in raw.items()}, replay.log_text())
+    for name, messages in raw.items():
+        canonicalizer = cdr.Canonicalizer(_import_type(replayed[name]))
+        for data in messages:
+            canonical = canonicalizer.canonical(data)
+            assert data[:len(canonical)] == canonical, name
+            assert data[len(canonical):] == b'\x00' * (-len(canonical) % 4), name
 
 
 def test_without_restamping_the_monitor_sees_stale_data(scene, node_process, ros_node, tmp_path):
@@ -115,3 +127,9 @@ def test_unreadable_bag_exits_2(node_process, tmp_path):
     replay = node_process('bioplan_safety', 'replay_bag', str(tmp_path / 'missing'))
     assert wait_until(lambda: replay.returncode() is not None, 30.0)
     assert replay.returncode() == 2 and 'does not exist' in replay.log_text()
+
+
+def test_a_negative_subscriber_count_is_refused(node_process, tmp_path):
+    replay = node_process('bioplan_safety', 'replay_bag', str(tmp_path / 'any'), '--subscribers', '-1')
+    assert wait_until(lambda: replay.returncode() is not None, 30.0)
+    assert replay.returncode() == 2 and '--subscribers must be >= 0' in replay.log_text()

@@ -71,6 +71,9 @@ def main(argv: Optional[List[str]] = None) -> None:
     ap.add_argument('--no-restamp', action='store_true', help='keep the recorded header stamps')
     ap.add_argument('--wait-subscribers', type=float, default=2.0,
                     help='wait up to this long for subscribers before starting [s]')
+    ap.add_argument('--subscribers', type=int, default=1,
+                    help='how many subscribers every replayed topic waits for (e.g. 2: the monitor '
+                         'and a recorder)')
     ap.add_argument('--delay', type=float, default=0.0,
                     help='pause after the subscribers matched, before the first message [s]')
     ap.add_argument('--hold', type=float, default=1.0,
@@ -78,6 +81,8 @@ def main(argv: Optional[List[str]] = None) -> None:
     args, ros_args = ap.parse_known_args(argv)
     if not (args.rate > 0.0):
         ap.error('--rate must be > 0')
+    if args.subscribers < 0:
+        ap.error('--subscribers must be >= 0')
     try:
         bag = open_bag(args.bag)
     except BagReadError as exc:
@@ -113,8 +118,14 @@ def main(argv: Optional[List[str]] = None) -> None:
         rclpy.try_shutdown()
         sys.exit(1)
     deadline = time.monotonic() + args.wait_subscribers
-    while time.monotonic() < deadline and not stop.is_set():
-        if all(p.get_subscription_count() > 0 for p in publishers.values()):
+    while not stop.is_set():
+        short = [name for name, p in publishers.items()
+                 if p.get_subscription_count() < args.subscribers]
+        if not short:
+            break
+        if time.monotonic() >= deadline:
+            print(f'replay_bag: after {args.wait_subscribers:g} s fewer than {args.subscribers} '
+                  f'subscribers on {", ".join(short)}; replaying anyway', file=sys.stderr, flush=True)
             break
         time.sleep(0.05)
     stop.wait(max(0.0, args.delay))
