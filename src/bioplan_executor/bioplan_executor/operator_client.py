@@ -17,6 +17,7 @@ from typing import Callable, Sequence
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
@@ -65,8 +66,12 @@ class OperatorClient:
         self._status_listeners: list[Callable[[SafetyStatus], None]] = []
         self._status_lock = threading.Lock()
         self._heartbeat_pub = None
-        self.node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on_status,
-                                      rc.LATCHED_QOS)
+        # The 50 Hz status (and the station's scene) bypass the executor: a thread of their own
+        # on a node no executor spins (rc.RawReader), decoded there.
+        self.reader_node = rclpy.create_node(f'{node_name}_reader', context=self._context)
+        self.reader = rc.RawReader(self.reader_node, name='operator_status')
+        self.reader.subscribe(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on_status_data,
+                              rc.LATCHED_QOS)
         self._execute_client = LockedActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
         self._recover_client = LockedActionClient(self.node, Recover, rc.RECOVER_ACTION)
         # Single-threaded: rclpy 7.1's MultiThreadedExecutor dispatches only ~40 messages/s here,
@@ -74,14 +79,17 @@ class OperatorClient:
         executor = SingleThreadedExecutor(context=self._context)
         executor.add_node(self.node)
         self._spinner = rc.BackgroundSpinner(executor)
+        self.reader.start()
 
     # --- lifecycle ---------------------------------------------------------------------------------
     def close(self) -> None:
         """Stop spinning and release the node (and the private context)."""
+        self.reader.stop()
         self._spinner.stop()
         self._execute_client.destroy()
         self._recover_client.destroy()
         self.node.destroy_node()
+        self.reader_node.destroy_node()
         if self._own_context:
             rclpy.try_shutdown(context=self._context)
 
@@ -163,6 +171,9 @@ class OperatorClient:
         return self._call(Trigger, rc.MONITOR_RESET_SERVICE, Trigger.Request(), timeout)
 
     # --- status ----------------------------------------------------------------------------------------
+    def _on_status_data(self, data: bytes, _info: dict) -> None:
+        self._on_status(deserialize_message(data, SafetyStatus))
+
     def _on_status(self, msg: SafetyStatus) -> None:
         with self._status_lock:
             self._status = msg
@@ -172,7 +183,8 @@ class OperatorClient:
             listener(msg)
 
     def add_status_listener(self, listener: Callable[[SafetyStatus], None]) -> None:
-        """Call ``listener(status)`` for every status received (in the spinning thread: be quick)."""
+        """Call ``listener(status)`` for every status received (in the status reader's thread:
+        be quick)."""
         with self._status_lock:
             self._status_listeners.append(listener)
 

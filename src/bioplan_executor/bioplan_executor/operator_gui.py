@@ -41,10 +41,11 @@ from pathlib import Path
 from typing import Optional
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from std_msgs.msg import Bool
 from visualization_msgs.msg import MarkerArray
 
+from bioplan_safety.monitor.scene_cdr import read_marker_array
+from bioplan_safety.robot.cdr import CdrError
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.processes import find_executable
 
@@ -141,19 +142,19 @@ class GuiBackend:
         self._markers_seq = 0
         self._shapes: dict = {}
         self._shapes_seq = 0
+        self._shape_cache: dict = {}    # (ns, id) -> (marker bytes, shapes): unchanged markers
         self._snap = Snapshot()
         self.scenarios = None         # ListScenarios.Response once loaded
         self.runs: list[RunRecord] = []
         self.client.add_status_listener(self._on_status)
-        self.client.node.create_subscription(MarkerArray, SCENE_MARKERS_TOPIC, self._on_markers,
-                                             SCENE_QOS, raw=True)
+        self.client.reader.subscribe(MarkerArray, SCENE_MARKERS_TOPIC, self._on_markers, SCENE_QOS)
         self.client.node.create_subscription(Bool, rc.GRASP_STATE_TOPIC, self._on_grasp,
                                              rc.LATCHED_QOS)
 
     def close(self) -> None:
         self.client.close()
 
-    # --- callbacks of the spinning thread (store only) -------------------------------------------
+    # --- callbacks of the client's threads (store only) -------------------------------------------
     def _on_status(self, msg) -> None:
         m, p = _loads(msg.measured), _loads(msg.predicted)
         lim = (msg.limits.shoulder_force_max, msg.limits.elbow_force_max, msg.limits.elbow_torque_max)
@@ -166,7 +167,7 @@ class GuiBackend:
         with self._lock:
             self._holding = bool(msg.data)
 
-    def _on_markers(self, raw: bytes) -> None:
+    def _on_markers(self, raw: bytes, _info: dict) -> None:
         with self._lock:
             self._markers_raw = raw
             self._markers_seq += 1
@@ -198,16 +199,17 @@ class GuiBackend:
             return self._history.series(time.monotonic())
 
     def scene(self) -> tuple[int, dict]:
-        """(version, {(ns, id): [Shape]}): the latest markers, decoded at most once per arrival."""
+        """(version, {(ns, id): [Shape]}): the latest markers, decoded at most once per arrival
+        (read straight from the bytes, :mod:`bioplan_safety.monitor.scene_cdr`)."""
         with self._lock:
             raw, seq = self._markers_raw, self._markers_seq
         if seq != self._shapes_seq and raw is not None:
             try:
-                markers = deserialize_message(raw, MarkerArray).markers
-            except Exception:  # noqa: BLE001 - a malformed message leaves the scene as it was
+                markers = read_marker_array(raw)
+            except CdrError:   # a malformed message leaves the scene as it was
                 markers = []
             with self._lock:
-                self._shapes = scene_shapes(markers, dict(self._shapes))
+                self._shapes = scene_shapes(markers, dict(self._shapes), self._shape_cache)
                 self._shapes_seq = seq
         with self._lock:
             return self._shapes_seq, self._shapes
@@ -474,6 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-scene', action='store_true',
                         help='leave the 3D scene out of the page (a slow browser, or a benchmark baseline)')
     parser.add_argument('--no-analysis', action='store_true', help='do not run analyze_bag after a run')
+    parser.add_argument('--ws-compression', action='store_true',
+                        help='compress the websocket (permessage-deflate): less traffic over a slow '
+                             'link, more CPU for the station')
     return parser
 
 
@@ -488,7 +493,7 @@ def main(argv=None) -> int:
                            bags_dir=Path(args.bags_dir or default_bags_dir()),
                            deadman_timeout=args.deadman_timeout, update_rate=args.update_rate,
                            scene_fps=args.scene_fps, scene=not args.no_scene,
-                           analyse=not args.no_analysis).validate()
+                           analyse=not args.no_analysis, ws_compression=args.ws_compression).validate()
     except GuiConfigError as exc:
         print(f'operator_gui: {exc}', file=sys.stderr)
         return 2
@@ -506,7 +511,8 @@ def main(argv=None) -> int:
                reload=False, show=False, show_welcome_message=False, favicon='🚑',
                # A browser busy rendering (software WebGL) may answer socket.io's pings late:
                # a longer grace period keeps it connected. The deadman does not rely on it.
-               binding_refresh_interval=None, reconnect_timeout=10.0)
+               binding_refresh_interval=None, reconnect_timeout=10.0,
+               ws_per_message_deflate=config.ws_compression)
     except KeyboardInterrupt:
         pass
     except SystemExit as exc:

@@ -23,7 +23,7 @@ from urllib.parse import parse_qsl, urlencode
 
 from bioplan_safety.errors import BioplanError
 from bioplan_safety.ros.names import SafetyState
-from bioplan_safety.robot.transforms import matrix_from_quaternion
+from bioplan_safety.robot.transforms import rotation_rows
 
 __all__ = [
     'GuiConfigError', 'GuiConfig', 'is_loopback', 'generate_token', 'TokenGate', 'token_matches',
@@ -92,6 +92,8 @@ class GuiConfig:
     service_timeout : timeout [s] of the quick calls (scenarios, stop, reset).
     plan_timeout : timeout [s] of planning calls.
     analyse : run ``analyze_bag`` on a finished run's bag when it is readable here.
+    ws_compression : permessage-deflate on the page's websocket: less traffic over a slow link,
+        for the station's CPU (NiceGUI's websocket is pure-Python wsproto; off by default).
     """
 
     host: str = '127.0.0.1'
@@ -111,6 +113,7 @@ class GuiConfig:
     service_timeout: float = 5.0
     plan_timeout: float = 120.0
     analyse: bool = True
+    ws_compression: bool = False
 
     def validate(self) -> 'GuiConfig':
         """Check every value and the bind rule; raise GuiConfigError naming the first problem."""
@@ -236,8 +239,12 @@ class ForceHistory:
         while self._bins and self._bins[0][0] < k - self.seconds:
             self._bins.popleft()
 
-    def series(self, now: float) -> list[list[list[float]]]:
-        """Per channel, [[t - now, percent], ...] (NaN values left out), for the plot."""
+    def series(self, now: float) -> list[tuple[tuple[float, float], ...]]:
+        """Per channel, ((t - now, percent), ...) (NaN values left out), for the plot.
+
+        Tuples, not lists: NiceGUI wraps every list put into an element's options in an
+        observable (1200 of them per plot refresh), and leaves tuples alone.
+        """
         out: list = [[] for _ in self.CHANNELS]
         for row in self._bins:
             dt = round(row[0] - now, 2)
@@ -246,8 +253,8 @@ class ForceHistory:
             for i in range(len(self.CHANNELS)):
                 v = row[i + 1]
                 if math.isfinite(v):
-                    out[i].append([dt, round(100.0 * v, 1)])
-        return out
+                    out[i].append((dt, round(100.0 * v, 1)))
+        return [tuple(points) for points in out]
 
     def __len__(self) -> int:
         return len(self._bins)
@@ -287,10 +294,6 @@ _MAX_LINE_SEGMENTS = 200
 def _r(v: float) -> float:
     """Rounded to 0.1 mm / 1e-4: unchanged objects send nothing, messages stay short."""
     return round(float(v), 4)
-
-
-def _matmul(a, b):
-    return [[sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
 
 
 def _apply(R, t, p):
@@ -350,7 +353,7 @@ def marker_shapes(marker) -> list[Shape]:
     """
     p, q, s = marker.pose.position, marker.pose.orientation, marker.scale
     t = (p.x, p.y, p.z)
-    R = matrix_from_quaternion((q.x, q.y, q.z, q.w)).tolist()
+    R = rotation_rows(float(q.x), float(q.y), float(q.z), float(q.w))
     if not all(math.isfinite(v) for v in (*t, *R[0], *R[1], *R[2])):
         return []
     color, opacity = _color(marker.color)
@@ -358,13 +361,14 @@ def marker_shapes(marker) -> list[Shape]:
     kind = marker.type
     position = tuple(_r(v) for v in t)
     if kind == MARKER_SPHERE:
-        return [Shape((*key, ''), 'sphere', _SPHERE_ARGS, position, [[_r(v) for v in row] for row in R],
+        return [Shape((*key, ''), 'sphere', _SPHERE_ARGS, position, [[round(v, 4) for v in row] for row in R],
                       (_r(s.x), _r(s.y), _r(s.z)), color, opacity)]
     if kind == MARKER_CUBE:
-        return [Shape((*key, ''), 'box', _BOX_ARGS, position, [[_r(v) for v in row] for row in R],
+        return [Shape((*key, ''), 'box', _BOX_ARGS, position, [[round(v, 4) for v in row] for row in R],
                       (_r(s.x), _r(s.y), _r(s.z)), color, opacity)]
     if kind == MARKER_CYLINDER:
-        Rc = [[_r(v) for v in row] for row in _matmul(R, _Y_TO_Z)]
+        # R @ _Y_TO_Z: columns x, z, -y of R
+        Rc = [[round(r[0], 4), round(r[2], 4), round(-r[1], 4)] for r in R]
         return [Shape((*key, ''), 'cylinder', _CYLINDER_ARGS, position, Rc,
                       (_r(s.x), _r(s.z), _r(s.y)), color, opacity)]
     if kind == MARKER_ARROW:
@@ -387,21 +391,34 @@ def marker_shapes(marker) -> list[Shape]:
     return []
 
 
-def scene_shapes(markers: Iterable, current: dict) -> dict:
+def scene_shapes(markers: Iterable, current: dict, cache: Optional[dict] = None) -> dict:
     """Apply a MarkerArray's markers to ``current`` ({(ns, id): [Shape]}) and return it.
 
     ADD/MODIFY replaces a marker's shapes, DELETE removes one, DELETEALL every marker (of every
     namespace, as RViz does). Markers outside ``world`` (or with no frame) are skipped: the
-    station has no tf.
+    station has no tf. With ``cache`` ({(ns, id): (raw, shapes)}, kept by the caller) a marker
+    read by :func:`~bioplan_safety.monitor.scene_cdr.read_marker_array` whose bytes did not
+    change since the last call reuses its shapes (the casualty's torso, the planned path).
     """
     for m in markers:
         key = (m.ns, int(m.id))
         if m.action == ACTION_DELETEALL:
             current.clear()
+            if cache is not None:
+                cache.clear()
         elif m.action == ACTION_DELETE:
             current.pop(key, None)
+            if cache is not None:
+                cache.pop(key, None)
         elif m.header.frame_id in ('world', ''):
+            raw = getattr(m, 'raw', None) if cache is not None else None
+            hit = cache.get(key) if raw is not None else None
+            if hit is not None and hit[0] == raw:
+                current[key] = hit[1]
+                continue
             current[key] = marker_shapes(m)
+            if raw is not None:
+                cache[key] = (raw, current[key])
     return current
 
 

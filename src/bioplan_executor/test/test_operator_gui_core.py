@@ -98,7 +98,9 @@ def test_force_history_keeps_peaks_and_only_the_window():
     shoulder = dict((round(t, 2), v) for t, v in series[0])
     assert max(shoulder.values()) == 90.0        # the spike survives the 5:1 decimation
     assert len(series[0]) == len(h) <= 21
-    assert series[2] == []                       # NaN channel: no points
+    assert series[2] == ()                       # NaN channel: no points
+    assert all(isinstance(points, tuple) and all(isinstance(p, tuple) for p in points)
+               for points in series)             # nothing for NiceGUI to wrap
     for k in range(100, 250):                    # 3 more seconds
         h.add(k * 0.02, [0.3] * 6)
     assert all(-2.0 <= t <= 0.0 for t, _ in h.series(now=4.98)[0])
@@ -177,6 +179,25 @@ def test_scene_shapes_add_delete_deleteall_and_frames():
     assert set(shapes) == {('base', 0)}
     assert marker_shapes(_marker(2, pos=(math.nan, 0, 0))) == []
     assert marker_shapes(_marker(9)) == []                              # TEXT: not drawn
+
+
+def test_the_shape_cache_reuses_unchanged_markers_and_forgets_deleted_ones():
+    def raw_marker(raw, **kw):
+        m = _marker(2, **kw)
+        m.raw = raw
+        return m
+    cache = {}
+    first = scene_shapes([raw_marker(b'a', ns='casualty', mid=0), raw_marker(b'b', mid=3)], {}, cache)
+    torso = first[('casualty', 0)]
+    # same bytes: the cached shapes, even if the (stale) view said otherwise; new bytes: recomputed
+    second = scene_shapes([raw_marker(b'a', ns='casualty', mid=0, pos=(9.0, 9.0, 9.0)),
+                           raw_marker(b'c', mid=3, pos=(0.5, 0.5, 0.5))], dict(first), cache)
+    assert second[('casualty', 0)] is torso
+    assert second[('panda', 3)][0].position == (0.5, 0.5, 0.5)
+    scene_shapes([raw_marker(b'', ns='casualty', mid=0, action=2)], second, cache)
+    assert ('casualty', 0) not in cache and ('panda', 3) in cache
+    scene_shapes([raw_marker(b'', action=3)], second, cache)
+    assert cache == {} and second == {}
 
 
 # --- files: only bags/ --------------------------------------------------------------------------------------

@@ -14,15 +14,16 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    'matrix_from_quaternion', 'quaternion_from_matrix', 'pose_matrix', 'invert',
+    'matrix_from_quaternion', 'rotation_rows', 'quaternion_from_matrix', 'pose_matrix', 'invert',
     'rotation_angle', 'rpy_matrix', 'rpy_from_matrix',
 ]
 
 
-def _rotation_rows(qx: float, qy: float, qz: float, qw: float) -> tuple:
+def rotation_rows(qx: float, qy: float, qz: float, qw: float) -> tuple:
     """Rows of the rotation of the quaternion (x, y, z, w) normalised; NaN rows for a zero or
-    non-finite one. Plain floats: the monitor converts a measured pose at 1 kHz, and this costs a
-    few microseconds where numpy's per-call overhead costs ~10."""
+    non-finite one. Plain floats: the monitor converts a measured pose at 1 kHz (and the operator
+    station ~50 markers per frame), and this costs a few microseconds where numpy's per-call
+    overhead costs ~10."""
     n = qx * qx + qy * qy + qz * qz + qw * qw
     if not (0.0 < n < float('inf')):
         nan = float('nan')
@@ -36,7 +37,7 @@ def _rotation_rows(qx: float, qy: float, qz: float, qw: float) -> tuple:
 def matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
     """Rotation matrix (3x3) of a quaternion ``(x, y, z, w)``; the quaternion is normalised
     (NaN for a zero or non-finite quaternion)."""
-    return np.array(_rotation_rows(*np.asarray(q, dtype=float).tolist()))
+    return np.array(rotation_rows(*np.asarray(q, dtype=float).tolist()))
 
 
 def quaternion_from_matrix(rotation: np.ndarray) -> np.ndarray:
@@ -69,7 +70,7 @@ def quaternion_from_matrix(rotation: np.ndarray) -> np.ndarray:
 def pose_matrix(position: np.ndarray, quaternion: np.ndarray) -> np.ndarray:
     """4x4 transform from a position (3) and a quaternion ``(x, y, z, w)`` (normalised)."""
     x, y, z = np.asarray(position, dtype=float).tolist()
-    r0, r1, r2 = _rotation_rows(*np.asarray(quaternion, dtype=float).tolist())
+    r0, r1, r2 = rotation_rows(*np.asarray(quaternion, dtype=float).tolist())
     return np.array((r0 + (x,), r1 + (y,), r2 + (z,), (0.0, 0.0, 0.0, 1.0)))
 
 
