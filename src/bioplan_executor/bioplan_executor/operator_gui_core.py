@@ -93,7 +93,8 @@ class GuiConfig:
     plan_timeout : timeout [s] of planning calls.
     analyse : run ``analyze_bag`` on a finished run's bag when it is readable here.
     ws_compression : permessage-deflate on the page's websocket: less traffic over a slow link,
-        for the station's CPU (NiceGUI's websocket is pure-Python wsproto; off by default).
+        at the cost of the station's CPU (NiceGUI's websocket is pure-Python wsproto; off by
+        default).
     """
 
     host: str = '127.0.0.1'
