@@ -35,8 +35,8 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
     """On a bag as the recorder writes it and on one from before issue 12 (rclpy's buffers:
     slack and stray padding), which replay_bag sends as canonical CDR."""
     from bioplan_safety.bags.reader import open_bag
-    from bioplan_safety.bags.replay import _import_type
     from bioplan_safety.robot import cdr
+    from bioplan_safety.robot.cdr import message_type
     bag, truth = write_scene_bag(tmp_path, scene, 'replayed', samples=N, period_ns=2_000_000,
                                  legacy_cdr=legacy_cdr)
     monitor = node_process('bioplan_safety', 'safety_monitor', '--ros-args',
@@ -64,7 +64,7 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
     for name, type_name in replayed.items():
         qos = rc.ROBOT_STATE_QOS if name in (rc.ROBOT_STATE_TOPIC, rc.ZERO_JACOBIAN_TOPIC) \
             else rc.LATCHED_QOS
-        ros_node.create_subscription(_import_type(type_name), name, raw[name].append, qos, raw=True)
+        ros_node.create_subscription(message_type(type_name), name, raw[name].append, qos, raw=True)
     ros_node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, on_status, 100)
     ros_node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
     assert wait_until(lambda: ros_node.count_publishers(rc.SAFETY_STATUS_TOPIC) > 0, 30.0)
@@ -101,7 +101,7 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
                                                       else 1) for name in raw), 5.0), \
         ({name: len(m) for name, m in raw.items()}, replay.log_text())
     for name, messages in raw.items():
-        canonicalizer = cdr.Canonicalizer(_import_type(replayed[name]))
+        canonicalizer = cdr.Canonicalizer(message_type(replayed[name]))
         for data in messages:
             canonical = canonicalizer.canonical(data)
             assert data[:len(canonical)] == canonical, name

@@ -56,7 +56,7 @@ from bioplan_safety.ros.rclpy_private import RawWaitSet, take_all
 from bioplan_safety.ros.params import declare
 from bioplan_safety.ros.processes import raise_process_threads
 from bioplan_safety.params import param
-from bioplan_safety.robot.cdr import Canonicalizer
+from bioplan_safety.robot.cdr import Canonicalizer, message_type
 from bioplan_safety.bags.writer import (DEFAULT_TOPICS, BagWriter, MessageDefinitionSource,
                                           RecorderError, bag_paths, default_run_id,
                                           qos_profile_dict, qos_profiles_yaml,
@@ -204,7 +204,7 @@ class RecorderNode(Node):
                 reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
             try:
-                msg_type = _import_type(type_name)
+                msg_type = message_type(type_name)
             except (ImportError, AttributeError, ValueError) as exc:
                 self.get_logger().warn(f'cannot record {name}: type {type_name} not importable ({exc})')
                 topic = _Topic(name, type_name, None, qos, '', '', latched)
@@ -484,12 +484,6 @@ class RecorderNode(Node):
     def destroy_node(self) -> None:
         self.sub_node.destroy_node()
         super().destroy_node()
-
-
-def _import_type(type_name: str):
-    package, namespace, name = type_name.split('/')
-    module = __import__(f'{package}.{namespace}', fromlist=[name])
-    return getattr(module, name)
 
 
 def main(args=None) -> int:

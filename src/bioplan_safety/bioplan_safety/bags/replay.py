@@ -33,7 +33,7 @@ from typing import List, Optional
 
 from bioplan_safety.bags.reader import BagReadError, open_bag, starts_with_header
 from bioplan_safety.robot.franka_cdr import with_header_stamp
-from bioplan_safety.robot.cdr import Canonicalizer
+from bioplan_safety.robot.cdr import Canonicalizer, message_type
 from bioplan_safety.bags.writer import parse_qos_profiles_yaml, topic_matches
 from bioplan_safety.ros.names import SAFETY_STATUS_TOPIC, SCENE_TOPICS, TRAJECTORY_TOPIC
 
@@ -54,12 +54,6 @@ def _qos(offered_yaml: str):
         history=HistoryPolicy.KEEP_LAST, depth=max(depth, 1 if latched else 100),
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-
-
-def _import_type(type_name: str):
-    package, namespace, name = type_name.split('/')
-    module = __import__(f'{package}.{namespace}', fromlist=[name])
-    return getattr(module, name)
 
 
 def main(argv: Optional[List[str]] = None) -> None:
@@ -104,7 +98,7 @@ def main(argv: Optional[List[str]] = None) -> None:
         if not wanted or topic.message_count == 0:
             continue
         try:
-            msg_type = _import_type(topic.type)
+            msg_type = message_type(topic.type)
         except (ImportError, AttributeError, ValueError) as exc:
             print(f'skipping {name}: type {topic.type} not available ({exc})', file=sys.stderr)
             continue

@@ -36,7 +36,7 @@ import numpy as np
 
 from bioplan_safety.errors import BioplanError
 
-__all__ = ['CdrError', 'ENCAPSULATION', 'serialize', 'check_canonical', 'message_layout',
+__all__ = ['CdrError', 'ENCAPSULATION', 'message_type', 'serialize', 'check_canonical', 'message_layout',
            'Layout', 'Canonicalizer', 'CdrTemplate']
 
 ENCAPSULATION = b'\x00\x01\x00\x00'
@@ -60,6 +60,14 @@ class CdrError(BioplanError, ValueError):
 # Type plans: per message class, a list of (attribute, kind, detail) built once from SLOT_TYPES
 # --------------------------------------------------------------------------------------------
 _PLANS: Dict[type, list] = {}
+
+
+def message_type(type_name: str) -> type:
+    """The rosidl Python class of a ROS type name, e.g. ``'bioplan_msgs/msg/SafetyStatus'``
+    (as bags and graph queries spell it)."""
+    package, namespace, name = type_name.split('/')
+    module = __import__(f'{package}.{namespace}', fromlist=[name])
+    return getattr(module, name)
 
 
 def _message_class(namespaced) -> type:
