@@ -10,7 +10,6 @@ import os
 import signal
 import subprocess
 import threading
-import time
 
 import psutil
 import pytest
@@ -127,10 +126,10 @@ def test_idle_recorder_is_restarted_but_a_recording_one_stops_the_graph(launcher
     started = rc.call_service(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
                               StartRecording.Request(run_id='supervision_drill'), timeout=60.0)
     assert started.success, started.message
-    time.sleep(0.5)                     # the launcher polls the recorder's open files
-    os.kill(launcher.node_pid('recorder'), signal.SIGKILL)
+    os.kill(launcher.node_pid('recorder'), signal.SIGKILL)   # at once: no poll to wait for
     launcher.proc.wait(timeout=90)
     assert launcher.proc.returncode == 1
     text = launcher.text()
-    assert 'node recorder died (killed by SIGKILL while recording a run)' in text, text
+    assert (f'node recorder died (killed by SIGKILL while recording a run, bag '
+            f'{started.bag_path} unfinished)') in text, text
     assert 'bringing the run to a safe stop' in text

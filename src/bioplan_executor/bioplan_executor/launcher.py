@@ -9,7 +9,9 @@ driver holds the robot), then the executor, the recorder (the bag is finalised),
 monitor and the driver are stopped in turn, each with SIGINT first.
 
 Supervision (:class:`Supervisor`): a node whose death does not endanger the casualty is restarted
-instead: the planner always, the recorder when it had no bag open (no run being recorded). Each
+instead: the planner always, the recorder when it had no bag open (no run being recorded: the
+recorder keeps a state file, ``recorder.recording`` in the log folder, for as long as a bag is
+open, so a kill -9 at any moment leaves the answer behind). Each
 restart is logged and published on ``/diagnostics`` (one DiagnosticStatus per node, name
 ``launcher: <node>``, with its pid, restarts and last exit), after a back-off that doubles from
 ``--restart-backoff`` up to 30 s and returns to the start once a node has stayed up for 60 s;
@@ -77,22 +79,26 @@ def default_log_dir() -> Path:
 #: Nodes restarted instead of stopping the graph: 'always', or 'idle' (not while recording).
 RESTARTABLE = {'planner': 'always', 'recorder': 'idle'}
 
+#: The recorder's state file in the log folder (its ``state_file`` parameter).
+RECORDING_STATE_FILE = 'recorder.recording'
 
-def has_open_bag(pid: int | None) -> bool:
-    """Whether process ``pid`` has an ``.mcap`` file open (the recorder is recording)."""
-    if pid is None:
-        return False
-    fd_dir = Path('/proc') / str(pid) / 'fd'
+
+def read_recording_state(path: Path | None) -> str | None:
+    """What the recorder's state file says: the open bag's path, or None (no bag open).
+
+    The recorder writes the file before a start is answered and removes it once the bag is
+    finished, so the file outlives a recorder killed mid-run (a poll of its open files would race
+    with the kill).
+    """
+    if path is None:
+        return None
     try:
-        for fd in fd_dir.iterdir():
-            try:
-                if os.readlink(fd).endswith('.mcap'):
-                    return True
-            except OSError:
-                continue
-    except OSError:
-        return False
-    return False
+        text = path.read_text()
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        return f'(state file unreadable: {exc})'  # be safe: count it as recording
+    return text.strip() or '(unnamed bag)'
 
 
 @dataclass
@@ -126,15 +132,20 @@ class Graph:
         if unknown:
             raise ValueError(f'unknown node(s) {sorted(unknown)}; known: {[n for n, _, _ in GRAPH]}')
         self.processes: dict[str, NodeProcess] = {}
+        self.recording_state = self.log_dir / RECORDING_STATE_FILE if 'recorder' in wanted else None
         for name, package, executable in GRAPH:
             if name in wanted:
                 args = ['--ros-args', '--params-file', self.params_file]
+                if name == 'recorder':
+                    args += ['-p', f'state_file:={self.recording_state}']
                 self.processes[name] = NodeProcess(package, executable, args=args,
                                                    log_path=self.log_dir / f'{name}.log', env=env)
         self._stopping = False
 
     def start(self) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        if self.recording_state is not None:
+            self.recording_state.unlink(missing_ok=True)  # left by an earlier graph in this folder
         for process in self.processes.values():
             process.start()
 
@@ -259,7 +270,7 @@ class _Supervised:
     due: float | None = None           # restart scheduled at this monotonic time
     started_at: float = 0.0
     last_exit: str = ''
-    recording: bool = False            # the recorder had a bag open at the last poll
+    recording: bool = False            # the recorder had a bag open at the last step
     gave_up: bool = False
 
 
@@ -299,7 +310,7 @@ class Supervisor:
                 continue
             if process.alive():
                 if name == 'recorder':
-                    st.recording = has_open_bag(process.pid)
+                    st.recording = self._open_bag() is not None
                 if st.restarts and now - st.started_at > self.policy.stable_after:
                     st.backoff = self.policy.backoff
                 continue
@@ -313,8 +324,9 @@ class Supervisor:
                 continue
             how = describe_exit(process.returncode())
             policy = RESTARTABLE.get(name)
-            if policy is None or (policy == 'idle' and st.recording):
-                why = ' while recording a run' if st.recording else ''
+            bag = self._open_bag() if policy == 'idle' else None
+            if policy is None or bag is not None:
+                why = f' while recording a run, bag {bag} unfinished' if bag is not None else ''
                 fatal.append(NodeDeath(name, how + why, process.log_text()[-1500:]))
                 continue
             st.last_exit = how
@@ -337,6 +349,9 @@ class Supervisor:
             self._last_publish = now
             self.publish(self.statuses())
         return fatal
+
+    def _open_bag(self) -> str | None:
+        return read_recording_state(self.graph.recording_state)
 
     def statuses(self) -> list[tuple]:
         """One ``(name, level, message, values)`` per node (see ``publish``)."""

@@ -26,12 +26,13 @@ class FakeProcess:
 
 
 class FakeGraph:
-    def __init__(self, *names):
+    def __init__(self, *names, recording_state=None):
         self.processes = {n: FakeProcess() for n in names}
+        self.recording_state = recording_state
 
 
-def _supervisor(*names, **policy):
-    graph = FakeGraph(*names)
+def _supervisor(*names, recording_state=None, **policy):
+    graph = FakeGraph(*names, recording_state=recording_state)
     lines, published = [], []
     sup = Supervisor(graph, RestartPolicy(**policy), log=lines.append, publish=published.append)
     return graph, sup, lines, published
@@ -90,28 +91,38 @@ def test_driver_monitor_executor_deaths_are_fatal():
         assert graph.processes[name].starts == 0
 
 
-def test_recorder_restarts_only_when_idle(monkeypatch):
-    import bioplan_executor.launcher as launcher
-    recording = {'on': False}
-    monkeypatch.setattr(launcher, 'has_open_bag', lambda pid: recording['on'])
-    graph, sup, _, _ = _supervisor('recorder')
+def test_recorder_restarts_only_when_idle(tmp_path):
+    state = tmp_path / 'recorder.recording'
+    graph, sup, _, _ = _supervisor('recorder', recording_state=state)
     rec = graph.processes['recorder']
     sup.step(0.0)
     rec.code = -9
     assert sup.step(0.1) == []
     sup.step(2.0)
     assert rec.starts == 1
-    recording['on'] = True
-    sup.step(3.0)                                 # polled: a bag is open
-    rec.code = -9
-    fatal = sup.step(3.1)
-    assert [d.name for d in fatal] == ['recorder'] and 'while recording' in fatal[0].description
+    state.write_text('/bags/run/run_0.mcap\n')   # what the recorder writes on a start
+    sup.step(2.5)
+    assert sup.statuses()[0][3]['recording'] == 'true'
+    rec.code = -9                                # killed before the launcher stepped again
+    fatal = sup.step(2.6)
+    assert [d.name for d in fatal] == ['recorder'] and rec.starts == 1
+    assert 'while recording a run, bag /bags/run/run_0.mcap unfinished' in fatal[0].description
 
 
-def test_has_open_bag_reads_the_process_file_table(tmp_path):
-    import os
-    from bioplan_executor.launcher import has_open_bag
-    assert not has_open_bag(os.getpid())
-    with open(tmp_path / 'run_0.mcap', 'wb'):
-        assert has_open_bag(os.getpid())
-    assert not has_open_bag(None)
+def test_recorder_killed_between_two_steps_of_the_launcher_is_still_seen_recording(tmp_path):
+    """The race of a poll of open files: the start and the kill both fall between two steps."""
+    state = tmp_path / 'recorder.recording'
+    graph, sup, _, _ = _supervisor('recorder', recording_state=state)
+    sup.step(0.0)
+    state.write_text('/bags/run/run_0.mcap\n')
+    graph.processes['recorder'].code = -9
+    assert [d.name for d in sup.step(0.1)] == ['recorder']
+
+
+def test_recording_state_reads_the_file():
+    from pathlib import Path
+    from bioplan_executor.launcher import read_recording_state
+    assert read_recording_state(None) is None
+    assert read_recording_state(Path('/nonexistent/recorder.recording')) is None
+    # a folder where the file should be cannot be read: counted as recording, never as idle
+    assert read_recording_state(Path('/')) is not None

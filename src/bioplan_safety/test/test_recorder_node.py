@@ -163,6 +163,28 @@ def test_kill_9_loses_at_most_the_last_second(node_process, ros_node, tmp_path):
     assert result.summary['topics'][rc.ROBOT_STATE_TOPIC] >= len(old)
 
 
+def test_state_file_names_the_open_bag_and_outlives_a_kill(node_process, ros_node, tmp_path):
+    """The launcher's supervisor decides restart-or-stop from this file after the recorder died."""
+    state = tmp_path / 'recorder.recording'
+    recorder = start_recorder(node_process, tmp_path / 'bags', '-p', f'state_file:={state}')
+    refused = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+                   StartRecording.Request(run_id='bad', topics=['relative/topic']))
+    assert refused.error_code == ErrorCodes.INVALID_ARGUMENT and not state.exists()
+    started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+                   StartRecording.Request(run_id='first'))
+    assert started.success, started.message
+    assert state.read_text().strip() == started.bag_path     # there before the start answered
+    stopped = call(ros_node, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request())
+    assert stopped.success, stopped.message
+    assert not state.exists()
+    started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+                   StartRecording.Request(run_id='second'))
+    assert started.success and state.read_text().strip() == started.bag_path
+    recorder.kill()
+    assert wait_until(lambda: recorder.returncode() is not None, 20.0)
+    assert state.read_text().strip() == str(tmp_path / 'bags' / 'second' / 'second_0.mcap')
+
+
 @pytest.mark.parametrize('sig', ['SIGTERM', 'SIGINT'])
 def test_signal_finishes_the_open_bag(node_process, ros_node, tmp_path, sig):
     import signal

@@ -13,7 +13,9 @@ bags_dir (str, "" = $BIOPLAN_ROOT/bags when set, else ./bags), topics (glob patt
 discovery_period [s], flush_period [s], chunk_size [bytes], compression (zstd|lz4|none),
 queue_limit (messages waiting for the disk before new ones are dropped and counted),
 subscription_depth, match_timeout [s], record_on_start (a run id: start recording at once; "" = wait
-for the service), realtime_priority (20: SCHED_FIFO for the process's threads so that a loaded
+for the service), state_file (while a bag is open this file holds its path, written before a start
+is answered and removed once the bag is finished: the launcher's supervisor reads it after the
+recorder died; "" = none), realtime_priority (20: SCHED_FIFO for the process's threads so that a loaded
 machine does not make it drop messages; 0: normal scheduling).
 
 How it records: messages arrive as raw CDR (``raw=True``: no decode, no re-encode) and go, with
@@ -127,6 +129,8 @@ class RecorderParams:
     match_timeout: float = param(2.0, 'a start waits this long for its subscriptions to match [s]',
                                  range=(0.0, 60.0))
     record_on_start: str = param('', "a run id: record at once ('': wait for the start service)")
+    state_file: str = param('', "while a bag is open, this file holds its path (for the launcher; "
+                            "'': none)")
     realtime_priority: int = param(20, 'SCHED_FIFO priority of the recorder threads (0: normal '
                                    'scheduling)', range=(0, 99))
 
@@ -363,7 +367,7 @@ class RecorderNode(Node):
             return (False, ErrorCodes.BUSY, f'already recording {self._writer_run_id()}', '', '')
         try:
             run_id = validate_run_id(run_id or default_run_id())
-            directory, path = bag_paths(self.bags_dir, run_id)
+            directory, bag_path = bag_paths(self.bags_dir, run_id)
         except RecorderError as exc:
             return (False, getattr(ErrorCodes, exc.code), str(exc), '', '')
         if directory.exists():
@@ -373,6 +377,11 @@ class RecorderNode(Node):
             if not pattern.startswith('/'):
                 return (False, ErrorCodes.INVALID_ARGUMENT,
                         f'topic pattern {pattern!r} must be absolute', run_id, '')
+        try:
+            self._write_state(bag_path)
+        except OSError as exc:
+            return (False, ErrorCodes.RECORDER_FAILED,
+                    f'cannot write state_file {self.params.state_file}: {exc}', run_id, '')
         self._discover()  # everything published right now is in this bag from the start
 
         def open_bag():
@@ -413,11 +422,28 @@ class RecorderNode(Node):
                 self._recording = False
             for topic in volatile:
                 self._unsubscribe(topic)
+            self._clear_state()
             code = getattr(ErrorCodes, getattr(exc, 'code', 'RECORDER_FAILED'), ErrorCodes.RECORDER_FAILED)
             return (False, code, f'cannot start recording: {exc}', run_id, '')
         note = f' ({", ".join(late)} not matched yet)' if late else ''
         self.get_logger().info(f'recording {run_id} -> {path}{note}')
         return (True, ErrorCodes.SUCCESS, f'recording to {path}{note}', run_id, str(path))
+
+    def _write_state(self, bag_path: Path) -> None:
+        """The state file names the bag, complete on disk before a start is answered."""
+        target = self.params.state_file
+        if not target:
+            return
+        tmp = Path(target + '.tmp')
+        tmp.write_text(f'{bag_path}\n')
+        os.replace(tmp, target)
+
+    def _clear_state(self) -> None:
+        if self.params.state_file:
+            try:
+                Path(self.params.state_file).unlink(missing_ok=True)
+            except OSError as exc:
+                self.get_logger().error(f'cannot remove state_file {self.params.state_file}: {exc}')
 
     def _writer_run_id(self) -> str:
         writer = self._writer
@@ -443,6 +469,8 @@ class RecorderNode(Node):
             summary = self._call_in_writer(close_bag)
         except Exception as exc:
             return (False, ErrorCodes.RECORDER_FAILED, f'finishing the bag failed: {exc}', '', '', 0)
+        finally:
+            self._clear_state()     # not recording any more, finished or not
         note = ''
         if self.dropped or self.write_errors:
             note = f'; {self.dropped} messages dropped, {self.write_errors} write errors'
