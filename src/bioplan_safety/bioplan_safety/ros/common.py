@@ -17,7 +17,8 @@ from typing import Any, Sequence
 
 import numpy as np
 import rclpy
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import (InvalidHandle, InvalidParameterTypeException,
+                              InvalidParameterValueException)
 from rclpy.executors import ExternalShutdownException
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3, Wrench
@@ -286,14 +287,32 @@ def init_node_process(args: Sequence[str] | None = None) -> threading.Event:
     return stop
 
 
+#: Consecutive InvalidHandle errors of spin_once after which spin_until_stopped gives up.
+_INVALID_HANDLE_LIMIT = 100
+
+
 def spin_until_stopped(executor, stop: threading.Event, period: float = 0.1) -> None:
     """Spin ``executor`` until ``stop`` is set or its context shuts down.
 
     ``period`` bounds every wait, so the stop flag is seen within that many seconds whatever the
     executor is waiting for.
+
+    An entity destroyed by another thread while ``spin_once`` builds its wait set does not end
+    the spinning. rclpy 7.1 (Jazzy) copies the node's QoS event handlers first and adds them to
+    the wait set after; a subscription destroyed in between makes ``add_to_wait_set`` raise
+    InvalidHandle out of ``spin_once``, which killed a test client's spin thread (its futures then
+    never completed). The next ``spin_once`` rebuilds the wait set from the live entities; an
+    error that persists is raised after ``_INVALID_HANDLE_LIMIT`` tries in a row.
     """
+    failures = 0
     while not stop.is_set() and executor.context.ok():
-        executor.spin_once(timeout_sec=period)
+        try:
+            executor.spin_once(timeout_sec=period)
+            failures = 0
+        except InvalidHandle:
+            failures += 1
+            if failures >= _INVALID_HANDLE_LIMIT:
+                raise
 
 
 def run_node(name: str, make_node, make_executor, config_errors: tuple = (BioplanError,),
@@ -345,6 +364,11 @@ class BackgroundSpinner:
         self._thread = threading.Thread(target=spin_until_stopped, args=(executor, self._stop, period),
                                         name='ros_spin', daemon=True)
         self._thread.start()
+
+    @property
+    def alive(self) -> bool:
+        """The spin thread is running."""
+        return self._thread.is_alive()
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop spinning (within ``timeout`` seconds) and shut the executor down."""
