@@ -49,6 +49,7 @@ from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, 
 from bioplan_safety.ros import common as rc
 from bioplan_safety.params import group, param, values_of
 from bioplan_safety.ros.params import declare
+from bioplan_safety.ros.rclpy_private import clock_now_ns
 from bioplan_safety.robot.franka_cdr import (fill_jacobian_template, fill_state_template,
                                              jacobian_template, state_template)
 from bioplan_safety.biomech import JOINT_NAMES as LIMB_JOINT_NAMES
@@ -126,7 +127,7 @@ class MockFrankaDriver(Node):
         main_rt = ds.set_realtime_priority(max(1, priority - 2)) if priority > 0 else False
         clock = self.get_clock()
         self.runtime = ds.DriverRuntime(
-            self.sim, self._publish, clock_ns=lambda: clock.now().nanoseconds,
+            self.sim, self._publish, clock_ns=lambda: clock_now_ns(clock),
             on_error=self._on_loop_error,
             realtime_priority=priority, on_load=self._publish_load).start()
         if priority > 0 and not main_rt:

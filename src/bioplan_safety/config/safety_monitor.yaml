@@ -24,7 +24,7 @@ safety_monitor:
     # (WARN, reactions not judged).
     ik_position_tolerance: 0.02   # [m]
     ik_orientation_tolerance: 0.2 # [rad]
-    ik_step_tolerance: 1.0e-06    # the warm limb IK stops below this joint step [rad] (~1e-7 N)
+    ik_step_tolerance: 1.0e-04    # the warm limb IK stops below this joint step [rad]: one step per 1 kHz sample, ~1e-7 N
     ik_reference_weight: 0.01     # limb IK pull towards the executed plan at the grasp: fixes the straight arm's rotation/pronation split [m/rad]
     recovery_tolerance: 0.05      # recovery rule: an over-limit quantity may exceed its start value by 5 % of its limit
     default_model: balanced       # prediction model when the limb plan names none

@@ -62,11 +62,35 @@ def test_forces_equal_the_core_on_the_same_inputs(scene):
         # A wrench that comes from the balanced model is the balanced model's reactions.
         truth = solve_reactions(core.estimator.arm, sample.theta, 'balanced')
         assert np.allclose(m.reactions.elbow_force, truth.elbow_force, atol=1e-6)
-        assert m.reactions.residual < 1e-6
+        # The equilibrium's residual at the IK's solution: the monitor's IK stops once its joint
+        # step is below ik_step_tolerance (1e-4 rad), ~1e-7 rad from the exact configuration here.
+        assert m.reactions.residual < 1e-5
         rx, margin = core.predicted()
         assert np.allclose(rx.shoulder_force, truth.shoulder_force, atol=1e-6)
         assert margin == pytest.approx(core.margin, abs=1e-6)
     assert core.state == OK and core.samples_processed == 51 and core.waypoint == 5
+
+
+def test_the_default_ik_step_tolerance_moves_no_force_that_matters():
+    """The monitor's limb IK stops at a 1e-4 rad step (one iteration per 1 kHz sample at
+    quasi-static speed); over a lift at that speed its configuration and reactions stay at the
+    exact ones, as with the core's 1e-10 rad."""
+    slow = SyntheticScene(model='balanced', period=4.0, amplitude_deg=5.0)   # ~4 cm/s at the grasp
+    assert MonitorParams().ik_step_tolerance == 1e-4
+    cores = {tol: make_core(slow, ik_step_tolerance=tol) for tol in (1e-4, 1e-10)}
+    worst = {tol: [0.0, 0.0] for tol in cores}
+    for k, sample in enumerate(slow.samples[:1000]):
+        exact = solve_measured(cores[1e-4].estimator.arm, sample.theta, sample.wrench)
+        for tol, core in cores.items():
+            feed(core, sample, k)
+            m = core.measurement
+            worst[tol][0] = max(worst[tol][0], float(np.abs(m.theta - sample.theta).max()))
+            worst[tol][1] = max(worst[tol][1], float(np.abs(
+                np.concatenate([m.reactions.shoulder_force - exact.shoulder_force,
+                                m.reactions.elbow_force - exact.elbow_force])).max()))
+    for tol, (theta_err, force_err) in worst.items():
+        assert theta_err < 1e-5 and force_err < 1e-4, (tol, theta_err, force_err)
+    assert all(core.state == OK for core in cores.values())
 
 
 def test_other_true_models_are_recovered(scene):

@@ -25,6 +25,7 @@ from bioplan_safety.biomech import (
     evaluate_safety_batch, grasp_pose, limb_ik, solve_measured, solve_measured_batch,
     solve_reactions, solve_reactions_batch,
 )
+from bioplan_safety.monitor.core import MonitorParams
 
 
 def _best(fn: Callable[[], None], repeat: int) -> float:
@@ -89,11 +90,12 @@ def run(batch: int = 100_000, scalar: int = 5_000, repeat: int = 3, seed: int = 
     add("limb_ik (warm, 1e-4 rad)", "scalar", n_ik,
         _best(lambda: [limb_ik(arm, T, s) for T, s in zip(targets, starts)], repeat))
     # The monitor's case: a grasp pose with 0.1 mm of sensor noise, which no arm configuration
-    # fits exactly; the core's default step tolerance against the monitor's (ik_step_tolerance).
+    # fits exactly; the core's default step tolerance, the monitor's earlier one (1e-6) and its
+    # current one (ik_step_tolerance).
     noisy = [T.copy() for T in targets]
     for T in noisy:
         T[:3, 3] += rng.normal(scale=1e-4, size=3)
-    for tol in (1e-10, 1e-6):
+    for tol in (1e-10, 1e-6, MonitorParams().ik_step_tolerance):
         add(f"limb_ik (noisy, tol {tol:g})", "scalar", n_ik,
             _best(lambda: [limb_ik(arm, T, s, tol=tol) for T, s in zip(noisy, starts)], repeat))
     # The Fig. 4 lift: arm nearly straight (elbow < 0.3 deg), where rotation and pronation share

@@ -101,9 +101,10 @@ class MonitorParams:
     jacobian_condition_max : above this condition number of J the wrench is not recoverable
     ik_position_tolerance, ik_orientation_tolerance : grasp-to-limb-model residuals [m], [rad]
         above which the grasp is "off the limb" (WARN, reactions not judged)
-    ik_step_tolerance : the warm-started limb IK stops when its joint step is below this [rad];
-        1e-6 rad moves the reactions by ~1e-7 N and saves ~40 % of the IK's time on noisy
-        data (force_bench) compared with the core's default 1e-10
+    ik_step_tolerance : the warm-started limb IK stops when its joint step is below this [rad].
+        1e-4 rad: at quasi-static speed one Gauss-Newton step per 1 kHz sample, which lands
+        ~1e-6 rad from the exact configuration and moves the reactions by ~1e-7 N
+        (test_monitor_core; the core's default 1e-10 takes two to three steps per sample)
     default_model : prediction model when the limb plan names none (or an unknown one)
     default_side : arm side before a limb plan is known
     torque_sign : sign convention of tau_J (module docstring), +1 or -1
@@ -140,7 +141,7 @@ class MonitorParams:
                                          'the limb (WARN) [m]', range=(1e-6, 1.0))
     ik_orientation_tolerance: float = param(0.2, 'grasp rotated more than this from the limb '
                                             'model: off the limb [rad]', range=(1e-6, 3.1416))
-    ik_step_tolerance: float = param(1e-6, 'warm-started limb IK stops below this joint step '
+    ik_step_tolerance: float = param(1e-4, 'warm-started limb IK stops below this joint step '
                                      '[rad]', range=(1e-12, 1e-3))
     default_model: str = param(biomech.DEFAULT_FORCE_MODEL, 'prediction model when the limb plan '
                                'names none', choices=biomech.FORCE_MODELS)

@@ -75,7 +75,7 @@ from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, 
                               SafetyLimits as SafetyLimitsMsg, SafetyStatus, ZeroJacobian)
 from bioplan_safety import biomech
 from bioplan_safety.ros import common as rc
-from bioplan_safety.ros.rclpy_private import RawWaitSet, take
+from bioplan_safety.ros.rclpy_private import RawWaitSet, clock_now_ns, take
 from bioplan_safety.ros.params import declare
 from bioplan_safety.params import group, param
 from bioplan_safety.robot.franka_cdr import robot_state_fields, zero_jacobian_fields
@@ -332,7 +332,7 @@ class SafetyMonitorNode(Node):
         }
 
     def _now_ns(self) -> int:
-        return self._clock.now().nanoseconds
+        return clock_now_ns(self._clock)
 
     # ---------------------------------------------------------------------------- samples
     def _timed(self, fn, *args) -> None:

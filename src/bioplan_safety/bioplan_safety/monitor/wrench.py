@@ -10,8 +10,8 @@ From torques to the wrench on the human (:class:`WrenchEstimator`)
 Quasi-statically ``tau_J = g(q) + J^T w_on_robot`` (the team's convention, shared with the mock
 driver: ``w_on_robot`` is the wrench the human exerts on the robot at the TCP, base axes). So
 ``tau_ext = tau_J - g(q)`` and ``w_on_robot = pinv(J^T) tau_ext`` (7 equations, 6 unknowns, least
-squares through the SVD of J; its condition number is checked because near a Panda singularity
-the recovery amplifies torque noise without bound). The wrench ON the human is
+squares through the eigen-decomposition of J J^T; J's condition number is checked because near
+a Panda singularity the recovery amplifies torque noise without bound). The wrench ON the human is
 ``-torque_sign * w_on_robot``; ``torque_sign`` (+1) is there because libfranka's link-side
 ``tau_J`` is the torque the joints apply, for which statics give ``tau_J - g = J^T w_robot_on_load``:
 on a real robot check the sign once with a known load. The reference point then moves from the
@@ -127,10 +127,15 @@ class WrenchEstimator:
                         bMe: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """(wrench on the forearm at G in world axes (6), wMg (4,4), condition number of J)."""
         tau_ext = tau_J - self.gravity(q)
-        U, s, Vt = np.linalg.svd(J, full_matrices=False)
-        condition = float(s[0] / s[-1]) if s[-1] > 0.0 else math.inf
-        # pinv(J^T) = U S^-1 V^T
-        w_on_robot = U @ ((Vt @ tau_ext) / s) if s[-1] > 0.0 else np.full(6, np.nan)
+        # pinv(J^T) tau = (J J^T)^-1 J tau through the eigen-decomposition of J J^T (its
+        # eigenvalues are J's squared singular values): a third cheaper than J's SVD, and below
+        # jacobian_condition_max (1e3, so <= 1e6 for J J^T) it loses nothing measurable.
+        lam, V = np.linalg.eigh(J @ J.T)          # ascending
+        if lam[0] > 0.0:
+            condition = math.sqrt(lam[-1] / lam[0])
+            w_on_robot = V @ ((V.T @ (J @ tau_ext)) / lam)
+        else:
+            condition, w_on_robot = math.inf, np.full(6, np.nan)
         w_tcp = -self.torque_sign * w_on_robot            # on the human, at E, base axes
         r = bMe[:3, :3] @ self.eMg[:3, 3]                  # E -> G, base axes
         f = w_tcp[:3]

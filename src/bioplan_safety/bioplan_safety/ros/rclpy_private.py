@@ -23,7 +23,7 @@ from typing import Iterator, Optional, Sequence
 from rclpy.action import ActionClient
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
-__all__ = ['RCLPY_SERIES', 'LockedActionClient', 'RawWaitSet', 'take', 'take_all']
+__all__ = ['RCLPY_SERIES', 'LockedActionClient', 'RawWaitSet', 'clock_now_ns', 'take', 'take_all']
 
 RCLPY_SERIES = (7, 1)  # the rclpy of ROS 2 Jazzy, which this module was written for
 
@@ -46,6 +46,18 @@ def _check_rclpy_version() -> None:
 
 
 _check_rclpy_version()
+
+
+def clock_now_ns(clock) -> int:
+    """``clock.now().nanoseconds`` without building an ``rclpy.time.Time`` (for 1 kHz stamps).
+
+    Same clock, same value: ``Clock.now`` reads ``Clock.handle.get_now()`` under the handle and
+    wraps it in a Time, whose construction is most of its cost (7 us against 3 us here, under
+    load); the monitor and the driver stamp every 1 kHz sample.
+    """
+    handle = clock.handle
+    with handle:
+        return handle.get_now().nanoseconds
 
 
 def take(subscription) -> Optional[tuple[bytes, dict]]:
