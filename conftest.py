@@ -68,3 +68,14 @@ def ros_node():
     spinner.stop()
     node.destroy_node()
     rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def rclpy_context():
+    """A private, initialised rclpy Context (shut down at teardown) for tests that make their
+    own nodes and executors."""
+    import rclpy
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)

@@ -6,7 +6,6 @@ import os
 import threading
 import time
 
-import pytest
 import rclpy
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Header, String
@@ -17,18 +16,10 @@ from bioplan_safety.ros.processes import wait_until
 QOS = rc.ROBOT_STATE_QOS   # reliable, depth 100: a burst of fewer messages loses none
 
 
-@pytest.fixture
-def context():
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
-def test_every_message_in_order_a_bad_one_dropped_and_counted_and_a_late_subscription(context, capfd):
+def test_every_message_in_order_a_bad_one_dropped_and_counted_and_a_late_subscription(rclpy_context, capfd):
     tag = f'{os.getpid()}_{time.monotonic_ns()}'
-    publisher_node = rclpy.create_node(f'raw_reader_pub_{tag}', context=context)
-    reader_node = rclpy.create_node(f'raw_reader_{tag}', context=context)
+    publisher_node = rclpy.create_node(f'raw_reader_pub_{tag}', context=rclpy_context)
+    reader_node = rclpy.create_node(f'raw_reader_{tag}', context=rclpy_context)
     reader = rc.RawReader(reader_node, name='test_raw_reader').start()
     try:
         seen, strings, threads = [], [], set()

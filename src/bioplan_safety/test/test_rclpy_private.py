@@ -12,14 +12,6 @@ from rclpy.parameter import Parameter
 from bioplan_safety.ros.rclpy_private import clock_now_ns
 
 
-@pytest.fixture
-def context():
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 @pytest.mark.parametrize('clock_type', [ClockType.ROS_TIME, ClockType.SYSTEM_TIME,
                                         ClockType.STEADY_TIME])
 def test_it_reads_the_same_clock_as_now(clock_type):
@@ -30,8 +22,8 @@ def test_it_reads_the_same_clock_as_now(clock_type):
     assert before <= value <= after and value > 0
 
 
-def test_a_node_on_sim_time_gets_sim_time_not_the_wall_clock(context):
-    node = rclpy.create_node(f'clock_now_ns_{os.getpid()}', context=context,
+def test_a_node_on_sim_time_gets_sim_time_not_the_wall_clock(rclpy_context):
+    node = rclpy.create_node(f'clock_now_ns_{os.getpid()}', context=rclpy_context,
                              parameter_overrides=[Parameter('use_sim_time', value=True)])
     try:
         clock = node.get_clock()

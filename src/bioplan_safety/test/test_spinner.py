@@ -13,14 +13,12 @@ from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.processes import wait_until
 
 
-def test_destroying_subscriptions_under_a_spinning_executor_does_not_kill_it():
+def test_destroying_subscriptions_under_a_spinning_executor_does_not_kill_it(rclpy_context):
     """rclpy 7.1 raises InvalidHandle out of spin_once when a subscription is destroyed while the
     executor builds its wait set; with 500 subscriptions on the node that happens within a few
     hundred destructions (measured: 235-321). The spinner must survive it and keep serving."""
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node(f'spinner_churn_{os.getpid()}', context=context)
-    executor = SingleThreadedExecutor(context=context)
+    node = rclpy.create_node(f'spinner_churn_{os.getpid()}', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
     spinner = rc.BackgroundSpinner(executor, period=0.001)
     died = []
@@ -45,4 +43,3 @@ def test_destroying_subscriptions_under_a_spinning_executor_does_not_kill_it():
         threading.excepthook = previous_hook
         spinner.stop()
         node.destroy_node()
-        rclpy.try_shutdown(context=context)
