@@ -14,4 +14,5 @@ recorder:
     subscription_depth: 2000      # reader queue per topic
     match_timeout: 2.0            # a start waits this long for its subscriptions to match [s]
     record_on_start: ''           # a run id: start recording at once ('' = wait for the service)
+    state_file: ''                # while a bag is open this file names it ('' = none; launch_graph sets <log dir>/recorder.recording)
     realtime_priority: 20         # SCHED_FIFO for the recorder's threads (below the monitor's 30); 0: off

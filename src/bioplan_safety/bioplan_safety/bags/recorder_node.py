@@ -15,8 +15,8 @@ queue_limit (messages waiting for the disk before new ones are dropped and count
 subscription_depth, match_timeout [s], record_on_start (a run id: start recording at once; "" = wait
 for the service), state_file (while a bag is open this file holds its path, written before a start
 is answered and removed once the bag is finished: the launcher's supervisor reads it after the
-recorder died; "" = none), realtime_priority (20: SCHED_FIFO for the process's threads so that a loaded
-machine does not make it drop messages; 0: normal scheduling).
+recorder died; "" = none), realtime_priority (20: SCHED_FIFO for the process's threads so that a
+loaded machine does not make it drop messages; 0: normal scheduling).
 
 How it records: messages arrive as raw CDR (``raw=True``: no decode, no re-encode) and go, with
 their DDS receive and source timestamps, through a queue to one writer thread that owns the
