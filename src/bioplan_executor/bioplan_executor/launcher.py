@@ -270,7 +270,6 @@ class _Supervised:
     due: float | None = None           # restart scheduled at this monotonic time
     started_at: float = 0.0
     last_exit: str = ''
-    recording: bool = False            # the recorder had a bag open at the last step
     gave_up: bool = False
 
 
@@ -309,8 +308,6 @@ class Supervisor:
             if st.gave_up or process.popen is None:
                 continue
             if process.alive():
-                if name == 'recorder':
-                    st.recording = self._open_bag() is not None
                 if st.restarts and now - st.started_at > self.policy.stable_after:
                     st.backoff = self.policy.backoff
                 continue
@@ -372,7 +369,7 @@ class Supervisor:
             else:
                 level, msg = 0, 'running'
             if name == 'recorder' and process.alive():
-                values['recording'] = str(st.recording).lower()
+                values['recording'] = str(self._open_bag() is not None).lower()
             out.append((f'launcher: {name}', level, msg, values))
         return out
 
