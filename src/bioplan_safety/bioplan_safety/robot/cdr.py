@@ -65,15 +65,14 @@ _PLANS: Dict[type, list] = {}
 def message_type(type_name: str) -> type:
     """The rosidl Python class of a ROS type name, e.g. ``'bioplan_msgs/msg/SafetyStatus'``
     (as bags and graph queries spell it)."""
-    package, namespace, name = type_name.split('/')
-    module = __import__(f'{package}.{namespace}', fromlist=[name])
-    return getattr(module, name)
+    import importlib
+    *namespaces, name = type_name.split('/')
+    return getattr(importlib.import_module('.'.join(namespaces)), name)
 
 
 def _message_class(namespaced) -> type:
-    import importlib
-    module = importlib.import_module('.'.join(namespaced.namespaces))
-    return getattr(module, namespaced.name)
+    """The class of a rosidl NamespacedType (a field of another message)."""
+    return message_type('/'.join((*namespaced.namespaces, namespaced.name)))
 
 
 def _element(t) -> tuple:
