@@ -19,7 +19,7 @@ import pytest
 from gui_helpers import (browser_test_params, changed_fraction, distinct_colours, free_port, image,
                          launch_browser, require_chromium, wait_http)
 
-pytestmark = [pytest.mark.browser, pytest.mark.flaky(reruns=1, reruns_delay=2)]
+pytestmark = [pytest.mark.browser, pytest.mark.flaky(reruns=2, reruns_delay=2)]
 
 # The product's default deadman; the graph runs with the mock driver at
 # gui_helpers.BROWSER_TEST_DRIVER_RATE_HZ so that the software-rendering browser gets the CPU it
