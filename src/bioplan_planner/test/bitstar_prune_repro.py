@@ -1,6 +1,7 @@
 """Minimal reproducer of issue 16: BIT* SIGSEGV with bioplan's objective, outside any node.
 
-    python bitstar_prune_repro.py {legacy|ours|pathlength} SEED START GOAL   (START, GOAL: 5 comma-separated rad)
+    python bitstar_prune_repro.py {legacy|self_positive|ours|pathlength} SEED START GOAL [ITERATIONS]
+    (START, GOAL: 5 comma-separated rad; ITERATIONS: BIT* iterations, default ITERATIONS)
 
 Plans one start/goal pair with OMPL's BIT* on the arm's joint space, with the planner's own
 validity checker and batched motion validator, and one of three objectives:
@@ -10,7 +11,10 @@ validity checker and batched motion validator, and one of three objectives:
   the heuristic of a state to itself is ~3e-8 instead of 0.  BIT* prunes an in-tree vertex v
   when ``g(v) + h(v, goal) > g(goal)`` (ImplicitGraph::canVertexBeDisconnected), so with
   ``h(goal, goal) > 0`` the first prune after a solution removes the goal, and publishing the
-  solution walks freed vertices (``bestPathFromGoalToStart``): SIGSEGV;
+  solution walks freed vertices (``bestPathFromGoalToStart``): SIGSEGV.  Whether FK rounds that
+  way depends on the machine's BLAS kernel (on some the legacy run plans without a crash);
+- ``self_positive``: our heuristic plus 3e-8, i.e. the legacy defect ``h(s, s) > 0`` on every
+  machine: SIGSEGV within the first iterations on both former crash pairs;
 - ``ours``: the objective of ``bioplan_planner.mp`` (exact 0 on equal states, ``atan2`` angle,
   lowered by a relative 1e-9 below the dense motion cost);
 - ``pathlength``: OMPL's own ``PathLengthOptimizationObjective`` (joint-space length, the same
@@ -44,6 +48,11 @@ FORMER_CRASH_PAIRS = [
 ]
 
 
+#: BIT* iterations per run: ``self_positive`` crashes within the first 10 on both
+#: FORMER_CRASH_PAIRS (seeds 1 and 2), and ``ours`` has an exact solution after 10.
+ITERATIONS = 100
+
+
 def legacy_heuristic_objective(ob, problem, n):
     base = mp._make_objective_class(ob)
 
@@ -62,7 +71,29 @@ def legacy_heuristic_objective(ob, problem, n):
     return Legacy
 
 
-def plan(kind: str, seed: int, start: np.ndarray, goal: np.ndarray, budget: float = 1.5) -> float:
+def self_positive_heuristic_objective(ob, problem, n):
+    """Our objective with the legacy heuristic's defect made explicit: ``h(s, s) = 3e-8 > 0``.
+
+    The legacy formula is only positive on a state with itself where the FK's round-off makes
+    ``q . q`` 1 - 1 ulp, which depends on the BLAS kernel of the machine; this states the defect
+    itself, the same on every machine.
+    """
+    base = mp._make_objective_class(ob)
+
+    class SelfPositive(base):
+        def motionCostHeuristic(self, s1, s2):
+            return ob.Cost(super().motionCostHeuristic(s1, s2).value() + 3e-8)
+
+    return SelfPositive
+
+
+def plan(kind: str, seed: int, start: np.ndarray, goal: np.ndarray,
+         iterations: int = ITERATIONS) -> float:
+    """Plan with BIT* for a fixed number of its iterations (not a wall-clock budget).
+
+    OMPL's sampler is seeded and every check is deterministic, so a run is the same sequence of
+    operations on any machine, however loaded: the crash, or its absence, is reproducible.
+    """
     ob, og, ou = mp._ompl()
     problem = SafetyProblem(ArmModel.default('right'))
     n = 5
@@ -83,6 +114,9 @@ def plan(kind: str, seed: int, start: np.ndarray, goal: np.ndarray, budget: floa
     elif kind == 'legacy':
         objective = legacy_heuristic_objective(ob, problem, n)(si, problem, n, 1.0, 1.0,
                                                                math.radians(1))
+    elif kind == 'self_positive':
+        objective = self_positive_heuristic_objective(ob, problem, n)(si, problem, n, 1.0, 1.0,
+                                                                     math.radians(1))
     else:
         objective = mp.GraspPathObjective(si, problem, n)
     pdef = ob.ProblemDefinition(si)
@@ -94,7 +128,7 @@ def plan(kind: str, seed: int, start: np.ndarray, goal: np.ndarray, budget: floa
     planner = og.BITstar(si)
     planner.setProblemDefinition(pdef)
     planner.setup()
-    planner.solve(budget)
+    planner.solve(ob.PlannerTerminationCondition(lambda: planner.numIterations() >= iterations))
     if not pdef.hasExactSolution():
         raise SystemExit('no exact solution')
     return float(pdef.getSolutionPath().cost(objective).value())
@@ -103,9 +137,10 @@ def plan(kind: str, seed: int, start: np.ndarray, goal: np.ndarray, budget: floa
 def main(argv) -> int:
     limit_blas_threads(1)
     kind, seed = argv[0], int(argv[1])
+    iterations = int(argv[4]) if len(argv) > 4 else ITERATIONS
     start = np.array([float(x) for x in argv[2].split(',')])
     goal = np.array([float(x) for x in argv[3].split(',')])
-    print(f'ok {plan(kind, seed, start, goal):.6f}', flush=True)
+    print(f'ok {plan(kind, seed, start, goal, iterations):.6f}', flush=True)
     return 0
 
 

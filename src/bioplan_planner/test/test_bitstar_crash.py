@@ -2,7 +2,11 @@
 
 The reproducer (``bitstar_prune_repro.py``) runs in a subprocess, so a SIGSEGV fails the test
 instead of killing pytest.  The former crash pairs: the issue's operator request and one found
-among 40 random valid pairs (seed 1) by the same mechanism.
+among 40 random valid pairs (seed 1) by the same mechanism.  Every run is bounded in BIT*
+iterations with a seeded sampler, so it is the same computation on a loaded machine as on an
+idle one.  The legacy heuristic itself (``legacy`` in the script) is positive on a state with
+itself only where the FK's round-off makes ``q . q`` 1 - 1 ulp, which depends on the BLAS kernel;
+the suite states the defect directly (``self_positive``), the script keeps both.
 """
 
 import math
@@ -40,14 +44,17 @@ def test_former_crash_pairs_plan(repro, kind, pair):
         assert out.stdout.startswith('ok ') and math.isfinite(float(out.stdout.split()[1]))
 
 
-def test_legacy_heuristic_reproduces_the_sigsegv(repro):
-    # The root cause, kept visible: the same problem with the old heuristic crashes OMPL 2.0.1
-    # (pinned).  If a future OMPL survives it, this test says so and can go.
-    start, goal = repro.FORMER_CRASH_PAIRS[0]
-    out = _run('legacy', 1, start, goal)
-    assert out.returncode == -signal.SIGSEGV, (out.returncode, out.stdout, out.stderr[-2000:])
-    # the reversed pair: the goal's self-heuristic is 0, so nothing is pruned wrongly
-    assert _run('legacy', 1, goal, start).returncode == 0
+@pytest.mark.parametrize('pair', [0, 1])
+def test_a_heuristic_positive_on_equal_states_reproduces_the_sigsegv(repro, pair):
+    # The root cause, kept visible: h(goal, goal) > 0 crashes OMPL 2.0.1's BIT* (pinned) on the
+    # same problem that plans with our heuristic.  The runs are bounded in BIT* iterations, not
+    # seconds, so the outcome does not depend on the machine's load.  If a future OMPL survives
+    # it, this test says so and can go.
+    start, goal = repro.FORMER_CRASH_PAIRS[pair]
+    for seed in (1, 2):
+        out = _run('self_positive', seed, start, goal)
+        assert out.returncode == -signal.SIGSEGV, (seed, out.returncode, out.stdout,
+                                                   out.stderr[-2000:])
 
 
 @pytest.fixture(scope='module')

@@ -303,6 +303,24 @@ def test_grasp_off_the_limb_warns_without_judging(scene):
     core.on_robot_state(T0, s.q, s.tau_J, moved, T0)
     core.on_jacobian(T0, s.q, s.J, T0)
     assert core.state == WARN and 'off the limb model' in core.reason and not core.latched
+    # no waypoint from a reconstruction that is not the limb's (it named the plan's last one)
+    assert core.waypoint == -1
+
+
+def test_waypoint_is_unknown_while_the_grasp_is_off_the_limb_and_found_again_on_it(scene):
+    core = make_core(scene)
+    feed(core, scene.samples[5], 0)
+    on_limb = core.waypoint
+    assert core.state == OK and on_limb >= 0
+    s = scene.samples[6]
+    moved = s.bMe.copy()
+    moved[:3, 3] += [0.0, 0.0, 0.25]   # 25 cm off: the IK fits some configuration, not the arm's
+    t = T0 + 6 * 1_000_000
+    core.on_robot_state(t, s.q, s.tau_J, moved, t)
+    core.on_jacobian(t, s.q, s.J, t)
+    assert 'off the limb model' in core.reason and core.waypoint == -1
+    feed(core, scene.samples[6], 7)
+    assert core.state == OK and core.waypoint >= on_limb
 
 
 def test_operator_stop_latches_and_reset_reports(scene):

@@ -232,6 +232,7 @@ class MonitorCore:
         self.sample_stamp_ns = 0
         self._waypoint = -1
         self._waypoint_theta: Optional[np.ndarray] = None
+        self._off_model = False   # the latest sample's grasp is off the limb model
         self._over = 0
         self.recovery_limits: Optional[SafetyLimits] = None   # caps while a recovery runs
         # counters (diagnostics)
@@ -556,8 +557,11 @@ class MonitorCore:
         if m.condition > self.params.jacobian_condition_max:
             return self.fault(f'zero Jacobian ill-conditioned (condition {m.condition:.3g} > '
                               f'{self.params.jacobian_condition_max:g}): wrench not recoverable')
-        self._waypoint_theta = m.theta  # the waypoint is found when asked (status rate)
-        if not m.attached(self.params):
+        # The waypoint is found when asked (status rate), and only from a reconstruction that is
+        # the limb's: off the model, the IK's nearest fit names a waypoint the arm is not at.
+        self._off_model = not m.attached(self.params)
+        self._waypoint_theta = None if self._off_model else m.theta
+        if self._off_model:
             self.margin = math.nan
             self._over = 0
             return self._set(WARN, f'grasp off the limb model by {1e3 * m.ik_position_error:.0f} mm'
@@ -589,7 +593,14 @@ class MonitorCore:
 
     @property
     def waypoint(self) -> int:
-        """Plan waypoint nearest to the latest measured limb configuration (-1: none)."""
+        """Plan waypoint nearest to the latest measured limb configuration.
+
+        -1 without a plan, before a sample, and while the grasp is off the limb model (the limb
+        configuration is not reconstructed then; the last judged waypoint is kept for the
+        progress tie-break of the next one).
+        """
+        if self._off_model:
+            return -1
         if self._waypoint_theta is not None:
             self._waypoint = self._nearest_waypoint(self._waypoint_theta)
             self._waypoint_theta = None
@@ -599,6 +610,7 @@ class MonitorCore:
     def waypoint(self, value: int) -> None:
         self._waypoint = int(value)
         self._waypoint_theta = None
+        self._off_model = False
 
     def _nearest_waypoint(self, theta: Optional[np.ndarray]) -> int:
         """Index of the plan waypoint nearest to ``theta`` in joint space. A path may pass the
