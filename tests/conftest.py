@@ -51,7 +51,7 @@ def graph_with(tmp_path, monkeypatch):
 
 @pytest.fixture
 def operator():
-    from bioplan_executor.operator_client import OperatorClient
+    from bioplan_executor.operator.client import OperatorClient
     client = OperatorClient(f'test_operator_{os.getpid()}')
     yield client
     client.close()

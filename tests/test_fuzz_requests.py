@@ -79,7 +79,7 @@ def test_a_plan_for_the_other_side_is_answered(graph, operator):
 
 
 def test_concurrent_goals_one_runs_the_others_are_busy(graph, operator):
-    from bioplan_executor.operator_client import OperatorClient
+    from bioplan_executor.operator.client import OperatorClient
     plan, _ = plan_default(operator, seed=5)
     clients = [OperatorClient(f'fuzz_concurrent_{i}') for i in range(3)]
     results = [None] * 3
@@ -139,7 +139,7 @@ def _finished_goal_handle(operator, plan_id):
 
 
 def test_monitor_services_under_concurrent_stop_and_reset(graph, operator):
-    from bioplan_executor.operator_client import OperatorClient
+    from bioplan_executor.operator.client import OperatorClient
     clients = [OperatorClient(f'fuzz_monitor_{i}') for i in range(4)]
     answers = []
     lock = threading.Lock()

@@ -155,7 +155,7 @@ def open_station(browser, url):
 
 
 def default_start_pose() -> str:
-    from bioplan_executor.operator_client import OperatorClient
+    from bioplan_executor.operator.client import OperatorClient
     with OperatorClient(f'test_gui_scenarios_{os.getpid()}') as client:
         r = client.list_scenarios()
     return {s.name: s for s in r.scenarios}[r.default_scenario].start_pose
@@ -291,7 +291,7 @@ def test_cli_deadman_holds_the_robot_when_the_command_freezes(station, ros_node)
     import signal
     import subprocess
 
-    from bioplan_executor.operator_client import OperatorClient
+    from bioplan_executor.operator.client import OperatorClient
     from bioplan_safety.ros.processes import find_executable
     robot = RobotWatch(ros_node)
     with OperatorClient(f'test_cli_deadman_{os.getpid()}') as client:

@@ -24,8 +24,9 @@ def anyio_backend():
 async def station(browser_answers: bool = True, **config):
     from nicegui.testing import user_simulation
 
-    from bioplan_executor.operator_gui import BEAT_JS, FRAME_JS, GuiBackend, OperatorPage
-    from bioplan_executor.operator_gui_core import GuiConfig
+    from bioplan_executor.operator.app import GuiBackend
+    from bioplan_executor.operator.page import BEAT_JS, FRAME_JS, OperatorPage
+    from bioplan_executor.operator.station_core import GuiConfig
     backend = GuiBackend(GuiConfig(**config).validate())
     try:
         async with user_simulation(root=lambda: OperatorPage(backend)) as user:

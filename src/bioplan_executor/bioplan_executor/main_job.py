@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
 def run(args) -> int:
     from bioplan_safety.ros.processes import find_executable
 
-    from bioplan_executor.operator_client import OperatorClient
+    from bioplan_executor.operator.client import OperatorClient
     from bioplan_safety.ros.names import SafetyState
     from bioplan_safety.ros.common import code_name
 

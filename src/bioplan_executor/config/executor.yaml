@@ -3,7 +3,7 @@
 # node's own, written out here so that one file documents them.
 executor:
   ros__parameters:
-    # --- supervision of an execution (executor_core.ExecutorParams) ---
+    # --- supervision of an execution (execution.core.ExecutorParams) ---
     monitor_timeout: 0.3          # [s] safety status older than this: no live monitor -> NO_MONITOR
     driver_timeout: 0.25          # [s] robot state older than this: stale driver -> DRIVER_STALE
     supervise_rate: 50.0          # [Hz] supervision ticks (a cause is acted on within timeout + 1 tick)
@@ -26,7 +26,7 @@ executor:
     deadman_timeout: 1.0          # [s] goals with an operator deadman (GUI; CLI --deadman) that ask 0:
                                   #     no heartbeat for this long -> hold, OPERATOR_LOST
     max_deadman_timeout: 10.0     # [s] largest deadman timeout a goal may ask for
-    # --- stage 3: base pose sampling, IK, timing (robot_planner.RobotPlannerParams) ---
+    # --- stage 3: base pose sampling, IK, timing (robot.planner.RobotPlannerParams) ---
     robot.max_samples: 200        # base-pose samples at most (a request's 0 means this)
     robot.time_budget: 10.0       # [s] (a request's 0 means this)
     robot.sigma: [0.01, 0.0025, 1.0e-6, 1.0e-6, 1.0e-6, 0.07]   # paper: variances over x y z roll pitch yaw

@@ -5,7 +5,7 @@
 mock_franka_driver:
   ros__parameters:
     # SCHED_FIFO for the 1 kHz thread: what keeps the p99 period jitter under 1 ms on a loaded
-    # machine (driver_bench; figures in docs/decisions.md); falls back to normal scheduling with
+    # machine (bench.driver; figures in docs/decisions.md); falls back to normal scheduling with
     # a warning without permission.
     realtime_priority: 40
     # Driver-side watchdog, a backstop behind the executor (which holds after 300 ms): hold when

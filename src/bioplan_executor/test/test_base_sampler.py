@@ -2,10 +2,11 @@
 import numpy as np
 import pytest
 
-from bioplan_executor.base_sampler import (PAPER_SIGMA_DIAG, BaseSamplerParams, BaseSampleStream,
-                                           base_mean_facing, base_pose_matrix, sample_base_pose)
+from bioplan_executor.robot.base_sampler import (PAPER_SIGMA_DIAG, BaseSamplerParams,
+                                                 BaseSampleStream, base_mean_facing,
+                                                 base_pose_matrix, sample_base_pose)
 from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel, xyz_rpy_from_pose
-from bioplan_executor.robot_planner import RobotPlanner, interpolate_joint_path
+from bioplan_executor.robot.planner import RobotPlanner, interpolate_joint_path
 from bioplan_safety.biomech.model import ArmModel, grasp_pose_batch, reference_poses
 
 

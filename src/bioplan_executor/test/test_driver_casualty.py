@@ -8,7 +8,7 @@ import pytest
 
 from bioplan_executor import driver as ds
 from bioplan_safety.params import ParameterError, build, replace_values
-from bioplan_executor.robot_planner import RobotPlanner, interpolate_joint_path
+from bioplan_executor.robot.planner import RobotPlanner, interpolate_joint_path
 from bioplan_safety import biomech
 
 DEG = math.pi / 180.0

@@ -447,7 +447,7 @@ def test_cdr_templates_equal_ordinary_serialisation(panda):
     """The patched CDR buffers deserialise to exactly what the message classes would carry."""
     from rclpy.serialization import deserialize_message
     from bioplan_executor import driver as ds
-    from bioplan_executor import mock_driver_node as mdn
+    from bioplan_executor.driver import node as mdn
     sim = ds.DriverSim(panda, ds.DriverParams(seed=3, tau_noise_std=0.1,
                                               tracking_time_constant=0.02))
     q0 = sim.sample.q.copy()
@@ -514,7 +514,7 @@ def test_every_driver_parameter_has_a_description_and_a_constraint_where_numeric
     config/mock_driver.yaml, the launcher and the tests use."""
     import dataclasses
     from bioplan_executor import driver as ds
-    from bioplan_executor import mock_driver_node as mdn
+    from bioplan_executor.driver import node as mdn
     from bioplan_safety import params
     from bioplan_safety.biomech import FORCE_MODELS
     for cls in (mdn.DriverNodeParams, ds.DriverParams, ds.LoadParams, ds.FaultParams):

@@ -285,7 +285,7 @@ def test_arm_follows_the_hand_while_attached(panda):
 
 
 def _robot_ik(panda, bMe_target, q0, iters=100):
-    """Small damped least-squares IK for the test (independent of robot_ik)."""
+    """Small damped least-squares IK for the test (independent of robot.ik)."""
     import pinocchio as pin
     q = np.array(q0, dtype=float)
     data = panda.create_data()

@@ -8,11 +8,12 @@ import pytest
 
 from bioplan_safety.ros.names import SafetyState
 
-from bioplan_executor.executor_core import (
-    ExecutionError, ExecutionSupervisor,
-    ExecutorParams, Observation, build_execution_trajectory, effective_speed_scale, hold_target,
-    preflight, reorder_joints)
-from bioplan_executor.timing import TimedTrajectory, _hermite, hermite_peak_speed, time_parameterize
+from bioplan_executor.execution.core import (ExecutionError, ExecutionSupervisor, ExecutorParams,
+                                             Observation, build_execution_trajectory,
+                                             effective_speed_scale, hold_target, preflight,
+                                             reorder_joints)
+from bioplan_executor.robot.timing import (TimedTrajectory, _hermite, hermite_peak_speed,
+                                           time_parameterize)
 
 NAMES = tuple(f'panda_joint{i}' for i in range(1, 8))
 DQ_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])

@@ -35,8 +35,8 @@ from bioplan_safety.ros.names import SafetyState
 from bioplan_safety.ros.rclpy_private import LockedActionClient
 from bioplan_safety.biomech.model import JOINT_NAMES, ArmModel, grasp_pose_batch
 from bioplan_safety.ros.processes import NodeProcess, wait_until
-from bioplan_executor.executor_io import LatestMessage
-from bioplan_executor.executor_node import code_name
+from bioplan_executor.execution.node_io import LatestMessage
+from bioplan_executor.execution.node import code_name
 from bioplan_safety.robot.panda import PandaModel
 
 # Faster quasi-static limits than the paper's so that a run takes seconds, not minutes. Liveness

@@ -24,8 +24,8 @@ from bioplan_msgs.srv import PlanLimbTrajectory, PlanRobotMotion
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.rclpy_private import LockedActionClient
 from bioplan_safety.ros.processes import NodeProcess, wait_until
-from bioplan_executor.executor_io import LatestMessage
-from bioplan_executor.executor_node import code_name
+from bioplan_executor.execution.node_io import LatestMessage
+from bioplan_executor.execution.node import code_name
 
 # Fast quasi-static limits (a run in seconds) and lenient liveness limits: this test is about
 # the executor among real nodes on a shared 2-core machine, not about reaction times.

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from bioplan_executor.graph_bench import graph_processes, monitor_summary, window_shares
+from bioplan_executor.bench.graph import graph_processes, monitor_summary, window_shares
 
 
 def test_window_shares_are_cpu_seconds_per_wall_second_within_the_window():

@@ -2,7 +2,7 @@
 
 import pytest
 
-from bioplan_executor.operator_cli import build_parser
+from bioplan_executor.operator.cli import build_parser
 
 
 def test_recovery_commands_parse():

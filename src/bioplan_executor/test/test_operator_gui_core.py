@@ -9,9 +9,10 @@ from types import SimpleNamespace as NS
 import numpy as np
 import pytest
 
-from bioplan_executor.operator_gui_core import (TOKEN_COOKIE, ForceHistory, GuiConfig, GuiConfigError,
-                                                TokenGate, bag_relative_path, generate_token, is_loopback,
-                                                marker_shapes, safe_bag_file, scene_shapes)
+from bioplan_executor.operator.station_core import (TOKEN_COOKIE, ForceHistory, GuiConfig,
+                                                    GuiConfigError, TokenGate, bag_relative_path,
+                                                    generate_token, is_loopback, marker_shapes,
+                                                    safe_bag_file, scene_shapes)
 from bioplan_safety.robot.transforms import matrix_from_quaternion
 
 TOKEN = 'a-token-of-sixteen-chars'
@@ -224,7 +225,8 @@ def test_only_pngs_inside_the_bags_directory_are_served(tmp_path):
 
 def test_recovery_buttons_follow_the_graph_state():
     """Which recovery buttons a snapshot of the graph allows (the page enables exactly those)."""
-    from bioplan_executor.operator_gui import RECOVERY_ACTIONS, Snapshot
+    from bioplan_executor.operator.app import Snapshot
+    from bioplan_executor.operator.page import RECOVERY_ACTIONS
 
     def allowed(**state):
         base = dict(connected=True, holding=True, busy='', latched=False, interrupted=False,
@@ -254,7 +256,7 @@ def test_presence_checks_must_fit_twice_into_the_deadman_timeout():
 
 
 def test_a_frame_renders_the_scene_only_when_asked_and_always_answers():
-    from bioplan_executor.operator_gui import BEAT_JS, FRAME_JS, frame_js
+    from bioplan_executor.operator.page import BEAT_JS, FRAME_JS, frame_js
     assert frame_js(None) == FRAME_JS
     code = frame_js(42)
     assert 'getElement(42)' in code and 'renderer.render' in code

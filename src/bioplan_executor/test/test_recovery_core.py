@@ -1,4 +1,4 @@
-"""Recovery motions with the limb held (bioplan_executor.recovery_core): admission rules and the
+"""Recovery motions with the limb held (bioplan_executor.execution.recovery_core): admission rules and the
 retreat / resume / recover / release trajectories on a real stage-3 plan (no ROS)."""
 
 import math
@@ -11,10 +11,11 @@ from bioplan_safety.ros.names import SafetyState
 from bioplan_safety.biomech.model import ArmModel, grasp_pose_batch
 from bioplan_safety.robot.panda import PandaModel
 from bioplan_executor.errors import UnreachableError
-from bioplan_executor.executor_core import ExecutionError
-from bioplan_executor.recovery_core import (HeldContext, RecoveryObservation, RecoveryParams,
-                                            RecoveryPlanner, admit, nearest_on_path)
-from bioplan_executor.robot_planner import RobotPlanner, interpolate_joint_path
+from bioplan_executor.execution.core import ExecutionError
+from bioplan_executor.execution.recovery_core import (HeldContext, RecoveryObservation,
+                                                      RecoveryParams, RecoveryPlanner, admit,
+                                                      nearest_on_path)
+from bioplan_executor.robot.planner import RobotPlanner, interpolate_joint_path
 
 LIFT = (np.zeros(5), np.array([math.pi / 2, 0, 0, 0, 0]))   # Fig. 4: rest -> raised vertical
 

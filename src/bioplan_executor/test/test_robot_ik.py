@@ -3,12 +3,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from bioplan_executor.base_sampler import base_pose_matrix
+from bioplan_executor.robot.base_sampler import base_pose_matrix
 from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
-from bioplan_executor.robot_collision import (Box, CapsuleSet, CollisionParams,
+from bioplan_executor.robot.collision import (Box, CapsuleSet, CollisionParams,
                                               RobotCollisionChecker, segment_distances)
-from bioplan_executor.robot_ik import IKParams, IKSolver, pose_errors, tcp_targets_from_grasp_path
-from bioplan_executor.robot_planner import (CasualtyScene, RobotPlanner, densify_joint_path,
+from bioplan_executor.robot.ik import IKParams, IKSolver, pose_errors, tcp_targets_from_grasp_path
+from bioplan_executor.robot.planner import (CasualtyScene, RobotPlanner, densify_joint_path,
                                             interpolate_joint_path)
 from bioplan_safety.biomech.collision import segment_box_signed_distance
 from bioplan_safety.biomech.model import ArmModel, grasp_pose_batch, reference_poses
@@ -184,7 +184,7 @@ def test_collision_rejection_counts_with_a_wall(panda):
 
 
 def test_grasp_used_is_one_of_the_equivalent_holds(panda):
-    from bioplan_executor.robot_planner import RobotPlannerParams
+    from bioplan_executor.robot.planner import RobotPlannerParams
     arm = ArmModel.default('left')
     R = reference_poses('left')
     th = interpolate_joint_path(R['rest'], R['raised_vertical'], 30)

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel
-from bioplan_executor.robot_planner import RobotPlanner, interpolate_joint_path
-from bioplan_executor.timing import (TimedTrajectory, TimingParams, check_speed_limits,
-                                     hermite_peak_speed, split_time, time_parameterize)
+from bioplan_executor.robot.planner import RobotPlanner, interpolate_joint_path
+from bioplan_executor.robot.timing import (TimedTrajectory, TimingParams, check_speed_limits,
+                                           hermite_peak_speed, split_time, time_parameterize)
 from bioplan_safety.biomech.model import ArmModel, reference_poses
 
 

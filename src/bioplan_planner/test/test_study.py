@@ -240,7 +240,7 @@ def test_robot_side_rows_match_the_robot_planner_called_directly():
     (task,) = s.tasks()
     row = run_task(task, s.settings())
     assert row['robot_enabled'] and row['limb_success']
-    from bioplan_executor.robot_planner import RobotPlanner
+    from bioplan_executor.robot.planner import RobotPlanner
     from bioplan_planner.study.task import make_arm, planner_config
     from bioplan_planner.limb_planner import plan_limb_path
     arm = make_arm(task)

@@ -1,6 +1,6 @@
 """The mock Franka driver (ROS-free): a simulated Panda at 1 kHz with the casualty's arm on it.
 
-One module per job; the node (:mod:`bioplan_executor.mock_driver_node`) only translates
+One module per job; the node (:mod:`bioplan_executor.driver.node`) only translates
 messages and parameters:
 
 =================  ==========================================================================

@@ -3,7 +3,7 @@
 A study is the product of a population (sex x body mass x height), scenarios, force models,
 limits variants and seeds.  Each task plans one combination with the planner's own code path
 (:func:`bioplan_planner.limb_planner.plan_limb_path`: MP + TO + dense re-check) and, optionally,
-the robot side (base sampling + Panda IK, :class:`bioplan_executor.robot_planner.RobotPlanner`).
+the robot side (base sampling + Panda IK, :class:`bioplan_executor.robot.planner.RobotPlanner`).
 
 Modules
 -------

@@ -352,7 +352,7 @@ def _robot(spec: Any) -> dict:
         out['time_budget'] = v
     if out['enabled']:
         try:
-            import bioplan_executor.robot_planner  # noqa: F401
+            import bioplan_executor.robot.planner  # noqa: F401
         except ImportError as exc:
             raise StudyError(f'robot.enabled needs bioplan_executor: {exc}') from None
     return out

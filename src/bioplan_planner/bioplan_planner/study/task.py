@@ -131,7 +131,7 @@ def _recheck(arm, cm, path, cfg):
 
 
 def _robot_planner(settings: dict):
-    from bioplan_executor.robot_planner import RobotPlanner   # ROS-free, optional
+    from bioplan_executor.robot.planner import RobotPlanner   # ROS-free, optional
     key = 'default'
     if key not in _ROBOT_PLANNERS:
         _ROBOT_PLANNERS[key] = RobotPlanner()

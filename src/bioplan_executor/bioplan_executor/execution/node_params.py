@@ -15,13 +15,13 @@ from bioplan_safety.ros.params import declare
 
 from bioplan_safety.robot.panda import RobotCoreError
 
-from .base_sampler import PAPER_SIGMA_DIAG, BaseSamplerParams
-from .executor_core import (ExecutionError, ExecutorParams)
-from .recovery_core import RecoveryParams
-from .robot_collision import CollisionParams
-from .robot_ik import IKParams
-from .robot_planner import RobotPlannerParams
-from .timing import TimingParams
+from bioplan_executor.robot.base_sampler import PAPER_SIGMA_DIAG, BaseSamplerParams
+from bioplan_executor.execution.core import ExecutionError, ExecutorParams
+from bioplan_executor.execution.recovery_core import RecoveryParams
+from bioplan_executor.robot.collision import CollisionParams
+from bioplan_executor.robot.ik import IKParams
+from bioplan_executor.robot.planner import RobotPlannerParams
+from bioplan_executor.robot.timing import TimingParams
 
 
 __all__ = ['RobotNodeParams', 'RecoveryNodeParams', 'RobotSettings', 'declare_executor_parameters', 'declare_robot_parameters',

@@ -20,7 +20,7 @@ A path solution is accepted only when, at every waypoint, the position error is 
 (default 1 mm), the orientation error is <= the tolerance (default 0.01 rad), the joints are inside
 their limits, no joint moves more than ``max_joint_step`` between consecutive waypoints (no
 flips), and the optional collision callback accepts the whole joint path
-(:class:`robot_collision.RobotCollisionChecker`: Panda capsules vs body, limb except at the
+(:class:`robot.collision.RobotCollisionChecker`: Panda capsules vs body, limb except at the
 grasp, ground, and the mobile platform vs the casualty).
 
 Failure causes (``PathIKResult.cause``): ``'ik'`` (no convergence, or the target is outside the
@@ -38,8 +38,8 @@ import pinocchio as pin
 
 from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel
 
-if TYPE_CHECKING:  # the callback's result type only (robot_collision does not need the IK)
-    from .robot_collision import PathClearance
+if TYPE_CHECKING:  # the callback's result type only (robot.collision does not need the IK)
+    from bioplan_executor.robot.collision import PathClearance
 
 __all__ = ['IKParams', 'IKResult', 'PathIKResult', 'IKSolver', 'tcp_targets_from_grasp_path',
            'pose_errors', 'FAILURE_CAUSES']

@@ -13,7 +13,7 @@ reports it as not available.
 
 Part 3 (``--recovery``, :func:`bench_recovery`): for every successful stage-3 plan, stops at
 10 %, 40 % and 80 % of its waypoints, and the time to build each recovery motion from there with
-the base fixed (:mod:`.recovery_core`): retreat and resume (the executed path re-timed), recover
+the base fixed (:mod:`bioplan_executor.execution.recovery_core`): retreat and resume (the executed path re-timed), recover
 to the scenario's start pose (fixed-base Panda IK along a straight limb path, collision-checked,
 warm-started at the current joints, then timed); success rate per mode.
 
@@ -36,9 +36,9 @@ import numpy as np
 from bioplan_safety.biomech import DEFAULT_FORCE_MODEL
 from bioplan_safety.robot.panda import PandaModel, RobotCoreError
 
-from .errors import UnreachableError
+from bioplan_executor.errors import UnreachableError
 
-from .robot_planner import RobotPlanner, RobotPlannerParams, interpolate_joint_path
+from bioplan_executor.robot.planner import RobotPlanner, RobotPlannerParams, interpolate_joint_path
 
 __all__ = ['default_scenarios', 'bench_robot_planning', 'bench_recovery', 'summarise_recovery',
            'driver_rate_benchmark', 'main']
@@ -123,7 +123,8 @@ def bench_recovery(scenarios: Sequence[Tuple[str, str, str]], side: str, seeds: 
     """Recovery planning from stops along each scenario's robot plan; one dict per attempt."""
     from bioplan_safety.biomech.model import ArmModel
 
-    from .recovery_core import HeldContext, RecoveryPlanner, nearest_on_path
+    from bioplan_executor.execution.recovery_core import (HeldContext, RecoveryPlanner,
+                                                          nearest_on_path)
 
     panda = PandaModel.load()
     planner = RobotPlanner(panda, params)
@@ -175,7 +176,7 @@ def bench_monitor_lift(weights: Sequence[float] = (0.0, 0.01), seed: int = 1,
     from bioplan_safety.biomech.model import ArmModel
     from bioplan_safety.monitor.core import MonitorCore, MonitorParams
 
-    from .driver import DriverParams, DriverSim, TrajectoryCommand
+    from bioplan_executor.driver import DriverParams, DriverSim, TrajectoryCommand
 
     panda = PandaModel.load()
     arm = ArmModel.default('right')
@@ -279,10 +280,10 @@ def summarise(runs: List[Dict]) -> List[Dict]:
 # 'samples': ...}. main() stores whatever dict it returns under "driver" in the JSON.
 # ============================================================================================
 def driver_rate_benchmark(duration: float = 5.0) -> Optional[Dict]:
-    """Achieved publish rate and period jitter of the mock Franka driver (:mod:`.driver_bench`).
+    """Achieved publish rate and period jitter of the mock Franka driver (:mod:`.driver`).
 
     The driver runs in its own process at 1 kHz with SCHED_FIFO 40 where permitted; prints its
-    table and returns :func:`.driver_bench.run_driver_benchmark`'s dict.
+    table and returns :func:`.driver.run_driver_benchmark`'s dict.
 
     Returns
     -------
@@ -290,7 +291,7 @@ def driver_rate_benchmark(duration: float = 5.0) -> Optional[Dict]:
         None: not available (no ROS 2 / workspace not built); the reason is printed.
     """
     try:
-        from .driver_bench import format_table, run_driver_benchmark
+        from bioplan_executor.bench.driver import format_table, run_driver_benchmark
         result = run_driver_benchmark(duration_s=duration, rate_hz=1000.0, realtime_priority=40)
     except (ImportError, FileNotFoundError, RuntimeError) as exc:
         print(f'driver benchmark not available: {exc}')

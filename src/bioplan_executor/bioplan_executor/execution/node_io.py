@@ -26,7 +26,7 @@ from bioplan_safety.ros.rclpy_private import take_all
 from bioplan_safety.robot.franka_cdr import measured_joints_fields
 
 
-from .timing import TimedTrajectory
+from bioplan_executor.robot.timing import TimedTrajectory
 
 
 __all__ = ['LatestMessage', 'HeartbeatWatch', 'MeasuredJoints', 'measured_joints', 'StoredPlan']

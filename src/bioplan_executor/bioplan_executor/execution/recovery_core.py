@@ -43,12 +43,12 @@ from bioplan_safety.robot.panda import PandaModel
 
 from bioplan_safety.ros.names import SafetyState
 
-from .errors import UnreachableError
-from .executor_core import ExecutionError
-from .robot_collision import CollisionParams, RobotCollisionChecker
-from .robot_ik import IKParams, IKSolver, pose_errors
-from .robot_planner import CasualtyScene, densify_joint_path
-from .timing import TimedTrajectory, TimingParams, time_parameterize
+from bioplan_executor.errors import UnreachableError
+from bioplan_executor.execution.core import ExecutionError
+from bioplan_executor.robot.collision import CollisionParams, RobotCollisionChecker
+from bioplan_executor.robot.ik import IKParams, IKSolver, pose_errors
+from bioplan_executor.robot.planner import CasualtyScene, densify_joint_path
+from bioplan_executor.robot.timing import TimedTrajectory, TimingParams, time_parameterize
 
 __all__ = ['MODES', 'RecoveryParams', 'HeldContext', 'RecoveryObservation', 'RecoveryMotion',
            'nearest_on_path', 'admit', 'RecoveryPlanner']
@@ -279,7 +279,7 @@ class RecoveryPlanner:
             LIMB_MISMATCH when the path's first grasp needs other robot joints than the current.
         """
         from bioplan_safety.biomech.model import grasp_pose_batch
-        from .robot_ik import tcp_targets_from_grasp_path
+        from bioplan_executor.robot.ik import tcp_targets_from_grasp_path
 
         t0 = time.perf_counter()
         th, _ = densify_joint_path(np.asarray(limb_path, dtype=float), self.max_limb_step)

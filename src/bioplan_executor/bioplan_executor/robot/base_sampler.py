@@ -2,8 +2,8 @@
 
 A base pose p = (x, y, z, roll, pitch, yaw) of the robot base (panda_link0) in the world frame
 is drawn from N(mu, Sigma); it is accepted when the Panda IK carries the grasp along the whole
-path from that base (accuracy, joint limits, continuity: :mod:`robot_ik`; no collision:
-:mod:`robot_collision`). The first feasible sample wins, as in the paper.
+path from that base (accuracy, joint limits, continuity: :mod:`robot.ik`; no collision:
+:mod:`robot.collision`). The first feasible sample wins, as in the paper.
 ``wMb = T(x, y, z) Rz(yaw) Ry(pitch) Rx(roll)``.
 
 Frames: world = casualty frame (ground z = 0, z up, body long axis +x, head towards +x, right arm
@@ -25,7 +25,8 @@ import numpy as np
 
 from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
 
-from .robot_ik import FAILURE_CAUSES, IKSolver, PathIKResult, tcp_targets_from_grasp_path
+from bioplan_executor.robot.ik import (FAILURE_CAUSES, IKSolver, PathIKResult,
+                                       tcp_targets_from_grasp_path)
 
 __all__ = ['PAPER_SIGMA_DIAG', 'BaseSamplerParams', 'BaseSampleResult', 'BaseSampleStream',
            'base_mean_facing', 'sample_base_pose', 'base_pose_matrix']
@@ -201,7 +202,7 @@ def sample_base_pose(panda: PandaModel, wMg_path: np.ndarray, mu: Sequence[float
         Reused between calls (it owns a pin.Data); default a new one.
     collision_factory : callable, optional
         ``collision_factory(wMb)`` -> collision callback on the joint path for that base
-        (a :class:`robot_collision.RobotCollisionChecker`).
+        (a :class:`robot.collision.RobotCollisionChecker`).
     seed : int, optional
         Seeds both the base samples and the IK's random restarts: same seed, same result.
     q_seed : (7,), optional

@@ -5,7 +5,7 @@ casualty: capsules and spheres of the body and of the limb (the forearm except a
 box obstacles (the torso, with FCL), the ground plane z = 0 and the mobile platform under the
 base. Frames (aMb = pose of frame b in frame a): ``w`` world/casualty frame (ground z = 0),
 ``b`` robot base (panda_link0); every obstacle is given in ``w``, the robot is placed by ``wMb``.
-:class:`RobotCollisionChecker` is the ``collision_fn`` of :meth:`robot_ik.IKSolver.solve_path`.
+:class:`RobotCollisionChecker` is the ``collision_fn`` of :meth:`robot.ik.IKSolver.solve_path`.
 """
 from __future__ import annotations
 

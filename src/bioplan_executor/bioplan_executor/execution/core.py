@@ -54,7 +54,7 @@ from bioplan_safety.errors import BioplanError
 from bioplan_safety.params import param
 from bioplan_safety.ros.names import SafetyState
 
-from .timing import TimedTrajectory
+from bioplan_executor.robot.timing import TimedTrajectory
 
 __all__ = [
     'STALENESS_CODES', 'ExecutionError', 'ExecutorParams',

@@ -1,7 +1,7 @@
 """Executor node: the robot-motion service (stage 3) and the execute action.
 
-`ros2 run bioplan_executor executor`. A thin layer over :mod:`executor_core` (supervision) and
-:mod:`robot_planner` (base pose + IK + timing): it translates messages and parameters, it does
+`ros2 run bioplan_executor executor`. A thin layer over :mod:`execution.core` (supervision) and
+:mod:`~bioplan_executor.robot.planner` (base pose + IK + timing): it translates messages and parameters, it does
 not decide anything the cores do not.
 
 Interfaces (names in :mod:`bioplan_safety.ros.common`):
@@ -92,15 +92,18 @@ from bioplan_safety.ros.names import SafetyState
 
 from bioplan_safety.robot.panda import PandaModel, RobotCoreError
 
-from .executor_core import (STALENESS_CODES, ExecutionError, ExecutionSupervisor,
-                            Observation, build_execution_trajectory, effective_speed_scale,
-                            hold_target, preflight, reorder_joints)
-from .recovery_core import (HeldContext, RecoveryPlanner)
-from .robot_planner import RobotPlanner
-from .executor_io import HeartbeatWatch, LatestMessage, StoredPlan, measured_joints
-from .executor_params import (declare_executor_parameters, declare_recovery_parameters,
-                              declare_robot_parameters)
-from .executor_recovery import MODE_NAMES, RecoveryActions
+from bioplan_executor.execution.core import (STALENESS_CODES, ExecutionError, ExecutionSupervisor,
+                                             Observation, build_execution_trajectory,
+                                             effective_speed_scale, hold_target, preflight,
+                                             reorder_joints)
+from bioplan_executor.execution.recovery_core import HeldContext, RecoveryPlanner
+from bioplan_executor.robot.planner import RobotPlanner
+from bioplan_executor.execution.node_io import (HeartbeatWatch, LatestMessage, StoredPlan,
+                                                measured_joints)
+from bioplan_executor.execution.node_params import (declare_executor_parameters,
+                                                    declare_recovery_parameters,
+                                                    declare_robot_parameters)
+from bioplan_executor.execution.node_recovery import MODE_NAMES, RecoveryActions
 
 __all__ = ['ExecutorNode', 'main', 'code_value', 'code_name']
 
@@ -218,7 +221,7 @@ class ExecutorNode(RecoveryActions, Node):
             time.sleep(0.02)
 
     def _preflight(self, joint_names, obs: Observation) -> Observation:
-        """executor_core.preflight; a stale peer is looked at again one tick later (as in a run)."""
+        """execution.core.preflight; a stale peer is looked at again one tick later (as in a run)."""
         try:
             preflight(obs, self.params, self._deadman_timeout)
             return obs
@@ -601,7 +604,7 @@ class ExecutorNode(RecoveryActions, Node):
 
     def _send_hold(self, names, run, obs: Optional[Observation] = None) -> None:
         """Hold: one point at rest after hold_duration, where a constant deceleration from the
-        measured velocity stops the robot (executor_core.hold_target)."""
+        measured velocity stops the robot (execution.core.hold_target)."""
         if obs is None or obs.q is None or not np.all(np.isfinite(obs.q)):
             obs, _ = self._observe(names)
         if obs.q is None or not np.all(np.isfinite(obs.q)):

@@ -1,7 +1,7 @@
 """Benchmark of the mock Franka driver: achieved publish rate and period jitter.
 
 `robot_bench` calls :func:`run_driver_benchmark`; standalone:
-`python -m bioplan_executor.driver_bench [--duration 30] [--rate 1000] [--priority 40] [--json FILE]`.
+`python -m bioplan_executor.bench.driver [--duration 30] [--rate 1000] [--priority 40] [--json FILE]`.
 
 The driver runs as its own process (the installed ``mock_franka_driver``, as `ros2 run` starts it)
 under a realistic load: the simulated arm is attached (robot plan + limb plan published) and the
@@ -143,7 +143,7 @@ def _motion(panda, theta0: np.ndarray, q0: np.ndarray, frames, duration: float):
     differences, zero at the end).
     """
     from bioplan_safety import biomech
-    from bioplan_executor.robot_ik import IKSolver
+    from bioplan_executor.robot.ik import IKSolver
     arm, wMb, eMg = frames
     bMw, gMe = np.linalg.inv(wMb), np.linalg.inv(eMg)
     solver = IKSolver(panda)

@@ -1,6 +1,6 @@
 """`ros2 run bioplan_executor operator SUBCOMMAND`: the operator's command line.
 
-It does exactly what an operator GUI on another machine does (see operator_client.py), with
+It does exactly what an operator GUI on another machine does (see operator/client.py), with
 human-readable output or ``--json``. Exit code 0 when the graph answered success, 1 when it
 answered with an error code, 2 when the graph could not be reached.
 
@@ -29,7 +29,7 @@ import sys
 
 from bioplan_safety.ros.common import code_name, from_vector3, message_to_dict
 
-from bioplan_executor.operator_client import OperatorClient, OperatorError
+from bioplan_executor.operator.client import OperatorClient, OperatorError
 from bioplan_safety.ros.names import SafetyState
 
 

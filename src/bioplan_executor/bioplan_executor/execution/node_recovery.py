@@ -1,6 +1,6 @@
 """The executor's Recover action (resume, retreat, recover, release): a part of ExecutorNode.
 
-:class:`RecoveryActions` is mixed into :class:`~bioplan_executor.executor_node.ExecutorNode`; it
+:class:`RecoveryActions` is mixed into :class:`~bioplan_executor.execution.node.ExecutorNode`; it
 uses the node's shared motion runner (one motion at a time, the same supervision as execute)
 and :mod:`recovery_core` for the admission rules and the trajectories.
 """
@@ -17,10 +17,11 @@ from std_srvs.srv import Trigger
 from bioplan_safety.ros import common as rc
 
 
-from .executor_core import (ExecutionError, ExecutionSupervisor, build_execution_trajectory,
-                            effective_speed_scale, reorder_joints)
-from .recovery_core import (HeldContext, RecoveryObservation, admit)
-from .executor_io import StoredPlan
+from bioplan_executor.execution.core import (ExecutionError, ExecutionSupervisor,
+                                             build_execution_trajectory, effective_speed_scale,
+                                             reorder_joints)
+from bioplan_executor.execution.recovery_core import HeldContext, RecoveryObservation, admit
+from bioplan_executor.execution.node_io import StoredPlan
 
 
 __all__ = ['MODE_NAMES', 'RecoveryActions']
@@ -30,7 +31,7 @@ MODE_NAMES = {Recover.Goal.RESUME: 'resume', Recover.Goal.RETREAT: 'retreat',
 
 
 class RecoveryActions:
-    """The Recover action's handlers (see :mod:`bioplan_executor.executor_node`)."""
+    """The Recover action's handlers (see :mod:`bioplan_executor.execution.node`)."""
 
     def _held_context(self, plan_id: str, stored: StoredPlan) -> HeldContext:
         """recovery_core.HeldContext of a stored plan (the base, the hold and both paths)."""
@@ -52,7 +53,7 @@ class RecoveryActions:
         p = self.params
         obs = self._observe_after_startup(names)
         if not (obs.monitor_age <= p.monitor_timeout and obs.driver_age <= p.driver_timeout):
-            time.sleep(p.supervise_period)   # staleness is confirmed over two ticks (executor_core)
+            time.sleep(p.supervise_period)   # staleness is confirmed over two ticks (execution.core)
             obs, _ = self._observe(names)
         status, age = self._status.latest()
         live = status is not None and age <= self.params.monitor_timeout

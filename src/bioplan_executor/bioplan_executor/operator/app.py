@@ -2,7 +2,7 @@
 operator station, a web page served by one process that is also a ROS 2 node.
 
 The process reaches the graph exactly as the `operator` command line does (the same
-:class:`~bioplan_executor.operator_client.OperatorClient`: the planner's and executor's services,
+:class:`~bioplan_executor.operator.client.OperatorClient`: the planner's and executor's services,
 the execute action, the monitor's status and stop/reset), plus the scene publisher's
 ``/bioplan/scene/markers``; it runs on the robot computer or on the operator's machine. It never
 subscribes to the 1 kHz robot topics.
@@ -15,11 +15,11 @@ every blocking call (plan, robot plan, execute, stop, reset) runs in a worker th
 
 Security (see the README): binds 127.0.0.1 by default; any other address needs a token
 (``--token``, ``BIOPLAN_GUI_TOKEN`` or ``--generate-token``, printed once), which every page,
-file, websocket and action checks (:class:`~bioplan_executor.operator_gui_core.TokenGate`).
+file, websocket and action checks (:class:`~bioplan_executor.operator.station_core.TokenGate`).
 The page can show files inside the bags directory only, and runs no command but
 ``analyze_bag`` on a bag the executor reported.
 
-Frames and operator presence: the page (:mod:`operator_gui_page`) pushes what changed after a
+Frames and operator presence: the page (:mod:`bioplan_executor.operator.page`) pushes what changed after a
 round trip per frame and sends its own presence checks; an execution or recovery motion started
 from a page carries a deadman (ExecutePlan's and Recover's ``deadman_*`` fields), and each
 answered presence check of that page sends one heartbeat (:meth:`GuiBackend.beat`). A closed
@@ -49,16 +49,14 @@ from bioplan_safety.robot.cdr import CdrError
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.processes import find_executable
 
-from bioplan_executor.operator_client import OperatorClient, OperatorError
-from bioplan_executor.operator_gui_page import (BEAT_JS, FRAME_JS, RECOVERY_ACTIONS, BusyError,  # noqa: F401
-                                                OperatorPage, frame_js)
-from bioplan_executor.operator_gui_core import (NOT_CONNECTED_STYLE, STATE_STYLE, ForceHistory,
-                                                GuiConfig, GuiConfigError, RunRecord,
-                                                bag_relative_path, generate_token, safe_bag_file,
-                                                scene_shapes)
+from bioplan_executor.operator.client import OperatorClient, OperatorError
+from bioplan_executor.operator.page import RECOVERY_ACTIONS, BusyError, OperatorPage
+from bioplan_executor.operator.station_core import (NOT_CONNECTED_STYLE, STATE_STYLE,
+                                                    ForceHistory, GuiConfig, GuiConfigError,
+                                                    RunRecord, bag_relative_path, generate_token,
+                                                    safe_bag_file, scene_shapes)
 
-__all__ = ['GuiBackend', 'Snapshot', 'OperatorPage', 'create_app', 'main', 'SCENE_MARKERS_TOPIC',
-           'FRAME_JS', 'BEAT_JS', 'frame_js']
+__all__ = ['GuiBackend', 'Snapshot', 'create_app', 'main', 'SCENE_MARKERS_TOPIC']
 
 SCENE_MARKERS_TOPIC = rc.SCENE_MARKERS_TOPIC
 # BEST_EFFORT matches a reliable or a best-effort publisher, and a slow station is never sent
@@ -431,7 +429,7 @@ def create_app(backend: GuiBackend):
     from fastapi.responses import FileResponse
     from nicegui import app
 
-    from bioplan_executor.operator_gui_core import TokenGate
+    from bioplan_executor.operator.station_core import TokenGate
 
     config = backend.config
     if config.token:

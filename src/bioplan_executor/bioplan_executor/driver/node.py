@@ -72,7 +72,7 @@ class DriverNodeParams:
     initial_positions: Tuple[float, ...] = param(Q_NEUTRAL, 'joint positions at start-up, 7 '
                                                  'values [rad]', read_only=True)
     # 40 in config/mock_driver.yaml: on a loaded 2-core machine it is what keeps the p99 period
-    # jitter under 1 ms (driver_bench).
+    # jitter under 1 ms (bench.driver).
     realtime_priority: int = param(0, 'SCHED_FIFO priority of the control thread (0: normal; '
                                    'needs CAP_SYS_NICE)', range=(0, 99), read_only=True)
 

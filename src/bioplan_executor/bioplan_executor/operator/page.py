@@ -24,10 +24,10 @@ from typing import TYPE_CHECKING
 
 from bioplan_safety.ros import common as rc
 
-from bioplan_executor.operator_gui_core import NOT_CONNECTED_STYLE, TOKEN_COOKIE, token_matches
+from bioplan_executor.operator.station_core import NOT_CONNECTED_STYLE, TOKEN_COOKIE, token_matches
 
 if TYPE_CHECKING:
-    from bioplan_executor.operator_gui import GuiBackend
+    from bioplan_executor.operator.app import GuiBackend
 
 __all__ = ['OperatorPage', 'FrameStats', 'BusyError', 'RECOVERY_ACTIONS', 'FRAME_JS', 'BEAT_JS',
            'frame_js', 'IDLE_SCENE_FPS']

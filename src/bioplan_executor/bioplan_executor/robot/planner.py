@@ -30,11 +30,12 @@ import pinocchio as pin
 from bioplan_safety.robot.panda import (DEFAULT_LATERAL_TILT, InvalidArgumentError, PandaModel,
                                         RobotCoreError, default_hand_to_grasp, pose_from_xyz_rpy)
 
-from .errors import UnreachableError
-from .base_sampler import BaseSamplerParams, base_mean_facing, sample_base_pose
-from .robot_collision import Box, CapsuleSet, CollisionParams, RobotCollisionChecker
-from .robot_ik import IKParams, IKSolver, pose_errors
-from .timing import TimedTrajectory, TimingParams, time_parameterize
+from bioplan_executor.errors import UnreachableError
+from bioplan_executor.robot.base_sampler import (BaseSamplerParams, base_mean_facing,
+                                                 sample_base_pose)
+from bioplan_executor.robot.collision import Box, CapsuleSet, CollisionParams, RobotCollisionChecker
+from bioplan_executor.robot.ik import IKParams, IKSolver, pose_errors
+from bioplan_executor.robot.timing import TimedTrajectory, TimingParams, time_parameterize
 
 __all__ = ['RobotPlannerParams', 'CasualtyScene', 'RobotPlanResult', 'RobotPlanner',
            'densify_joint_path', 'densify_pose_path', 'interpolate_joint_path', 'error_code_of']
