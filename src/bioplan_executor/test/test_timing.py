@@ -117,4 +117,4 @@ def test_single_waypoint_and_invalid(panda):
     with pytest.raises(InvalidArgumentError):
         time_parameterize(np.zeros((3, 7)), panda.dq_max[:6])
     with pytest.raises(InvalidArgumentError):
-        TimingParams(joint_speed_fraction=1.5).validate()
+        TimingParams(joint_speed_fraction=1.5)

@@ -45,8 +45,9 @@ Parameters (read-only, validated at start; an invalid value stops the node with 
 --------------------------------------------------------------------------------------------
 scenario_file ("" = the packaged config/scenarios.yaml), default_side, force_model, planner,
 mp_time_budget, to_time_budget [s], max_time_budget [s] (largest budget a request may ask),
-min_force_margin, c_p, c_o, stall_batches, resolution_deg, to_waypoints, shoulder_force_max,
-elbow_force_max [N], elbow_torque_max [N*m], max_stored_plans, limb_joint_speed [rad/s] (the
+min_force_margin, c_p, c_o, stall_batches, resolution_deg, to_waypoints, the limits
+(SafetyLimits' fields and ranges: shoulder_force_max, elbow_force_max [N], elbow_torque_max
+[N*m]; its warn_fraction is declared too and unused by planning), max_stored_plans, limb_joint_speed [rad/s] (the
 nominal speed that sets time_from_start of the returned trajectory; the executor re-times it),
 fallback_planner (rrtconnect; "" = none), worker_deadline_factor (1.5), worker_deadline_grace
 [s] (3.0), worker_fault ("" ; drills only: "crash:<planner>" | "hang:<planner>").
@@ -72,7 +73,7 @@ from bioplan_msgs.msg import ErrorCodes, LimbTrajectory, NamedPose as NamedPoseM
 from bioplan_msgs.msg import Scenario as ScenarioMsg
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
 from bioplan_safety.ros import common as rc
-from bioplan_safety.params import param
+from bioplan_safety.params import group, param
 from bioplan_safety.ros.params import declare
 from bioplan_safety.biomech import DEFAULT_FORCE_MODEL, FORCE_MODELS, SIDES, ArmModel, SafetyLimits
 from bioplan_safety.biomech.errors import InvalidArgumentError
@@ -114,11 +115,8 @@ class NodeParams:
     resolution_deg: float = param(
         1.0, 'edge check / dense re-check step per joint [deg]', range=(0.05, 10.0))
     to_waypoints: int = param(20, 'minimum number of TO waypoints', range=(3, 200))
-    shoulder_force_max: float = param(
-        150.0, 'limit of |r1| [N] (paper Eq. 16)', range=(1.0, 10000.0))
-    elbow_force_max: float = param(400.0, 'limit of |r2| [N] (paper Eq. 16)', range=(1.0, 10000.0))
-    elbow_torque_max: float = param(
-        10.0, 'limit of |t2| [N*m] (paper Eq. 16)', range=(0.01, 1000.0))
+    #: shoulder_force_max, elbow_force_max, elbow_torque_max (and warn_fraction, unused here)
+    limits: SafetyLimits = group(SafetyLimits)
     max_stored_plans: int = param(
         100, 'plans kept for get_plan (oldest dropped first)', range=(1, 100000))
     limb_joint_speed: float = param(
@@ -139,9 +137,8 @@ class NodeParams:
 
     def planner_config(self) -> PlannerConfig:
         """The core's configuration (validates names and ranges)."""
-        limits = SafetyLimits(self.shoulder_force_max, self.elbow_force_max,
-                              self.elbow_torque_max)
-        return PlannerConfig(planner=self.planner, force_model=self.force_model, limits=limits,
+        return PlannerConfig(planner=self.planner, force_model=self.force_model,
+                             limits=self.limits,
                              min_force_margin=self.min_force_margin, c_p=self.c_p, c_o=self.c_o,
                              mp_time_budget=self.mp_time_budget,
                              to_time_budget=self.to_time_budget,

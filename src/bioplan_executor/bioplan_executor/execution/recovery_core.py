@@ -39,6 +39,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from bioplan_safety.params import param
 from bioplan_safety.robot.panda import PandaModel
 
 from bioplan_safety.ros.names import SafetyState
@@ -69,15 +70,22 @@ class RecoveryParams:
     rest_velocity : the robot is at rest below this joint speed [rad/s]
     """
 
-    path_tolerance: float = 0.05
-    limb_tolerance: float = 0.1
-    base_tolerance: float = 1e-3
-    release_retreat: float = 0.10
-    release_lift: float = 0.10
+    path_tolerance: float = param(0.05, 'resume/retreat: robot joints to the plan path, largest '
+                                  'joint [rad]', range=(0.0, 1e9))
+    limb_tolerance: float = param(0.1, "resume/retreat: monitor's limb joints to the limb path "
+                                  '[rad]', range=(0.0, 1e9))
+    base_tolerance: float = param(1e-3, 'same base pose within this [m, rad]', range=(0.0, 1e9))
+    release_retreat: float = param(0.10, 'release: back the hand away along its approach axis by '
+                                   'this [m]', range=(0.0, 1e9))
+    release_lift: float = param(0.10, 'release: then raise it by this [m]', range=(0.0, 1e9))
     release_step: float = 0.01
     rest_velocity: float = 0.05
 
+    def __post_init__(self) -> None:
+        self.validate()
+
     def validate(self) -> 'RecoveryParams':
+        """Return self if every value is admissible, else raise (naming the value)."""
         for name in ('path_tolerance', 'limb_tolerance', 'base_tolerance', 'release_step',
                      'rest_velocity'):
             v = getattr(self, name)
@@ -228,7 +236,7 @@ class RecoveryPlanner:
                  collision: Optional[CollisionParams] = None, check_collisions: bool = True,
                  max_limb_step: float = 0.05):
         self.panda = panda
-        self.params = (params or RecoveryParams()).validate()
+        self.params = params or RecoveryParams()
         self.timing = timing or TimingParams()
         self.collision = collision or CollisionParams()
         self.check_collisions = check_collisions

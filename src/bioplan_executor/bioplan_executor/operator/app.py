@@ -44,6 +44,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import Bool
 from visualization_msgs.msg import MarkerArray
 
+from bioplan_safety.biomech import SafetyLimits
+from bioplan_safety.biomech.forces import DEFAULT_LIMITS
 from bioplan_safety.monitor.scene_cdr import read_marker_array
 from bioplan_safety.robot.cdr import CdrError
 from bioplan_safety.ros import common as rc
@@ -80,8 +82,8 @@ class Snapshot:
     margin: float = math.nan
     measured: tuple = (math.nan, math.nan, math.nan)    # |r1| [N], |r2| [N], |t2| [N*m]
     predicted: tuple = (math.nan, math.nan, math.nan)
-    limits: tuple = (150.0, 400.0, 10.0)
-    warn_fraction: float = 0.8
+    limits: tuple = DEFAULT_LIMITS
+    warn_fraction: float = SafetyLimits.warn_fraction
     busy: str = ''
     message: str = ''
     progress: float = 0.0

@@ -116,6 +116,9 @@ class GuiConfig:
     analyse: bool = True
     ws_compression: bool = False
 
+    def __post_init__(self) -> None:
+        self.validate()
+
     def validate(self) -> 'GuiConfig':
         """Check every value and the bind rule; raise GuiConfigError naming the first problem."""
         if not 1 <= int(self.port) <= 65535:

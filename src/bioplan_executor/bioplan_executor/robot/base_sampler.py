@@ -17,12 +17,14 @@ by :func:`base_mean_facing` (standoff from the path, on the limb's side of the b
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Dict, Optional, Sequence
 
 import numpy as np
 
+from bioplan_safety.params import param
 from bioplan_safety.robot.panda import InvalidArgumentError, PandaModel, pose_from_xyz_rpy
 
 from bioplan_executor.robot.ik import (FAILURE_CAUSES, IKSolver, PathIKResult,
@@ -55,14 +57,18 @@ class BaseSamplerParams:
     yaw_offset : added to the facing yaw [rad] (0: the base x axis points at the path centre).
     """
 
-    sigma: Sequence = PAPER_SIGMA_DIAG
-    max_samples: int = 200
-    time_budget: float = 10.0
-    standoff: float = 0.55
+    sigma: Sequence = param(PAPER_SIGMA_DIAG, 'variances of the base pose over (x, y, z, roll, '
+                            'pitch, yaw) [m^2, rad^2] (paper)')
+    max_samples: int = param(200, 'base-pose samples tried at most (request 0)',
+                             range=(1, 1_000_000))
+    time_budget: float = param(10.0, 'stage-3 time budget [s] (request 0)', range=(0.0, 1e9))
+    standoff: float = param(0.55, 'horizontal distance from the path centre to the base mean [m]',
+                            range=(0.0, 1e9))
     min_standoff: float = 0.35
     max_reach: float = 0.70
-    base_height: float = 0.20
-    yaw_offset: float = 0.0
+    base_height: float = param(0.20, 'z of panda_link0 in the world [m]', range=(-10.0, 10.0))
+    yaw_offset: float = param(0.0, 'added to the facing yaw of the base mean [rad]',
+                              range=(-math.pi, math.pi))
 
     def covariance(self) -> np.ndarray:
         S = np.asarray(self.sigma, dtype=float)
@@ -74,7 +80,11 @@ class BaseSamplerParams:
             raise InvalidArgumentError('sigma must be symmetric positive semi-definite')
         return S
 
+    def __post_init__(self) -> None:
+        self.validate()
+
     def validate(self) -> 'BaseSamplerParams':
+        """Return self if every value is admissible, else raise (naming the value)."""
         self.covariance()
         if self.max_samples < 1:
             raise InvalidArgumentError('max_samples must be >= 1')
@@ -218,7 +228,7 @@ def sample_base_pose(panda: PandaModel, wMg_path: np.ndarray, mu: Sequence[float
         ``success`` False when the sample count or the time budget ran out (``rejections`` counts
         each cause; the node maps that to UNREACHABLE).
     """
-    p = (params or BaseSamplerParams()).validate()
+    p = params or BaseSamplerParams()
     mu = np.asarray(mu, dtype=float)
     if mu.shape != (6,) or not np.all(np.isfinite(mu)):
         raise InvalidArgumentError('mu must be 6 finite values')

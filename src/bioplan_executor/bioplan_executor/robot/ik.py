@@ -74,6 +74,9 @@ class IKParams:
     path_attempts: int = 3                 #: distinct first-waypoint solutions run along the path
     rotation_weight: float = 0.3           #: [m/rad]: weight of the angular error in the LM norm
 
+    def __post_init__(self) -> None:
+        self.validate()
+
     def validate(self) -> 'IKParams':
         for name in ('position_tolerance', 'orientation_tolerance', 'max_step', 'max_joint_step',
                      'convergence_fraction', 'rotation_weight'):

@@ -20,6 +20,7 @@ Frames: world = casualty frame (ground z = 0); b = panda_link0; e = hand TCP; g 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Dict, Optional, Sequence
@@ -27,6 +28,7 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 import pinocchio as pin
 
+from bioplan_safety.params import group, param
 from bioplan_safety.robot.panda import (DEFAULT_LATERAL_TILT, InvalidArgumentError, PandaModel,
                                         RobotCoreError, default_hand_to_grasp, pose_from_xyz_rpy)
 
@@ -46,24 +48,29 @@ class RobotPlannerParams:
     """All parameters of stage 3 (defaults: paper / issue 5)."""
 
     ik: IKParams = field(default_factory=IKParams)
-    sampler: BaseSamplerParams = field(default_factory=BaseSamplerParams)
+    sampler: BaseSamplerParams = group(BaseSamplerParams)
     collision: CollisionParams = field(default_factory=CollisionParams)
-    timing: TimingParams = field(default_factory=TimingParams)
-    check_collisions: bool = True
+    timing: TimingParams = group(TimingParams)
+    check_collisions: bool = param(True, 'check the robot against the casualty and the ground')
     #: largest limb joint change between consecutive waypoints after densification [rad]
-    max_limb_step: float = 0.05
+    max_limb_step: float = param(0.05, 'densify the limb path to this joint step [rad]',
+                                 range=(1e-6, 1.0))
     #: plan(): grasp poses further apart than this (position [m], angle [rad]) are densified by
     #: SE(3) interpolation, so that the IK steps and the checks at the waypoints stay fine
     max_grasp_step: Sequence[float] = (0.025, 0.06)
-    #: include the other arm, lying at rest, as an obstacle
-    other_arm_at_rest: bool = True
-    #: hand roll about the forearm axis away from the body [rad] (plan_limb's eMg)
-    lateral_tilt: float = DEFAULT_LATERAL_TILT
-    #: grasp point in the TCP frame [m] (plan_limb's eMg)
-    grasp_offset: Sequence[float] = (0.0, 0.0, 0.0)
+    other_arm_at_rest: bool = param(True, 'keep clear of the other arm lying at rest')
+    lateral_tilt: float = param(DEFAULT_LATERAL_TILT, 'eMg: roll of the hand about the forearm '
+                                'axis away from the body [rad]', range=(-math.pi, math.pi))
+    grasp_offset: Sequence[float] = param((0.0, 0.0, 0.0), 'eMg: grasp point in the hand TCP '
+                                          'frame [m]')
     #: the parallel gripper holds the forearm the same way turned by pi about its approach axis:
     #: try eMg and Rz(pi) @ eMg per base sample (the one used is fixed along the path, reported)
     symmetric_grasp: bool = True
+
+    def __post_init__(self) -> None:
+        offset = np.asarray(self.grasp_offset, dtype=float)
+        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+            raise InvalidArgumentError('grasp_offset must be 3 finite values [m]')
 
 
 def interpolate_joint_path(a: Sequence[float], b: Sequence[float], n: int) -> np.ndarray:

@@ -24,6 +24,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from bioplan_safety.params import param
 from bioplan_safety.robot.panda import ARM_JOINT_NAMES, InvalidArgumentError
 
 __all__ = ['TimingParams', 'TimedTrajectory', 'time_parameterize', 'limited_tangents',
@@ -38,9 +39,13 @@ GraspSpeedFn = Callable[[np.ndarray, np.ndarray], Tuple[np.ndarray, np.ndarray]]
 class TimingParams:
     """Speed limits of the quasi-static execution."""
 
-    max_grasp_speed: float = 0.05            #: [m/s] (issue 5)
-    max_grasp_angular_speed: float = 0.25    #: [rad/s]: slow rotation of the forearm as well
-    joint_speed_fraction: float = 0.2        #: of the Panda velocity limits
+    max_grasp_speed: float = param(0.05, 'grasp speed limit (quasi-static) [m/s]',
+                                   range=(0.0, 1e9))
+    #: slow rotation of the forearm as well
+    max_grasp_angular_speed: float = param(0.25, 'grasp angular speed limit [rad/s]',
+                                           range=(0.0, 1e9))
+    joint_speed_fraction: float = param(0.2, 'joint speeds: fraction of the Panda limits',
+                                        range=(0.0, 1e9))
     min_segment_duration: float = 0.01       #: [s], also for repeated waypoints
     samples_per_segment: int = 9             #: grasp-speed samples per segment (ends included)
     #: the sampled grasp speed is held to this fraction of its limit, since the true peak of a
@@ -48,7 +53,11 @@ class TimingParams:
     grasp_sample_margin: float = 0.95
     max_iterations: int = 50
 
+    def __post_init__(self) -> None:
+        self.validate()
+
     def validate(self) -> 'TimingParams':
+        """Return self if every value is admissible, else raise (naming the value)."""
         for name in ('max_grasp_speed', 'max_grasp_angular_speed', 'joint_speed_fraction',
                      'min_segment_duration'):
             v = getattr(self, name)
@@ -204,7 +213,7 @@ def time_parameterize(positions: np.ndarray, dq_max: Sequence[float],
     InvalidArgumentError
         Bad shapes, NaN, fewer than one waypoint.
     """
-    p = (params or TimingParams()).validate()
+    p = params or TimingParams()
     P = np.asarray(positions, dtype=float)
     if P.ndim != 2 or len(P) < 1 or not np.all(np.isfinite(P)):
         raise InvalidArgumentError('positions must be a finite (N, n) array with N >= 1')
@@ -261,7 +270,7 @@ def check_speed_limits(traj: TimedTrajectory, dq_max: Sequence[float],
         ``'joint'`` (N-1,) exact peak joint-speed ratio per segment; with ``grasp_speed_fn`` also
         ``'grasp_linear'`` and ``'grasp_angular'`` sampled ratios per segment.
     """
-    p = (params or TimingParams()).validate()
+    p = params or TimingParams()
     vmax = p.joint_speed_fraction * np.asarray(dq_max, dtype=float)
     P, V, T = traj.positions, traj.velocities, traj.times
     out: Dict[str, np.ndarray] = {}

@@ -45,7 +45,7 @@ from typing import List, Optional
 
 import numpy as np
 
-from bioplan_safety.biomech import DEFAULT_FORCE_MODEL, FORCE_MODELS
+from bioplan_safety.biomech import DEFAULT_FORCE_MODEL, FORCE_MODELS, SafetyLimits
 
 _NS = 1_000_000_000
 
@@ -212,8 +212,7 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
         if status_at == k:
             status = SafetyStatus(state=SafetyStatus.STOP, latched=True, reason='test stop',
                                   plan_id=run_id)
-            status.limits.shoulder_force_max, status.limits.elbow_force_max = 150.0, 400.0
-            status.limits.elbow_torque_max, status.limits.warn_fraction = 10.0, 0.8
+            status.limits = rc.safety_limits_msg(SafetyLimits())
             status.sample_stamp = rc.ns_to_stamp(stamp)
             writer.write(channels[rc.SAFETY_STATUS_TOPIC], stamp + period_ns // 3,
                          serialize_message(status))

@@ -117,12 +117,14 @@ DEFAULT_GROUND_TOLERANCE = 0.025
 #: system is treated as singular.
 DEFAULT_SINGULAR_TOL = 1e-9
 
-_DEFAULT_LIMITS = (150.0, 400.0, 10.0)
+#: The paper's limits (Eq. 16): |r1| [N], |r2| [N], |t2| [N*m]; the one place they are spelled
+#: (SafetyLimits' defaults are these).
+DEFAULT_LIMITS = (150.0, 400.0, 10.0)
 
 
 def _limits_tuple(limits) -> Tuple[float, float, float]:
     if limits is None:
-        return _DEFAULT_LIMITS
+        return DEFAULT_LIMITS
     return (float(limits.shoulder_force_max), float(limits.elbow_force_max),
             float(limits.elbow_torque_max))
 

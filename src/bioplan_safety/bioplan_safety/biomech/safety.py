@@ -26,6 +26,7 @@ from .errors import InvalidArgumentError
 from .force_models import DEFAULT_FORCE_MODEL, MEASURED
 from .forces import (
     DEFAULT_GROUND_TOLERANCE,
+    DEFAULT_LIMITS,
     Reactions,
     ReactionsBatch,
     solve_reactions,
@@ -52,9 +53,12 @@ LIMIT_NAMES = ("shoulder_force", "elbow_force", "elbow_torque", "ill_posed")
 class SafetyLimits:
     """Biomechanical limits (paper Eq. 16; the paper's "N/m" for the torque is a typo)."""
 
-    shoulder_force_max: float = param(150.0, 'limit on |r1| [N]', range=(1.0, 5000.0))
-    elbow_force_max: float = param(400.0, 'limit on |r2| [N]', range=(1.0, 5000.0))
-    elbow_torque_max: float = param(10.0, 'limit on |t2| [N*m]', range=(0.1, 500.0))
+    shoulder_force_max: float = param(DEFAULT_LIMITS[0], 'limit on |r1| [N] (paper Eq. 16)',
+                                      range=(1.0, 5000.0))
+    elbow_force_max: float = param(DEFAULT_LIMITS[1], 'limit on |r2| [N] (paper Eq. 16)',
+                                   range=(1.0, 5000.0))
+    elbow_torque_max: float = param(DEFAULT_LIMITS[2], 'limit on |t2| [N*m] (paper Eq. 16)',
+                                    range=(0.1, 500.0))
     warn_fraction: float = param(0.8, 'WARN above this fraction of any limit', range=(0.01, 1.0))
 
     def __post_init__(self) -> None:

@@ -72,7 +72,7 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
-                              SafetyLimits as SafetyLimitsMsg, SafetyStatus, ZeroJacobian)
+                              SafetyStatus, ZeroJacobian)
 from bioplan_safety import biomech
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.rclpy_private import RawWaitSet, clock_now_ns, take
@@ -242,10 +242,7 @@ class SafetyMonitorNode(Node):
 
         self.core = MonitorCore(self.params, load_panda())
         lim = self.params.limits
-        self._limits_msg = SafetyLimitsMsg(shoulder_force_max=lim.shoulder_force_max,
-                                           elbow_force_max=lim.elbow_force_max,
-                                           elbow_torque_max=lim.elbow_torque_max,
-                                           warn_fraction=lim.warn_fraction)
+        self._limits_msg = rc.safety_limits_msg(lim)
         self._clock = self.get_clock()
         self._proc_total = 0.0
         self._proc_max = 0.0
@@ -472,10 +469,7 @@ class SafetyMonitorNode(Node):
         caps = core.recovery_limits
         msg.recovery = caps is not None
         if caps is not None:
-            msg.recovery_limits = SafetyLimitsMsg(shoulder_force_max=caps.shoulder_force_max,
-                                                  elbow_force_max=caps.elbow_force_max,
-                                                  elbow_torque_max=caps.elbow_torque_max,
-                                                  warn_fraction=caps.warn_fraction)
+            msg.recovery_limits = rc.safety_limits_msg(caps)
         self.status_pub.publish(msg)
 
     def _fill_identification(self, msg: SafetyStatus) -> None:

@@ -156,6 +156,15 @@ def from_joint_trajectory(msg: JointTrajectory) -> tuple[list[str], np.ndarray, 
 
 
 # --- reaction forces ------------------------------------------------------------------------------------
+def safety_limits_msg(limits: Any):
+    """A core SafetyLimits (bioplan_safety.biomech) -> bioplan_msgs/SafetyLimits."""
+    from bioplan_msgs.msg import SafetyLimits as SafetyLimitsMsg
+    return SafetyLimitsMsg(shoulder_force_max=float(limits.shoulder_force_max),
+                           elbow_force_max=float(limits.elbow_force_max),
+                           elbow_torque_max=float(limits.elbow_torque_max),
+                           warn_fraction=float(limits.warn_fraction))
+
+
 def reaction_forces_msg(result: Any, model: str, stamp: Time | None = None,
                         frame_id: str = WORLD_FRAME, axis: Sequence[float] | None = None):
     """A core reaction result (bioplan_safety.biomech) -> bioplan_msgs/ReactionForces.
