@@ -5,7 +5,7 @@ WS := ros2_ws
 ENV := . $(WS)/env.sh
 PYTEST_ARGS ?=
 
-.PHONY: bootstrap build browser test demo bench clean
+.PHONY: bootstrap build browser test test-fast demo bench clean
 
 bootstrap:
 	@$(WS)/bootstrap.sh
@@ -26,6 +26,10 @@ browser:
 
 test: build browser
 	@$(ENV) && python -m pytest $(PYTEST_ARGS)
+
+# The ROS-free tiers only (core + loop; see conftest.py): minutes, no node started.
+test-fast: build
+	@$(ENV) && python -m pytest -m 'core or loop' $(PYTEST_ARGS)
 
 demo: build
 	@$(ENV) && ros2_ws/.venv/bin/python -m bioplan_executor.main_job

@@ -8,7 +8,7 @@ import pytest
 
 
 @pytest.fixture
-def graph(tmp_path, monkeypatch):
+def graph(tmp_path, monkeypatch, starts_graph):
     """The five-node graph, started like `launch_graph` does, bags and logs under tmp_path."""
     from bioplan_executor.launcher import Graph
     monkeypatch.setenv('BIOPLAN_ROOT', str(tmp_path))
@@ -27,7 +27,7 @@ def graph(tmp_path, monkeypatch):
 
 
 @pytest.fixture
-def graph_with(tmp_path, monkeypatch):
+def graph_with(tmp_path, monkeypatch, starts_graph):
     """Factory: the five-node graph with ``{node: {param: value}}`` merged into graph.yaml."""
     from bioplan_executor.launcher import Graph, write_params
     monkeypatch.setenv('BIOPLAN_ROOT', str(tmp_path))
@@ -50,7 +50,7 @@ def graph_with(tmp_path, monkeypatch):
 
 
 @pytest.fixture
-def operator():
+def operator(starts_nodes):
     from bioplan_executor.operator.client import OperatorClient
     client = OperatorClient(f'test_operator_{os.getpid()}')
     yield client

@@ -13,9 +13,8 @@ from __future__ import annotations
 import threading
 
 from bioplan_msgs.msg import SafetyStatus
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
-
-
 class FakeMonitor:
     """The safety monitor's side of the contract: a latched SafetyStatus heartbeat at 20 Hz.
 
@@ -44,7 +43,7 @@ class FakeMonitor:
         with self.lock:
             self.state, self.reason = state, reason
             if self.publisher is None:
-                self.publisher = self.node.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC,
+                self.publisher = self.node.create_publisher(SafetyStatus, names.SAFETY_STATUS_TOPIC,
                                                             rc.LATCHED_QOS)
                 self.timer = self.node.create_timer(self.period, self.beat)
         self.beat()

@@ -18,7 +18,7 @@ from netns import in_namespace, netns_env, two_hosts
 
 from bioplan_safety.ros.processes import find_executable
 
-pytestmark = [pytest.mark.netns, pytest.mark.flaky(reruns=2, reruns_delay=2),
+pytestmark = [pytest.mark.netns,
               pytest.mark.skipif(os.geteuid() != 0, reason='needs root to create network namespaces')]
 
 

@@ -1,7 +1,7 @@
 """The layering rules of the source tree, checked on the source itself.
 
 - rclpy's private API is used in exactly one module (bioplan_safety.ros.rclpy_private);
-- the graph's names (topics, services, actions) are spelled only in bioplan_safety.ros.names;
+- the graph's names (topics, services, actions) are spelled only in bioplan_safety.names;
 - no Python file under src/ is longer than MAX_LINES, except the KNOWN_LONG ones being split.
 """
 
@@ -18,7 +18,7 @@ MAX_LINES = 750   # about 700 (issue 10): a file this long holds several jobs
 KNOWN_LONG: dict = {}
 
 PRIVATE_HOME = SRC / 'bioplan_safety' / 'bioplan_safety' / 'ros' / 'rclpy_private.py'
-NAMES_HOME = SRC / 'bioplan_safety' / 'bioplan_safety' / 'ros' / 'names.py'
+NAMES_HOME = SRC / 'bioplan_safety' / 'bioplan_safety' / 'names.py'
 
 # What counts as rclpy's private API: its C extension, the wait set, taking raw messages by hand,
 # and the private methods of ActionClient that LockedActionClient overrides.
@@ -81,7 +81,7 @@ def test_the_private_api_check_sees_a_new_user(tmp_path):
     assert not PRIVATE_API.search(_code(prose))
 
 
-def test_graph_names_are_spelled_only_in_ros_names():
+def test_graph_names_are_spelled_only_in_names():
     spelled = {str(p.relative_to(SRC)): GRAPH_NAME.findall(_code(p)) for p in _product_modules()
                if p != NAMES_HOME}
     assert {k: v for k, v in spelled.items() if v} == {}

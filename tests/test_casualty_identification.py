@@ -15,7 +15,7 @@ from e2e_helpers import plan_default, read_bag
 
 from bioplan_msgs.msg import ErrorCodes
 
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
+pytestmark = pytest.mark.realtime
 
 
 def _statuses(bag_path):

@@ -15,6 +15,7 @@ import pytest
 from bioplan_msgs.msg import CasualtyModel, ErrorCodes
 from bioplan_msgs.srv import ListScenarios, PlanLimbTrajectory
 from bioplan_planner.objective import dense_path
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.biomech import ArmModel, evaluate_safety_batch
 from bioplan_safety.biomech.identify import box_arms
@@ -27,7 +28,7 @@ FAST = ['--ros-args', '-p', 'mp_time_budget:=1.0', '-p', 'to_time_budget:=0.4']
 @pytest.fixture
 def planner(node_process, ros_node):
     proc = node_process('bioplan_planner', 'planner', *FAST)
-    client = ros_node.create_client(ListScenarios, rc.LIST_SCENARIOS_SERVICE)
+    client = ros_node.create_client(ListScenarios, names.LIST_SCENARIOS_SERVICE)
     assert wait_until(lambda: client.service_is_ready() or not proc.alive(), 30.0)
     assert proc.alive(), proc.log_text()
     return proc
@@ -36,7 +37,7 @@ def planner(node_process, ros_node):
 def _plan(node, casualty: CasualtyModel, start='rest', goal='raised_vertical', seed=1):
     request = PlanLimbTrajectory.Request(start_pose=start, goal_pose=goal, seed=seed,
                                          casualty=casualty)
-    return rc.call_service(node, PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE, request, timeout=60.0)
+    return rc.call_service(node, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE, request, timeout=60.0)
 
 
 def test_casualty_in_and_out_robust_box_and_refusals(planner, ros_node):

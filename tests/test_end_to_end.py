@@ -14,7 +14,7 @@ from bioplan_safety.ros.processes import find_executable
 
 
 # A full real-time run on a shared 2-core VM: repeated (twice at most) when a host stall hits it.
-@pytest.mark.flaky(reruns=2, reruns_delay=2)
+@pytest.mark.realtime
 def test_plan_execute_record_analyse(graph, operator, tmp_path):
     plan, robot = plan_default(operator, seed=2)
     limb = plan.trajectory
@@ -85,7 +85,7 @@ def _true_arm_model(params_file: str) -> str:
     return params.get('load', {}).get('model') or params.get('load.model') or LoadParams().model
 
 
-@pytest.mark.flaky(reruns=2, reruns_delay=2)
+@pytest.mark.realtime
 def test_operator_command_line(graph, tmp_path):
     operator = find_executable('bioplan_executor', 'operator')
     listing = subprocess.run([operator, '--json', 'scenarios'], capture_output=True, text=True, timeout=60)

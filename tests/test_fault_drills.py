@@ -21,7 +21,7 @@ from bioplan_msgs.msg import ErrorCodes, FrankaRobotState, SafetyStatus
 # Real-time behaviour of the whole graph on a shared 2-core VM whose scheduler stalls processes
 # for tens to hundreds of ms: a run that hits such a stall is repeated (twice at most); a real
 # regression fails every run.
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
+pytestmark = pytest.mark.realtime
 
 ABORT_WITHIN_S = 0.5
 

@@ -21,10 +21,10 @@ def _topic_types():
     from visualization_msgs.msg import MarkerArray
 
     from bioplan_msgs.msg import SafetyStatus
-    from bioplan_safety.ros import common as rc
-    return {rc.SAFETY_STATUS_TOPIC: SafetyStatus, rc.SCENE_MARKERS_TOPIC: MarkerArray,
-            rc.SCENE_WRENCH_TOPIC: WrenchStamped, rc.SCENE_LIMB_JOINTS_TOPIC: JointState,
-            rc.SCENE_ROBOT_JOINTS_TOPIC: JointState}
+    from bioplan_safety import names
+    return {names.SAFETY_STATUS_TOPIC: SafetyStatus, names.SCENE_MARKERS_TOPIC: MarkerArray,
+            names.SCENE_WRENCH_TOPIC: WrenchStamped, names.SCENE_LIMB_JOINTS_TOPIC: JointState,
+            names.SCENE_ROBOT_JOINTS_TOPIC: JointState}
 
 
 def _has_field(msg_type, fields) -> bool:

@@ -16,7 +16,7 @@ from e2e_helpers import plan_default, wait_for
 
 from bioplan_msgs.msg import ErrorCodes, SafetyStatus
 
-pytestmark = pytest.mark.flaky(reruns=1, reruns_delay=2)
+pytestmark = pytest.mark.realtime
 
 NAN, INF = float('nan'), float('inf')
 

@@ -19,7 +19,7 @@ import pytest
 from gui_helpers import (browser_test_params, changed_fraction, distinct_colours, free_port, image,
                          launch_browser, require_chromium, wait_http)
 
-pytestmark = [pytest.mark.browser, pytest.mark.flaky(reruns=2, reruns_delay=2)]
+pytestmark = pytest.mark.browser
 
 # The product's default deadman; the graph runs with the mock driver at
 # gui_helpers.BROWSER_TEST_DRIVER_RATE_HZ so that the software-rendering browser gets the CPU it
@@ -40,11 +40,12 @@ class RobotWatch:
     def __init__(self, node):
         from sensor_msgs.msg import JointState
 
-        from bioplan_safety.ros import common as rc
+        from bioplan_safety import names
+
         self.samples: list = []        # (monotonic, max |dq| since the previous sample)
         self._last = None              # (stamp [s], q)
         self._lock = threading.Lock()
-        node.create_subscription(JointState, rc.SCENE_ROBOT_JOINTS_TOPIC, self._on_joints, 10)
+        node.create_subscription(JointState, names.SCENE_ROBOT_JOINTS_TOPIC, self._on_joints, 10)
 
     def _on_joints(self, msg) -> None:
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
@@ -80,7 +81,7 @@ class RobotWatch:
 
 
 @pytest.fixture(scope='module')
-def station(tmp_path_factory):
+def station(tmp_path_factory, starts_graph):
     """The graph, the station on loopback, bags under a temporary BIOPLAN_ROOT."""
     from bioplan_executor.launcher import Graph
     from bioplan_safety.ros.processes import NodeProcess

@@ -14,7 +14,7 @@ from bioplan_safety.ros.processes import find_executable
 pytestmark = pytest.mark.browser
 
 
-def test_a_non_loopback_bind_without_a_token_refuses_to_start():
+def test_a_non_loopback_bind_without_a_token_refuses_to_start(starts_nodes):
     gui = find_executable('bioplan_executor', 'operator_gui')
     for args in (['--host', '0.0.0.0'], ['--host', '::'], ['--host', '0.0.0.0', '--token', 'short']):
         done = subprocess.run([gui, *args, '--port', str(free_port())], capture_output=True, text=True,

@@ -28,7 +28,7 @@ from e2e_helpers import read_bag, set_parameters
 
 from bioplan_msgs.msg import ErrorCodes, SafetyStatus
 
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
+pytestmark = pytest.mark.realtime
 
 #: shoulder limit of planner and monitor [N] (Table I's arm held vertically: 24.5 N)
 LIMIT = 45.0

@@ -19,9 +19,10 @@ from bioplan_msgs.msg import ErrorCodes, SafetyStatus
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from bioplan_safety.ros import common as rc
+from bioplan_safety import names
 
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
+from bioplan_safety.ros import common as rc
+pytestmark = pytest.mark.realtime
 
 DEG = math.pi / 180.0
 
@@ -61,7 +62,7 @@ def _plan_limb(plan) -> np.ndarray:
 
 
 def _run_statuses(path):
-    return [m for topic, _, m in read_bag(path) if topic == rc.SAFETY_STATUS_TOPIC]
+    return [m for topic, _, m in read_bag(path) if topic == names.SAFETY_STATUS_TOPIC]
 
 
 def test_lift_reconstruction_follows_the_true_limb_and_holds_still(graph, operator):
@@ -70,7 +71,7 @@ def test_lift_reconstruction_follows_the_true_limb_and_holds_still(graph, operat
     truth, statuses = [], []
     node = operator.node
     subs = [node.create_subscription(JointState, '/mock_franka_driver/limb_state', truth.append, 1000),
-            node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, statuses.append,
+            node.create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, statuses.append,
                                      rc.LATCHED_QOS)]
     plan, _ = plan_default(operator, seed=11)
     outcome = operator.execute(plan.plan_id, record=False)
@@ -123,7 +124,7 @@ def test_operator_stop_mid_lift_then_resume_completes_and_no_monitor_refuses(gra
     assert r.success, r.message
     assert r.plan_id == plan.plan_id and r.bag_path and feedback
     final = np.array(robot.robot_plan.joint_trajectory.points[-1].positions)
-    states = [m for topic, _, m in read_bag(r.bag_path) if topic == rc.ROBOT_STATE_TOPIC]
+    states = [m for topic, _, m in read_bag(r.bag_path) if topic == names.ROBOT_STATE_TOPIC]
     assert np.max(np.abs(np.array(states[-1].measured_joint_state.position) - final)) < 0.02
     goal = _plan_limb(plan)[-1]
     assert np.max(np.abs(_limb_joints(operator) - goal)) < 3 * DEG
@@ -186,7 +187,7 @@ def test_overload_drill_retreat_never_exceeds_the_stop_and_release_at_rest(graph
     assert forces[:, 0].max() <= at_stop[0] + tolerance[0]
     assert operator.status().measured.ground_supported
     grasp = []
-    operator.node.create_subscription(Bool, rc.GRASP_STATE_TOPIC, grasp.append, rc.LATCHED_QOS)
+    operator.node.create_subscription(Bool, names.GRASP_STATE_TOPIC, grasp.append, rc.LATCHED_QOS)
     assert wait_for(lambda: grasp and grasp[-1].data, 5.0)
     released = operator.release()
     assert released.result.success, released.result.message

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
+pytestmark = pytest.mark.realtime
 
 OPERATOR = 'test-recovery-deadman'
 

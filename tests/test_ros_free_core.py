@@ -32,7 +32,7 @@ PACKAGES = ('bioplan_safety', 'bioplan_planner', 'bioplan_executor')
 # The allowlist: per package, the modules that may use ROS, grouped by why.
 ROS_MODULES: dict[str, dict[str, str]] = {
     'bioplan_safety': {
-        # ROS glue; the graph's names (ros.names) and bioplan_safety.params stay ROS-free.
+        # ROS glue; the graph's names (bioplan_safety.names) and bioplan_safety.params stay ROS-free.
         'bioplan_safety.ros.common': 'ROS glue',
         'bioplan_safety.ros.params': 'declares node parameters',
         'bioplan_safety.ros.rclpy_private': "rclpy's private API",

@@ -12,12 +12,13 @@ import numpy as np
 import pytest
 from e2e_helpers import check_bag_with_rosbags, plan_default, read_bag
 
-from bioplan_safety.ros import common as rc
+from bioplan_safety import names
 
-SCENE_TOPICS = (rc.SCENE_MARKERS_TOPIC, rc.SCENE_WRENCH_TOPIC, rc.SCENE_LIMB_JOINTS_TOPIC,
-                rc.SCENE_ROBOT_JOINTS_TOPIC)
-RUN_TOPICS = (rc.ROBOT_STATE_TOPIC, rc.ZERO_JACOBIAN_TOPIC, rc.SAFETY_STATUS_TOPIC,
-              rc.LIMB_PLAN_TOPIC, rc.ROBOT_PLAN_TOPIC, rc.TRAJECTORY_TOPIC)
+from bioplan_safety.ros import common as rc
+SCENE_TOPICS = (names.SCENE_MARKERS_TOPIC, names.SCENE_WRENCH_TOPIC, names.SCENE_LIMB_JOINTS_TOPIC,
+                names.SCENE_ROBOT_JOINTS_TOPIC)
+RUN_TOPICS = (names.ROBOT_STATE_TOPIC, names.ZERO_JACOBIAN_TOPIC, names.SAFETY_STATUS_TOPIC,
+              names.LIMB_PLAN_TOPIC, names.ROBOT_PLAN_TOPIC, names.TRAJECTORY_TOPIC)
 
 
 def _marker(array, ns: str, marker_id: int):
@@ -31,7 +32,7 @@ def _position(marker) -> np.ndarray:
     return np.array([p.x, p.y, p.z])
 
 
-@pytest.mark.flaky(reruns=2, reruns_delay=2)
+@pytest.mark.realtime
 def test_main_job_bag_is_canonical_and_holds_the_scene(graph, operator, ros_node):
     from sensor_msgs.msg import JointState
 
@@ -58,32 +59,32 @@ def test_main_job_bag_is_canonical_and_holds_the_scene(graph, operator, ros_node
     topics = {}
     for topic, _, msg in read_bag(result.bag_path):
         topics.setdefault(topic, []).append(msg)
-    states = {rc.stamp_to_ns(s.header.stamp): s for s in topics[rc.ROBOT_STATE_TOPIC]}
+    states = {rc.stamp_to_ns(s.header.stamp): s for s in topics[names.ROBOT_STATE_TOPIC]}
     span_s = (max(states) - min(states)) * 1e-9
 
     # 2. At >= 20 Hz over the run, world frame, every header stamped with a recorded robot state.
     # (a scene message recorded before the recorder's first robot state may show an earlier one)
     first = min(states)
     in_run = lambda msg: rc.stamp_to_ns(msg.header.stamp) >= first  # noqa: E731
-    arrays = [a for a in topics[rc.SCENE_MARKERS_TOPIC] if in_run(a.markers[0])]
+    arrays = [a for a in topics[names.SCENE_MARKERS_TOPIC] if in_run(a.markers[0])]
     for topic in SCENE_TOPICS:
         assert len(topics[topic]) >= 20.0 * span_s, (topic, len(topics[topic]), span_s)
     for array in arrays:
         stamps = {rc.stamp_to_ns(m.header.stamp) for m in array.markers}
         assert len(stamps) == 1 and stamps <= set(states), 'marker stamps: not one robot state'
-        assert {m.header.frame_id for m in array.markers} == {rc.WORLD_FRAME}
+        assert {m.header.frame_id for m in array.markers} == {names.WORLD_FRAME}
         assert {m.ns for m in array.markers} == {'casualty', 'panda', 'grasp_path', 'base'}
     for topic in SCENE_TOPICS[1:]:
         assert all(rc.stamp_to_ns(m.header.stamp) in states
                    for m in topics[topic] if in_run(m)), topic
-        assert {m.header.frame_id for m in topics[topic]} == {rc.WORLD_FRAME}, topic
+        assert {m.header.frame_id for m in topics[topic]} == {names.WORLD_FRAME}, topic
     # the same (ns, id) set in every array: viewers update the objects in place
     ids = {tuple(sorted((m.ns, m.id) for m in a.markers)) for a in arrays}
     assert len(ids) == 1
 
     # 3. The robot: every capsule end where the recorded joints put it (world = wMb * base).
     panda = PandaModel.load()
-    wMb = rc.from_pose(topics[rc.ROBOT_PLAN_TOPIC][-1].base_pose.pose)
+    wMb = rc.from_pose(topics[names.ROBOT_PLAN_TOPIC][-1].base_pose.pose)
     worst_robot = 0.0
     for array in arrays[::5]:
         state = states[rc.stamp_to_ns(array.markers[0].header.stamp)]
@@ -95,7 +96,7 @@ def test_main_job_bag_is_canonical_and_holds_the_scene(graph, operator, ros_node
                 drawn = _position(_marker(array, 'panda', marker_id))
                 worst_robot = max(worst_robot, np.linalg.norm(drawn - world))
     assert worst_robot < 1e-3, f'robot capsules off by {1e3 * worst_robot:.3f} mm'
-    for js in filter(in_run, topics[rc.SCENE_ROBOT_JOINTS_TOPIC]):
+    for js in filter(in_run, topics[names.SCENE_ROBOT_JOINTS_TOPIC]):
         q = states[rc.stamp_to_ns(js.header.stamp)].measured_joint_state.position
         assert np.allclose(js.position, q, atol=0.0)
 
@@ -105,7 +106,7 @@ def test_main_job_bag_is_canonical_and_holds_the_scene(graph, operator, ros_node
     truth = sorted(true_limb, key=lambda x: x[0])
     t_true = np.array([t for t, _ in truth], dtype=float)
     th_true = np.vstack([th for _, th in truth])
-    arm = ArmModel.default(side=topics[rc.LIMB_PLAN_TOPIC][-1].side)
+    arm = ArmModel.default(side=topics[names.LIMB_PLAN_TOPIC][-1].side)
     worst_arm, compared = 0.0, 0
     for array in arrays:
         t = float(rc.stamp_to_ns(array.markers[0].header.stamp))

@@ -61,7 +61,7 @@ class Launcher:
 
 
 @pytest.fixture
-def launcher(tmp_path):
+def launcher(tmp_path, starts_graph):
     running = Launcher(tmp_path, '--restart-backoff', '0.5')
     try:
         assert running.wait_for('graph ready', 150.0), running.text()
@@ -116,14 +116,15 @@ def test_kill_9_idle_planner_is_restarted_and_the_graph_plans_on(launcher, ros_n
 
 def test_idle_recorder_is_restarted_but_a_recording_one_stops_the_graph(launcher, ros_node):
     from bioplan_msgs.srv import StartRecording
+    from bioplan_safety import names
     from bioplan_safety.ros import common as rc
     monitor = launcher.node_pid('safety_monitor')
     os.kill(launcher.node_pid('recorder'), signal.SIGKILL)
     assert launcher.wait_for('[launcher] restarted recorder', 30.0), launcher.text()
     assert launcher.node_pid('safety_monitor') == monitor
-    client = ros_node.create_client(StartRecording, rc.RECORDER_START_SERVICE)
+    client = ros_node.create_client(StartRecording, names.RECORDER_START_SERVICE)
     assert client.wait_for_service(timeout_sec=60.0)
-    started = rc.call_service(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+    started = rc.call_service(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                               StartRecording.Request(run_id='supervision_drill'), timeout=60.0)
     assert started.success, started.message
     os.kill(launcher.node_pid('recorder'), signal.SIGKILL)   # at once: no poll to wait for

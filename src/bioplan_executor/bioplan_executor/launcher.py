@@ -166,12 +166,12 @@ class Graph:
 
         from bioplan_msgs.msg import FrankaRobotState, SafetyStatus
         from bioplan_msgs.srv import ListScenarios, PlanRobotMotion, StartRecording
+        from bioplan_safety import names
         from bioplan_safety.ros import common as rc
-
-        checks_srv = {'planner': (ListScenarios, rc.LIST_SCENARIOS_SERVICE),
-                      'executor': (PlanRobotMotion, rc.PLAN_ROBOT_SERVICE),
-                      'recorder': (StartRecording, rc.RECORDER_START_SERVICE),
-                      'safety_monitor': (Trigger, rc.MONITOR_RESET_SERVICE)}
+        checks_srv = {'planner': (ListScenarios, names.LIST_SCENARIOS_SERVICE),
+                      'executor': (PlanRobotMotion, names.PLAN_ROBOT_SERVICE),
+                      'recorder': (StartRecording, names.RECORDER_START_SERVICE),
+                      'safety_monitor': (Trigger, names.MONITOR_RESET_SERVICE)}
         from rclpy.executors import SingleThreadedExecutor
         context = rclpy.context.Context()
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -179,9 +179,9 @@ class Graph:
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         seen = {'robot_state': False, 'safety_status': False}
-        node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
+        node.create_subscription(FrankaRobotState, names.ROBOT_STATE_TOPIC,
                                  lambda _: seen.__setitem__('robot_state', True), rc.ROBOT_STATE_QOS)
-        node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC,
+        node.create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC,
                                  lambda _: seen.__setitem__('safety_status', True), rc.LATCHED_QOS)
         clients = {name: node.create_client(t, srv) for name, (t, srv) in checks_srv.items()
                    if name in self.processes}
@@ -214,12 +214,13 @@ class Graph:
         from rclpy.signals import SignalHandlerOptions
         from std_srvs.srv import Trigger
 
-        from bioplan_safety.ros import common as rc
+        from bioplan_safety import names
+
         context = rclpy.context.Context()
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node(f'bioplan_launcher_stop_{os.getpid()}', context=context)
         try:
-            client = node.create_client(Trigger, rc.MONITOR_STOP_SERVICE)
+            client = node.create_client(Trigger, names.MONITOR_STOP_SERVICE)
             if client.wait_for_service(timeout_sec=timeout):
                 from rclpy.executors import SingleThreadedExecutor
                 executor = SingleThreadedExecutor(context=context)

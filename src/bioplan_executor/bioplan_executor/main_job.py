@@ -37,7 +37,7 @@ def run(args) -> int:
     from bioplan_safety.ros.processes import find_executable
 
     from bioplan_executor.operator.client import OperatorClient
-    from bioplan_safety.ros.names import SafetyState
+    from bioplan_safety.names import SafetyState
     from bioplan_safety.ros.common import code_name
 
     graph = Graph(args.params)

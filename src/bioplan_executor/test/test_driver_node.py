@@ -16,6 +16,7 @@ from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces,
                               RobotPlan, SafetyStatus, ZeroJacobian)
 from geometry_msgs.msg import WrenchStamped
 from bioplan_safety import biomech
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.processes import wait_until
 from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp
@@ -88,16 +89,16 @@ class Probe:
         self.true_wrenches = Decoded(WrenchStamped, 2000)
         self.reactions = Decoded(ReactionForces, 500)
         for msg_type, topic, store in (
-                (FrankaRobotState, rc.ROBOT_STATE_TOPIC, self.states),
-                (ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC, self.jacobians),
+                (FrankaRobotState, names.ROBOT_STATE_TOPIC, self.states),
+                (ZeroJacobian, names.ZERO_JACOBIAN_TOPIC, self.jacobians),
                 (WrenchStamped, '/mock_franka_driver/true_wrench', self.true_wrenches),
                 (ReactionForces, '/mock_franka_driver/true_reactions', self.reactions)):
             node.create_subscription(msg_type, topic, lambda raw, d=store: d.append(raw),
                                      rc.ROBOT_STATE_QOS, raw=True)
-        self.traj_pub = node.create_publisher(JointTrajectory, rc.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
-        self.status_pub = node.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
-        self.robot_plan_pub = node.create_publisher(RobotPlan, rc.ROBOT_PLAN_TOPIC, rc.LATCHED_QOS)
-        self.limb_plan_pub = node.create_publisher(LimbTrajectory, rc.LIMB_PLAN_TOPIC,
+        self.traj_pub = node.create_publisher(JointTrajectory, names.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
+        self.status_pub = node.create_publisher(SafetyStatus, names.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
+        self.robot_plan_pub = node.create_publisher(RobotPlan, names.ROBOT_PLAN_TOPIC, rc.LATCHED_QOS)
+        self.limb_plan_pub = node.create_publisher(LimbTrajectory, names.LIMB_PLAN_TOPIC,
                                                    rc.LATCHED_QOS)
         self.param_client = node.create_client(SetParameters, '/mock_franka_driver/set_parameters')
         self.start_ns = None
@@ -231,7 +232,7 @@ def holding_plan(panda, theta, q):
     wMg = biomech.grasp_pose(arm, theta)
     wMb = wMg @ np.linalg.inv(eMg) @ np.linalg.inv(panda.tcp_pose(q))
     plan = RobotPlan(plan_id='test_plan')
-    plan.base_pose.header.frame_id = rc.WORLD_FRAME
+    plan.base_pose.header.frame_id = names.WORLD_FRAME
     plan.base_pose.pose = rc.pose_msg(wMb)
     plan.hand_to_grasp = rc.pose_msg(eMg)
     plan.joint_trajectory = rc.joint_trajectory_msg(ARM_JOINT_NAMES, [0.0], q[None, :])

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.names import SafetyState
 
 from bioplan_executor.execution.core import (ExecutionError, ExecutionSupervisor, ExecutorParams,
                                              Observation, build_execution_trajectory,

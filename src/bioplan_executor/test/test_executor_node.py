@@ -30,8 +30,9 @@ from bioplan_msgs.action import ExecutePlan
 from bioplan_msgs.msg import (ErrorCodes, FrankaRobotState, LimbTrajectory, RobotPlan,
                               SafetyStatus)
 from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecording
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
-from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.names import SafetyState
 from bioplan_safety.ros.rclpy_private import LockedActionClient
 from bioplan_safety.biomech.model import JOINT_NAMES, ArmModel, grasp_pose_batch
 from bioplan_safety.ros.processes import NodeProcess, wait_until
@@ -60,7 +61,7 @@ def limb_plan(plan_id: str, side: str = 'right', n: int = 6, goal=GOAL_THETA) ->
     arm = ArmModel.default(side)
     thetas = np.linspace(0.0, 1.0, n)[:, None] * np.asarray(goal)[None, :]
     msg = LimbTrajectory()
-    msg.header.frame_id = rc.WORLD_FRAME
+    msg.header.frame_id = names.WORLD_FRAME
     msg.plan_id = plan_id
     msg.side = side
     msg.force_model = 'min_reaction'
@@ -82,8 +83,8 @@ class FakeRecorder:
 
     def enable(self, on: bool):
         if on and not self.services:
-            self.services = [self.node.create_service(StartRecording, rc.RECORDER_START_SERVICE, self._start),
-                             self.node.create_service(StopRecording, rc.RECORDER_STOP_SERVICE, self._stop)]
+            self.services = [self.node.create_service(StartRecording, names.RECORDER_START_SERVICE, self._start),
+                             self.node.create_service(StopRecording, names.RECORDER_STOP_SERVICE, self._stop)]
         elif not on:
             for service in self.services:
                 self.node.destroy_service(service)
@@ -120,12 +121,12 @@ class Graph:
         self.monitor = FakeMonitor(self.node, margin=MARGIN)
         self.recorder = FakeRecorder(self.node)
         self.commands = []   # (monotonic receive time, JointTrajectory)
-        self.node.create_subscription(JointTrajectory, rc.TRAJECTORY_TOPIC,
+        self.node.create_subscription(JointTrajectory, names.TRAJECTORY_TOPIC,
                                       lambda m: self.commands.append((time.monotonic(), m)), rc.COMMAND_QOS)
         self.latched = {}
-        self.state = LatestMessage(self.poll_node, FrankaRobotState, rc.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
-        self.plan_client = self.node.create_client(PlanRobotMotion, rc.PLAN_ROBOT_SERVICE)
-        self.action = LockedActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
+        self.state = LatestMessage(self.poll_node, FrankaRobotState, names.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
+        self.plan_client = self.node.create_client(PlanRobotMotion, names.PLAN_ROBOT_SERVICE)
+        self.action = LockedActionClient(self.node, ExecutePlan, names.EXECUTE_ACTION)
         self.processes = {}
         self.panda = PandaModel.load()
 
@@ -155,7 +156,7 @@ class Graph:
     # --- planner stand-in -------------------------------------------------------------------------
     def serve_plans(self, on: bool):
         if on and self.planner_service is None:
-            self.planner_service = self.node.create_service(GetPlan, rc.GET_PLAN_SERVICE, self._get_plan)
+            self.planner_service = self.node.create_service(GetPlan, names.GET_PLAN_SERVICE, self._get_plan)
         elif not on and self.planner_service is not None:
             self.node.destroy_service(self.planner_service)
             self.planner_service = None
@@ -300,9 +301,9 @@ def test_robot_motion_service(graph):
     response = graph.plan_robot('svc', seed=4)
     assert response.success, response.message
     plan = response.robot_plan
-    assert plan.plan_id == 'svc' and plan.base_pose.header.frame_id == rc.WORLD_FRAME
-    names, times, q, dq = rc.from_joint_trajectory(plan.joint_trajectory)
-    assert tuple(names) == graph.panda.joint_names and len(times) >= 6
+    assert plan.plan_id == 'svc' and plan.base_pose.header.frame_id == names.WORLD_FRAME
+    joints, times, q, dq = rc.from_joint_trajectory(plan.joint_trajectory)
+    assert tuple(joints) == graph.panda.joint_names and len(times) >= 6
     assert times[0] == 0.0 and np.all(np.diff(times) > 0)
     assert np.all(q >= graph.panda.q_min) and np.all(q <= graph.panda.q_max)
     np.testing.assert_allclose(dq[0], 0.0)
@@ -318,7 +319,7 @@ def test_robot_motion_service(graph):
     again = graph.plan_robot('svc', seed=4).robot_plan
     assert again.base_pose.pose == plan.base_pose.pose
     # The RobotPlan is latched on /bioplan/robot_plan: a late subscriber gets it.
-    sub = graph.node.create_subscription(RobotPlan, rc.ROBOT_PLAN_TOPIC, latched.append, rc.LATCHED_QOS)
+    sub = graph.node.create_subscription(RobotPlan, names.ROBOT_PLAN_TOPIC, latched.append, rc.LATCHED_QOS)
     assert wait_until(lambda: latched, 10.0), 'robot plan not latched'
     graph.node.destroy_subscription(sub)
     assert latched[-1].plan_id == 'svc'
@@ -435,11 +436,11 @@ def test_execution_streams_and_the_driver_follows(graph):
     # The executed plans are latched for the monitor, the driver and the recorder.
     got = {}
     subs = [graph.node.create_subscription(t, topic, lambda m, k=topic: got.__setitem__(k, m), rc.LATCHED_QOS)
-            for t, topic in ((LimbTrajectory, rc.LIMB_PLAN_TOPIC), (RobotPlan, rc.ROBOT_PLAN_TOPIC))]
+            for t, topic in ((LimbTrajectory, names.LIMB_PLAN_TOPIC), (RobotPlan, names.ROBOT_PLAN_TOPIC))]
     assert wait_until(lambda: len(got) == 2, 10.0)
     for sub in subs:
         graph.node.destroy_subscription(sub)
-    assert got[rc.LIMB_PLAN_TOPIC].plan_id == 'run' and got[rc.ROBOT_PLAN_TOPIC].plan_id == 'run'
+    assert got[names.LIMB_PLAN_TOPIC].plan_id == 'run' and got[names.ROBOT_PLAN_TOPIC].plan_id == 'run'
 
 
 def test_second_goal_is_busy_and_cancel_holds(graph):

@@ -21,6 +21,7 @@ from std_srvs.srv import Trigger
 from bioplan_msgs.action import ExecutePlan
 from bioplan_msgs.msg import FrankaRobotState, SafetyStatus
 from bioplan_msgs.srv import PlanLimbTrajectory, PlanRobotMotion
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.rclpy_private import LockedActionClient
 from bioplan_safety.ros.processes import NodeProcess, wait_until
@@ -35,7 +36,7 @@ FAST = ['-p', 'monitor_timeout:=0.6', '-p', 'driver_timeout:=0.6', '-p', 'startu
 
 
 @pytest.fixture(scope='module')
-def real_graph(tmp_path_factory):
+def real_graph(tmp_path_factory, starts_graph):
     tmp = tmp_path_factory.mktemp('real_graph')
     context = rclpy.context.Context()
     rclpy.init(context=context)
@@ -51,7 +52,7 @@ def real_graph(tmp_path_factory):
         return processes[name]
 
     graph = {'node': node, 'tmp': tmp, 'processes': processes, 'start': start,
-             'state': LatestMessage(poll, FrankaRobotState, rc.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)}
+             'state': LatestMessage(poll, FrankaRobotState, names.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)}
     try:
         start('driver', 'bioplan_executor', 'mock_franka_driver', '--ros-args', '-p', 'seed:=2')
         # Lenient data-age limits: this test is about the executor among real nodes, on a
@@ -61,9 +62,9 @@ def real_graph(tmp_path_factory):
         start('recorder', 'bioplan_safety', 'recorder', '--ros-args', '-p', f'bags_dir:={tmp / "bags"}')
         start('planner', 'bioplan_planner', 'planner')
         start('executor', 'bioplan_executor', 'executor', '--ros-args', *FAST)
-        graph['action'] = LockedActionClient(node, ExecutePlan, rc.EXECUTE_ACTION)
+        graph['action'] = LockedActionClient(node, ExecutePlan, names.EXECUTE_ACTION)
         assert graph['action'].wait_for_server(timeout_sec=60.0), 'executor action not up'
-        for srv_type, name in ((PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE), (PlanRobotMotion, rc.PLAN_ROBOT_SERVICE)):
+        for srv_type, name in ((PlanLimbTrajectory, names.PLAN_LIMB_SERVICE), (PlanRobotMotion, names.PLAN_ROBOT_SERVICE)):
             assert node.create_client(srv_type, name).wait_for_service(timeout_sec=60.0), name
         yield graph
     finally:
@@ -79,17 +80,17 @@ def real_graph(tmp_path_factory):
 
 def _reset_monitor(graph):
     """Clear a latched STOP/FAULT left by an earlier test (the real monitor latches)."""
-    assert rc.call_service(graph['node'], Trigger, rc.MONITOR_RESET_SERVICE, Trigger.Request(),
+    assert rc.call_service(graph['node'], Trigger, names.MONITOR_RESET_SERVICE, Trigger.Request(),
                            timeout=30.0).success
     latest = []
-    sub = graph['node'].create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, latest.append, rc.LATCHED_QOS)
+    sub = graph['node'].create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, latest.append, rc.LATCHED_QOS)
     ok = wait_until(lambda: latest and latest[-1].state in (SafetyStatus.OK, SafetyStatus.WARN), 10.0)
     graph['node'].destroy_subscription(sub)
     assert ok, f'monitor not OK after reset: {latest[-1].reason if latest else "no status"}'
     # A mock driver that has held on a STOP/FAULT places its robot at a new plan's start only
     # after its next command: an empty trajectory (hold) re-arms it.
     from trajectory_msgs.msg import JointTrajectory
-    hold = graph['node'].create_publisher(JointTrajectory, rc.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
+    hold = graph['node'].create_publisher(JointTrajectory, names.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
     wait_until(lambda: hold.get_subscription_count() > 0, 5.0)
     hold.publish(JointTrajectory())
     time.sleep(0.2)
@@ -99,11 +100,11 @@ def _reset_monitor(graph):
 def _plan(graph, seed):
     node = graph['node']
     _reset_monitor(graph)
-    limb = rc.call_service(node, PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE,
+    limb = rc.call_service(node, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE,
                            PlanLimbTrajectory.Request(start_pose='rest', goal_pose='raised_vertical', seed=seed),
                            timeout=120.0)
     assert limb.success, limb.message
-    robot = rc.call_service(node, PlanRobotMotion, rc.PLAN_ROBOT_SERVICE,
+    robot = rc.call_service(node, PlanRobotMotion, names.PLAN_ROBOT_SERVICE,
                             PlanRobotMotion.Request(plan_id=limb.plan_id, seed=seed), timeout=120.0)
     assert robot.success, robot.message
     return limb, robot.robot_plan

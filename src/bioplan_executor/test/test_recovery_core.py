@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.names import SafetyState
 
 from bioplan_safety.biomech.model import ArmModel, grasp_pose_batch
 from bioplan_safety.robot.panda import PandaModel

@@ -72,6 +72,7 @@ from rclpy.node import Node
 from bioplan_msgs.msg import ErrorCodes, LimbTrajectory, NamedPose as NamedPoseMsg
 from bioplan_msgs.msg import Scenario as ScenarioMsg
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.params import group, param
 from bioplan_safety.ros.params import declare
@@ -190,11 +191,11 @@ class PlannerNode(Node):
         self.worker.start()     # pre-started: a request pays only the pipe, not the imports
         self.plan_group = ReentrantCallbackGroup()
         self.query_group = MutuallyExclusiveCallbackGroup()
-        self.create_service(PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE, self._on_plan,
+        self.create_service(PlanLimbTrajectory, names.PLAN_LIMB_SERVICE, self._on_plan,
                             callback_group=self.plan_group)
-        self.create_service(GetPlan, rc.GET_PLAN_SERVICE, self._on_get_plan,
+        self.create_service(GetPlan, names.GET_PLAN_SERVICE, self._on_get_plan,
                             callback_group=self.query_group)
-        self.create_service(ListScenarios, rc.LIST_SCENARIOS_SERVICE, self._on_list,
+        self.create_service(ListScenarios, names.LIST_SCENARIOS_SERVICE, self._on_list,
                             callback_group=self.query_group)
         self.get_logger().info(
             f'planner ready: {len(self.scenarios.poses)} poses, {len(self.scenarios.scenarios)} '
@@ -391,7 +392,7 @@ class PlannerNode(Node):
         stamp = self.get_clock().now().to_msg()
         msg = LimbTrajectory()
         msg.header.stamp = stamp
-        msg.header.frame_id = rc.WORLD_FRAME
+        msg.header.frame_id = names.WORLD_FRAME
         msg.plan_id = plan_id
         msg.side = r.side
         msg.force_model = r.force_model
@@ -399,12 +400,12 @@ class PlannerNode(Node):
         steps = np.max(np.abs(np.diff(r.path, axis=0)), axis=1) if len(r.path) > 1 else []
         times = np.concatenate([[0.0], np.cumsum(steps) / self.params.limb_joint_speed])
         msg.trajectory = rc.joint_trajectory_msg(r.joint_names, times, r.path,
-                                                 frame_id=rc.WORLD_FRAME)
+                                                 frame_id=names.WORLD_FRAME)
         msg.trajectory.header.stamp = stamp
         msg.grasp_poses = [rc.pose_msg(T) for T in r.grasp_poses]
         rx = r.reactions
         msg.predicted_forces = [
-            rc.reaction_forces_msg(rx[i], r.force_model, stamp=stamp, frame_id=rc.WORLD_FRAME,
+            rc.reaction_forces_msg(rx[i], r.force_model, stamp=stamp, frame_id=names.WORLD_FRAME,
                                    axis=rx.elbow_torque_axis[i])
             for i in range(len(r.path))]
         msg.force_margins = [float(m) for m in r.force_margins]

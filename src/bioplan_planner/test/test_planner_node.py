@@ -13,6 +13,7 @@ import pytest
 
 from bioplan_msgs.msg import ErrorCodes
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.processes import wait_until
 
@@ -22,27 +23,27 @@ DEG = math.pi / 180.0
 
 
 def _plan(node, timeout=30.0, **fields):
-    return rc.call_service(node, PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE,
+    return rc.call_service(node, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE,
                            PlanLimbTrajectory.Request(**fields), timeout=timeout)
 
 
 @pytest.fixture
 def planner(node_process, ros_node):
     proc = node_process(*PLANNER, *FAST)
-    client = ros_node.create_client(ListScenarios, rc.LIST_SCENARIOS_SERVICE)
+    client = ros_node.create_client(ListScenarios, names.LIST_SCENARIOS_SERVICE)
     assert wait_until(lambda: client.service_is_ready() or not proc.alive(), 30.0)
     assert proc.alive(), proc.log_text()
     return proc
 
 
 def test_list_plan_and_get(planner, ros_node):
-    ls = rc.call_service(ros_node, ListScenarios, rc.LIST_SCENARIOS_SERVICE,
+    ls = rc.call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
                          ListScenarios.Request())
     assert ls.success and ls.error_code == ErrorCodes.SUCCESS
     assert ls.default_scenario == 'rest_to_raised_vertical' and len(ls.scenarios) == 5
     assert 'bitstar' in ls.planners and 'balanced' in ls.force_models
-    names = {p.name for p in ls.poses}
-    assert {'rest', 'raised_vertical', 'across_chest'} <= names
+    pose_names = {p.name for p in ls.poses}
+    assert {'rest', 'raised_vertical', 'across_chest'} <= pose_names
 
     r = _plan(ros_node, start_pose='rest', goal_pose='raised_vertical', seed=3)
     assert r.success, r.message
@@ -55,7 +56,7 @@ def test_list_plan_and_get(planner, ros_node):
     assert list(t.trajectory.joint_names)[0] == 'shoulder_flexion'
     assert t.trajectory.points[-1].positions[0] == pytest.approx(90 * DEG, abs=1e-12)
     assert t.to_position_length <= t.mp_position_length + 1e-6 or t.to_improved
-    g = rc.call_service(ros_node, GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id=r.plan_id))
+    g = rc.call_service(ros_node, GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id=r.plan_id))
     assert g.success and g.trajectory.plan_id == r.plan_id
     assert len(g.trajectory.trajectory.points) == n
 
@@ -92,7 +93,7 @@ def test_bad_requests_answered_with_codes_and_node_keeps_serving(planner, ros_no
         r = _plan(ros_node, **fields)
         assert not r.success and r.error_code == code, (fields, r.error_code, r.message)
         assert r.message and r.plan_id == ''
-    g = rc.call_service(ros_node, GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id='nope'))
+    g = rc.call_service(ros_node, GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id='nope'))
     assert not g.success and g.error_code == ErrorCodes.UNKNOWN_PLAN
     ok = _plan(ros_node, start_pose='rest', goal_pose='abducted_90', seed=2)
     assert ok.success, ok.message
@@ -103,7 +104,7 @@ def test_second_concurrent_plan_is_busy_and_queries_stay_responsive(planner, ros
     # A request that always uses its whole MP budget (no solution exists under shoulder relief).
     slow = PlanLimbTrajectory.Request(start_pose='rest', goal_pose='raised_vertical',
                                       force_model='shoulder_relief', mp_time_budget=4.0, seed=1)
-    client = ros_node.create_client(PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE)
+    client = ros_node.create_client(PlanLimbTrajectory, names.PLAN_LIMB_SERVICE)
     assert client.wait_for_service(timeout_sec=10.0)
     done = threading.Event()
     first = client.call_async(slow)
@@ -111,7 +112,7 @@ def test_second_concurrent_plan_is_busy_and_queries_stay_responsive(planner, ros
     time.sleep(1.0)      # let the node start planning the first request
     t0 = time.monotonic()
     second = _plan(ros_node, start_pose='rest', goal_pose='abducted_90', seed=1)
-    ls = rc.call_service(ros_node, ListScenarios, rc.LIST_SCENARIOS_SERVICE,
+    ls = rc.call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
                          ListScenarios.Request())
     answered_while_planning = not done.is_set()
     assert second.error_code == ErrorCodes.BUSY and not second.success, second.message
@@ -148,7 +149,7 @@ def test_former_crash_pairs_are_planned_through_the_node(planner, ros_node, repr
 def _isolated_planner(node_process, ros_node, *params, log_name):
     args = [a for p in params for a in ('-p', p)]
     proc = node_process(*PLANNER, *FAST, *args, log_name=log_name)
-    client = ros_node.create_client(ListScenarios, rc.LIST_SCENARIOS_SERVICE)
+    client = ros_node.create_client(ListScenarios, names.LIST_SCENARIOS_SERVICE)
     assert wait_until(lambda: client.service_is_ready() or not proc.alive(), 30.0)
     assert proc.alive(), proc.log_text()
     return proc
@@ -177,7 +178,7 @@ def test_a_crash_without_fallback_is_refused_with_its_code(node_process, ros_nod
     r = _plan(ros_node, start_pose='rest', goal_pose='raised_vertical', seed=1)
     assert not r.success and r.error_code == ErrorCodes.PLANNER_CRASHED, r.message
     assert 'no fallback' in r.message and r.plan_id == ''
-    ls = rc.call_service(ros_node, ListScenarios, rc.LIST_SCENARIOS_SERVICE,
+    ls = rc.call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
                          ListScenarios.Request())
     assert ls.success
 
@@ -187,7 +188,7 @@ def test_a_hung_worker_is_killed_at_its_deadline_and_queries_keep_answering(node
     _isolated_planner(node_process, ros_node, 'worker_fault:=hang:bitstar',
                       'worker_deadline_factor:=1.0', 'worker_deadline_grace:=1.0',
                       log_name='planner_hang_drill')
-    client = ros_node.create_client(PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE)
+    client = ros_node.create_client(PlanLimbTrajectory, names.PLAN_LIMB_SERVICE)
     assert client.wait_for_service(timeout_sec=10.0)
     done = threading.Event()
     fut = client.call_async(PlanLimbTrajectory.Request(
@@ -195,7 +196,7 @@ def test_a_hung_worker_is_killed_at_its_deadline_and_queries_keep_answering(node
         seed=1))
     fut.add_done_callback(lambda _: done.set())
     time.sleep(0.5)
-    ls = rc.call_service(ros_node, ListScenarios, rc.LIST_SCENARIOS_SERVICE,
+    ls = rc.call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
                          ListScenarios.Request())
     assert ls.success and not done.is_set()
     assert done.wait(30.0)
@@ -239,7 +240,7 @@ def test_random_valid_pairs_are_all_answered_with_valid_paths(node_process, ros_
 
     proc = node_process(*PLANNER, '--ros-args', '-p', 'mp_time_budget:=0.25', '-p',
                         'to_time_budget:=0.1', log_name='planner_random_pairs')
-    client = ros_node.create_client(ListScenarios, rc.LIST_SCENARIOS_SERVICE)
+    client = ros_node.create_client(ListScenarios, names.LIST_SCENARIOS_SERVICE)
     assert wait_until(lambda: client.service_is_ready() or not proc.alive(), 30.0)
     arm = ArmModel.default('right')
     cm = CollisionModel(arm)

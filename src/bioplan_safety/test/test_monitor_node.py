@@ -9,6 +9,7 @@ import pytest
 from bioplan_msgs.msg import SafetyStatus
 from std_srvs.srv import Trigger
 
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.biomech import ArmModel, solve_reactions
 from bioplan_safety.bench.monitor import SyntheticScene
@@ -25,7 +26,7 @@ class StatusLog:
     def __init__(self, node):
         self.lock = threading.Lock()
         self.items = []
-        node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on, 1000)
+        node.create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, self._on, 1000)
 
     def _on(self, msg):
         with self.lock:
@@ -59,7 +60,7 @@ def trigger(node, name):
 
 
 # Latency on a shared 2-core VM: repeated (twice at most) when a host stall hits the episodes.
-@pytest.mark.flaky(reruns=2, reruns_delay=2)
+@pytest.mark.realtime
 def test_overload_stops_within_10_ms_of_the_offending_sample(node_process, ros_node):
     """Five overload episodes; after each STOP the test resets the monitor for the next one.
 
@@ -95,7 +96,7 @@ def test_overload_stops_within_10_ms_of_the_offending_sample(node_process, ros_n
         assert stop.margin <= 0.0 and stop.measured.model == 'measured'
         if sample in starts:  # (a reset inside an episode re-stops on a later sample)
             latencies.append((rc.stamp_to_ns(stop.header.stamp) - sample) / MS)
-        assert trigger(ros_node, rc.MONITOR_RESET_SERVICE).success
+        assert trigger(ros_node, names.MONITOR_RESET_SERVICE).success
         pos = i + 1
     print(f'STOP published {", ".join(f"{v:.2f}" for v in latencies)} ms after the offending samples')
     assert len(latencies) >= 3, f'only {len(latencies)} episodes stopped on their first sample'
@@ -116,7 +117,7 @@ def test_stop_is_latched_and_a_reset_during_overload_stops_again(node_process, r
     assert wait_until(lambda: len(log.where(lambda m: True)) > n + 10, 10.0)
     assert log.where(lambda m: True)[-1].state == SafetyStatus.STOP
     # A reset while the overload goes on: the next sample stops again.
-    reset = trigger(ros_node, rc.MONITOR_RESET_SERVICE)
+    reset = trigger(ros_node, names.MONITOR_RESET_SERVICE)
     assert reset.success and 'cleared STOP' in reset.message
     assert log.first(lambda m: m.state == SafetyStatus.STOP and
                      rc.stamp_to_ns(m.sample_stamp) > rc.stamp_to_ns(stop.sample_stamp) and
@@ -150,11 +151,11 @@ def test_forces_equal_the_core_and_operator_stop(node_process, ros_node):
                            atol=1e-5)
         checked += 1
     assert checked >= 20
-    stop = trigger(ros_node, rc.MONITOR_STOP_SERVICE)
+    stop = trigger(ros_node, names.MONITOR_STOP_SERVICE)
     assert stop.success
     latched = log.first(lambda m: m.state == SafetyStatus.STOP and m.reason == 'operator stop', 10.0)
     assert latched is not None and latched.latched
-    assert trigger(ros_node, rc.MONITOR_RESET_SERVICE).success
+    assert trigger(ros_node, names.MONITOR_RESET_SERVICE).success
     assert log.first(lambda m: m.state == SafetyStatus.OK and
                      m.header.stamp.sec * 10**9 + m.header.stamp.nanosec >
                      rc.stamp_to_ns(latched.header.stamp), 10.0) is not None
@@ -173,7 +174,7 @@ def test_nan_then_stale_then_silence_give_fault(node_process, ros_node):
     assert fault is not None and fault.latched and 'non-finite' in fault.reason, \
         fault and fault.reason
     assert wait_until(lambda: robot.returncode() is not None, 30.0)
-    reset = trigger(ros_node, rc.MONITOR_RESET_SERVICE)
+    reset = trigger(ros_node, names.MONITOR_RESET_SERVICE)
     assert reset.success and 'non-finite' in reset.message
     # Nothing flows after the reset: OK, and no silence FAULT (it is armed by new data only).
     ok = log.first(lambda m: m.state == SafetyStatus.OK and after(fault)(m), 10.0)
@@ -185,7 +186,7 @@ def test_nan_then_stale_then_silence_give_fault(node_process, ros_node):
     stale = log.first(lambda m: m.state == SafetyStatus.FAULT and after(ok)(m), 60.0)
     assert stale is not None and stale.latched and 'stale' in stale.reason, stale and stale.reason
     assert wait_until(lambda: robot.returncode() is not None, 30.0)
-    assert trigger(ros_node, rc.MONITOR_RESET_SERVICE).success
+    assert trigger(ros_node, names.MONITOR_RESET_SERVICE).success
     ok = log.first(lambda m: m.state == SafetyStatus.OK and after(stale)(m), 10.0)
     assert ok is not None
 

@@ -9,6 +9,8 @@ from bioplan_msgs.msg import ErrorCodes, FrankaRobotState, LimbTrajectory, Safet
 from bioplan_msgs.srv import StartRecording, StopRecording
 from std_msgs.msg import String
 
+from bioplan_safety import names
+
 from bioplan_safety.ros import common as rc
 from bioplan_safety.bags.reader import open_bag
 from bioplan_safety.ros.processes import wait_until
@@ -33,10 +35,10 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
     recorder = start_recorder(node_process, tmp_path)
-    plan_pub = ros_node.create_publisher(LimbTrajectory, rc.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
-    state_pub = ros_node.create_publisher(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
+    plan_pub = ros_node.create_publisher(LimbTrajectory, names.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
+    state_pub = ros_node.create_publisher(FrankaRobotState, names.ROBOT_STATE_TOPIC,
                                           rc.ROBOT_STATE_QOS)
-    status_pub = ros_node.create_publisher(SafetyStatus, rc.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
+    status_pub = ros_node.create_publisher(SafetyStatus, names.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
     other_pub = ros_node.create_publisher(String, '/not_recorded', 10)
     plan_pub.publish(LimbTrajectory(plan_id='before_start'))  # latched, before the bag opens
     # Latched topics are subscribed as soon as they are discovered, the others on start.
@@ -44,12 +46,12 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
     assert state_pub.get_subscription_count() == 0
     time.sleep(0.3)
 
-    started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+    started = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                    StartRecording.Request(run_id='counts'))
     assert started.success, started.message
     assert state_pub.get_subscription_count() == 1  # matched before the start returned
     assert started.bag_path == str(tmp_path / 'counts' / 'counts_0.mcap')
-    busy = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+    busy = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                 StartRecording.Request(run_id='other'))
     assert not busy.success and busy.error_code == ErrorCodes.BUSY
     n_states, n_status = 400, 20
@@ -63,16 +65,16 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
             status_pub.publish(SafetyStatus(reason=f'status {i // 20}'))
         time.sleep(0.001)
     time.sleep(1.0)  # reliable delivery of the tail
-    stopped = call(ros_node, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request())
+    stopped = call(ros_node, StopRecording, names.RECORDER_STOP_SERVICE, StopRecording.Request())
     assert stopped.success, stopped.message
     assert stopped.message_count == n_states + n_status + 1
     assert wait_until(lambda: state_pub.get_subscription_count() == 0, 10.0)  # idle: unsubscribed
-    again = call(ros_node, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request())
+    again = call(ros_node, StopRecording, names.RECORDER_STOP_SERVICE, StopRecording.Request())
     assert not again.success and again.error_code == ErrorCodes.NOT_READY
-    exists = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+    exists = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                   StartRecording.Request(run_id='counts'))
     assert not exists.success and exists.error_code == ErrorCodes.INVALID_ARGUMENT
-    bad = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+    bad = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                StartRecording.Request(run_id='../escape'))
     assert not bad.success and bad.error_code == ErrorCodes.INVALID_ARGUMENT
 
@@ -89,31 +91,31 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             schemas[channel.topic] = (schema.name, schema.encoding, channel.message_encoding,
                                       dict(channel.metadata))
-            if channel.topic == rc.ROBOT_STATE_TOPIC:
+            if channel.topic == names.ROBOT_STATE_TOPIC:
                 times.append(decoded.time)
-            elif channel.topic == rc.SAFETY_STATUS_TOPIC:
+            elif channel.topic == names.SAFETY_STATUS_TOPIC:
                 reasons.append(decoded.reason)
             else:
                 assert decoded.plan_id == 'before_start'
-    assert counts == {rc.ROBOT_STATE_TOPIC: n_states, rc.SAFETY_STATUS_TOPIC: n_status,
-                      rc.LIMB_PLAN_TOPIC: 1}
+    assert counts == {names.ROBOT_STATE_TOPIC: n_states, names.SAFETY_STATUS_TOPIC: n_status,
+                      names.LIMB_PLAN_TOPIC: 1}
     assert times == [float(i) for i in range(n_states)]
     assert reasons == [f'status {i}' for i in range(n_status)]
-    for topic, type_name in ((rc.ROBOT_STATE_TOPIC, 'bioplan_msgs/msg/FrankaRobotState'),
-                             (rc.SAFETY_STATUS_TOPIC, 'bioplan_msgs/msg/SafetyStatus'),
-                             (rc.LIMB_PLAN_TOPIC, 'bioplan_msgs/msg/LimbTrajectory')):
+    for topic, type_name in ((names.ROBOT_STATE_TOPIC, 'bioplan_msgs/msg/FrankaRobotState'),
+                             (names.SAFETY_STATUS_TOPIC, 'bioplan_msgs/msg/SafetyStatus'),
+                             (names.LIMB_PLAN_TOPIC, 'bioplan_msgs/msg/LimbTrajectory')):
         name, encoding, message_encoding, metadata = schemas[topic]
         assert (name, encoding, message_encoding) == (type_name, 'ros2msg', 'cdr')
         assert metadata['topic_type_hash'].startswith('RIHS01_')
         offered = yaml.safe_load(metadata['offered_qos_profiles'])
         assert offered[0]['reliability'] == 'reliable'
-        latched = topic != rc.ROBOT_STATE_TOPIC
+        latched = topic != names.ROBOT_STATE_TOPIC
         assert offered[0]['durability'] == ('transient_local' if latched else 'volatile')
     # This test's publishers are plain rclpy (rmw leaves padding unwritten and pads the payload
     # to 4 bytes): the recorder still writes every message as canonical CDR.
     from bioplan_safety.robot import cdr
-    types = {rc.ROBOT_STATE_TOPIC: FrankaRobotState, rc.SAFETY_STATUS_TOPIC: SafetyStatus,
-             rc.LIMB_PLAN_TOPIC: LimbTrajectory}
+    types = {names.ROBOT_STATE_TOPIC: FrankaRobotState, names.SAFETY_STATUS_TOPIC: SafetyStatus,
+             names.LIMB_PLAN_TOPIC: LimbTrajectory}
     for message in open_bag(stopped.bag_path).messages:
         cdr.check_canonical(message.data, types[message.topic])
     info = yaml.safe_load((tmp_path / 'counts' / 'metadata.yaml').read_text())
@@ -126,9 +128,9 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
 
 def test_kill_9_loses_at_most_the_last_second(node_process, ros_node, tmp_path):
     recorder = start_recorder(node_process, tmp_path, '-p', 'flush_period:=0.25')
-    state_pub = ros_node.create_publisher(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
+    state_pub = ros_node.create_publisher(FrankaRobotState, names.ROBOT_STATE_TOPIC,
                                           rc.ROBOT_STATE_QOS)
-    started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+    started = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                    StartRecording.Request(run_id='crash'))
     assert started.success, started.message
     assert state_pub.get_subscription_count() == 1
@@ -148,7 +150,7 @@ def test_kill_9_loses_at_most_the_last_second(node_process, ros_node, tmp_path):
         time.sleep(0.002)
     bag = open_bag(tmp_path / 'crash')
     assert not bag.report.complete
-    recovered = {decoded.time for _, decoded in bag.decoded(rc.ROBOT_STATE_TOPIC)}
+    recovered = {decoded.time for _, decoded in bag.decoded(names.ROBOT_STATE_TOPIC)}
     old = [t for t in sent if t < t_kill - 1.0]
     assert len(old) > 300
     missing = [t for t in old if t not in recovered]
@@ -160,24 +162,24 @@ def test_kill_9_loses_at_most_the_last_second(node_process, ros_node, tmp_path):
     result = analyze(tmp_path / 'crash', tmp_path / 'analysis', plots=False)
     assert not result.summary['bag']['complete']
     assert result.summary['bag']['messages'] == len(bag.messages)
-    assert result.summary['topics'][rc.ROBOT_STATE_TOPIC] >= len(old)
+    assert result.summary['topics'][names.ROBOT_STATE_TOPIC] >= len(old)
 
 
 def test_state_file_names_the_open_bag_and_outlives_a_kill(node_process, ros_node, tmp_path):
     """The launcher's supervisor decides restart-or-stop from this file after the recorder died."""
     state = tmp_path / 'recorder.recording'
     recorder = start_recorder(node_process, tmp_path / 'bags', '-p', f'state_file:={state}')
-    refused = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+    refused = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                    StartRecording.Request(run_id='bad', topics=['relative/topic']))
     assert refused.error_code == ErrorCodes.INVALID_ARGUMENT and not state.exists()
-    started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+    started = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                    StartRecording.Request(run_id='first'))
     assert started.success, started.message
     assert state.read_text().strip() == started.bag_path     # there before the start answered
-    stopped = call(ros_node, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request())
+    stopped = call(ros_node, StopRecording, names.RECORDER_STOP_SERVICE, StopRecording.Request())
     assert stopped.success, stopped.message
     assert not state.exists()
-    started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+    started = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                    StartRecording.Request(run_id='second'))
     assert started.success and state.read_text().strip() == started.bag_path
     recorder.kill()
@@ -189,9 +191,9 @@ def test_state_file_names_the_open_bag_and_outlives_a_kill(node_process, ros_nod
 def test_signal_finishes_the_open_bag(node_process, ros_node, tmp_path, sig):
     import signal
     recorder = start_recorder(node_process, tmp_path)
-    state_pub = ros_node.create_publisher(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
+    state_pub = ros_node.create_publisher(FrankaRobotState, names.ROBOT_STATE_TOPIC,
                                           rc.ROBOT_STATE_QOS)
-    started = call(ros_node, StartRecording, rc.RECORDER_START_SERVICE,
+    started = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                    StartRecording.Request(run_id='signalled'))
     assert started.success, started.message
     for i in range(100):
@@ -204,6 +206,6 @@ def test_signal_finishes_the_open_bag(node_process, ros_node, tmp_path, sig):
     assert wait_until(lambda: recorder.returncode() is not None, 20.0)
     assert recorder.returncode() == 0, recorder.log_text()
     bag = open_bag(tmp_path / 'signalled')
-    assert bag.report.complete and len(bag.on(rc.ROBOT_STATE_TOPIC)) == 100
+    assert bag.report.complete and len(bag.on(names.ROBOT_STATE_TOPIC)) == 100
     info = yaml.safe_load((tmp_path / 'signalled' / 'metadata.yaml').read_text())
     assert info['rosbag2_bagfile_information']['message_count'] == 100

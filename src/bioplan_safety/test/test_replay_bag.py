@@ -9,6 +9,8 @@ import pytest
 from bioplan_msgs.msg import SafetyStatus
 from diagnostic_msgs.msg import DiagnosticArray
 
+from bioplan_safety import names
+
 from bioplan_safety.ros import common as rc
 from bioplan_safety.biomech import solve_reactions
 from bioplan_safety.bench.monitor import SyntheticScene, write_scene_bag
@@ -28,7 +30,7 @@ def scene():
 
 # Reruns after a pause, the assertions unchanged: it has failed in the full suite but not alone
 # (open, docs/decisions.md).
-@pytest.mark.flaky(reruns=2, reruns_delay=10)
+@pytest.mark.realtime
 @pytest.mark.parametrize('legacy_cdr', [False, True], ids=['canonical', 'legacy'])
 def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ros_node, tmp_path,
                                                           legacy_cdr):
@@ -58,16 +60,16 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
     # The test takes every replayed topic raw, beside the monitor, to check what went out.
     replayed = {name: topic.type for name, topic in open_bag(bag).topics.items()
                 if topic.message_count}
-    assert sorted(replayed) == sorted([rc.LIMB_PLAN_TOPIC, rc.ROBOT_PLAN_TOPIC,
-                                       rc.ROBOT_STATE_TOPIC, rc.ZERO_JACOBIAN_TOPIC])
+    assert sorted(replayed) == sorted([names.LIMB_PLAN_TOPIC, names.ROBOT_PLAN_TOPIC,
+                                       names.ROBOT_STATE_TOPIC, names.ZERO_JACOBIAN_TOPIC])
     raw = {name: [] for name in replayed}
     for name, type_name in replayed.items():
-        qos = rc.ROBOT_STATE_QOS if name in (rc.ROBOT_STATE_TOPIC, rc.ZERO_JACOBIAN_TOPIC) \
+        qos = rc.ROBOT_STATE_QOS if name in (names.ROBOT_STATE_TOPIC, names.ZERO_JACOBIAN_TOPIC) \
             else rc.LATCHED_QOS
         ros_node.create_subscription(message_type(type_name), name, raw[name].append, qos, raw=True)
-    ros_node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, on_status, 100)
+    ros_node.create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, on_status, 100)
     ros_node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
-    assert wait_until(lambda: ros_node.count_publishers(rc.SAFETY_STATUS_TOPIC) > 0, 30.0)
+    assert wait_until(lambda: ros_node.count_publishers(names.SAFETY_STATUS_TOPIC) > 0, 30.0)
     t_start = time.time_ns()
     # replay_bag starts once every topic has two subscribers: the monitor and this test (whose
     # own subscriptions can match seconds after the monitor's: docs/decisions.md)
@@ -97,7 +99,7 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
     assert 'fewer than' not in replay.log_text(), replay.log_text()
     # What went out is canonical CDR: apart from the transport's padding to 4 bytes (zeros
     # after the end), nothing to trim and no stray byte in the padding.
-    assert wait_until(lambda: all(len(raw[name]) == (N if name in (rc.ROBOT_STATE_TOPIC, rc.ZERO_JACOBIAN_TOPIC)
+    assert wait_until(lambda: all(len(raw[name]) == (N if name in (names.ROBOT_STATE_TOPIC, names.ZERO_JACOBIAN_TOPIC)
                                                       else 1) for name in raw), 5.0), \
         ({name: len(m) for name, m in raw.items()}, replay.log_text())
     for name, messages in raw.items():
@@ -113,9 +115,9 @@ def test_without_restamping_the_monitor_sees_stale_data(scene, node_process, ros
     node_process('bioplan_safety', 'safety_monitor')
     faults = []
     ros_node.create_subscription(
-        SafetyStatus, rc.SAFETY_STATUS_TOPIC,
+        SafetyStatus, names.SAFETY_STATUS_TOPIC,
         lambda msg: faults.append(msg.reason) if msg.state == SafetyStatus.FAULT else None, 100)
-    assert wait_until(lambda: ros_node.count_publishers(rc.SAFETY_STATUS_TOPIC) > 0, 30.0)
+    assert wait_until(lambda: ros_node.count_publishers(names.SAFETY_STATUS_TOPIC) > 0, 30.0)
     replay = node_process('bioplan_safety', 'replay_bag', str(bag), '--no-restamp',
                           '--wait-subscribers', '10')
     assert wait_until(lambda: replay.returncode() is not None, 60.0)

@@ -119,6 +119,7 @@ def _plan_messages(panda, theta):
     """RobotPlan + LimbTrajectory whose hand (at the ready pose) holds the default right arm."""
     from bioplan_msgs.msg import LimbTrajectory, RobotPlan
     from bioplan_safety import biomech
+    from bioplan_safety import names
     from bioplan_safety.ros import common as rc
     from bioplan_safety.robot.panda import ARM_JOINT_NAMES, default_hand_to_grasp
     arm = biomech.ArmModel.default('right')
@@ -126,7 +127,7 @@ def _plan_messages(panda, theta):
     q = panda.q_neutral
     wMb = biomech.grasp_pose(arm, theta) @ np.linalg.inv(eMg) @ np.linalg.inv(panda.tcp_pose(q))
     plan = RobotPlan(plan_id='driver_bench')
-    plan.base_pose.header.frame_id = rc.WORLD_FRAME
+    plan.base_pose.header.frame_id = names.WORLD_FRAME
     plan.base_pose.pose = rc.pose_msg(wMb)
     plan.hand_to_grasp = rc.pose_msg(eMg)
     plan.joint_trajectory = rc.joint_trajectory_msg(ARM_JOINT_NAMES, [0.0], q[None, :])
@@ -194,6 +195,7 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
     from std_srvs.srv import Trigger
 
     from bioplan_msgs.msg import FrankaRobotState, ZeroJacobian
+    from bioplan_safety import names
     from bioplan_safety.ros import common as rc
     from bioplan_safety.ros.processes import NodeProcess, wait_until
     from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel
@@ -216,16 +218,16 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
     node = rclpy.create_node(f'driver_bench_{os.getpid()}', context=context)
     capacity = int(rate_hz * (duration_s + 5.0)) + 1000
     states, jacobians = _RawRecorder(capacity), _RawRecorder(capacity)
-    node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC, states, rc.ROBOT_STATE_QOS,
+    node.create_subscription(FrankaRobotState, names.ROBOT_STATE_TOPIC, states, rc.ROBOT_STATE_QOS,
                              raw=True)
-    node.create_subscription(ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC, jacobians, rc.ROBOT_STATE_QOS,
+    node.create_subscription(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC, jacobians, rc.ROBOT_STATE_QOS,
                              raw=True)
     diagnostics = []
     node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
-    traj_pub = node.create_publisher(rc.JointTrajectory, rc.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
+    traj_pub = node.create_publisher(rc.JointTrajectory, names.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
     from bioplan_msgs.msg import LimbTrajectory, RobotPlan
-    plan_pub = node.create_publisher(RobotPlan, rc.ROBOT_PLAN_TOPIC, rc.LATCHED_QOS)
-    limb_pub = node.create_publisher(LimbTrajectory, rc.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
+    plan_pub = node.create_publisher(RobotPlan, names.ROBOT_PLAN_TOPIC, rc.LATCHED_QOS)
+    limb_pub = node.create_publisher(LimbTrajectory, names.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
     reset = node.create_client(Trigger, '/mock_franka_driver/reset_loop_stats')
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)

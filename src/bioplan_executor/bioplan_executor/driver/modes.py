@@ -64,7 +64,7 @@ from __future__ import annotations
 import enum
 from typing import NamedTuple, Tuple
 
-from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.names import SafetyState
 
 __all__ = [
     'ROBOT_MODE_OTHER', 'ROBOT_MODE_IDLE', 'ROBOT_MODE_MOVE', 'ROBOT_MODE_REFLEX',
@@ -81,7 +81,7 @@ ROBOT_MODE_USER_STOPPED = 5
 ROBOT_MODE_NAMES = {0: 'OTHER', 1: 'IDLE', 2: 'MOVE', 3: 'GUIDING', 4: 'REFLEX',
                     5: 'USER_STOPPED', 6: 'AUTOMATIC_ERROR_RECOVERY'}
 
-# SafetyStatus states, short names for the rules below (bioplan_safety.ros.names: ROS-free).
+# SafetyStatus states, short names for the rules below (bioplan_safety.names: ROS-free).
 STATUS_OK, STATUS_WARN, STATUS_STOP, STATUS_FAULT = SafetyState
 
 

@@ -46,6 +46,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
                               SafetyStatus, ZeroJacobian)
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.params import group, param, values_of
 from bioplan_safety.ros.params import declare
@@ -101,23 +102,23 @@ class MockFrankaDriver(Node):
         # Canonical CDR on every topic (bioplan_safety.ros.common.CanonicalPublisher): the 1 kHz ones publish
         # their checked templates' bytes, the others are serialised by bioplan_safety.robot.cdr.
         pub = lambda *a: rc.create_publisher(self, *a)  # noqa: E731
-        self.state_pub = pub(FrankaRobotState, rc.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
-        self.jacobian_pub = pub(ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC, rc.ROBOT_STATE_QOS)
+        self.state_pub = pub(FrankaRobotState, names.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
+        self.jacobian_pub = pub(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC, rc.ROBOT_STATE_QOS)
         self.true_wrench_pub = pub(WrenchStamped, '~/true_wrench', rc.ROBOT_STATE_QOS)
         self.limb_pub = pub(JointState, '~/limb_state', rc.ROBOT_STATE_QOS)
         self.reactions_pub = pub(ReactionForces, '~/true_reactions', rc.ROBOT_STATE_QOS)
         self.diag_pub = pub(DiagnosticArray, '/diagnostics', QoSProfile(depth=10))
-        self.create_subscription(JointTrajectory, rc.TRAJECTORY_TOPIC, self._on_trajectory,
+        self.create_subscription(JointTrajectory, names.TRAJECTORY_TOPIC, self._on_trajectory,
                                  rc.COMMAND_QOS)
-        self.create_subscription(RobotPlan, rc.ROBOT_PLAN_TOPIC, self._on_robot_plan,
+        self.create_subscription(RobotPlan, names.ROBOT_PLAN_TOPIC, self._on_robot_plan,
                                  rc.LATCHED_QOS)
-        self.create_subscription(LimbTrajectory, rc.LIMB_PLAN_TOPIC, self._on_limb_plan,
+        self.create_subscription(LimbTrajectory, names.LIMB_PLAN_TOPIC, self._on_limb_plan,
                                  rc.LATCHED_QOS)
-        self.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on_status,
+        self.create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, self._on_status,
                                  rc.LATCHED_QOS)
         self.create_service(Trigger, '~/reset_loop_stats', self._on_reset_stats)
         self.create_service(Trigger, '~/open_gripper', self._on_open_gripper)
-        self.grasp_pub = self.create_publisher(Bool, rc.GRASP_STATE_TOPIC, rc.LATCHED_QOS)
+        self.grasp_pub = self.create_publisher(Bool, names.GRASP_STATE_TOPIC, rc.LATCHED_QOS)
         self._grasped = None
         self.create_timer(0.05, self._drain_events)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -141,10 +142,10 @@ class MockFrankaDriver(Node):
     # ---------------------------------------------------------------- messages (reused)
     def _make_messages(self) -> None:
         self.state_cdr, self._mode_offset = state_template(FrankaRobotState(), ds.ARM_JOINT_NAMES,
-                                                           rc.BASE_FRAME)
-        self.jac_cdr = jacobian_template(ZeroJacobian(), rc.BASE_FRAME, TCP_FRAME)
+                                                           names.BASE_FRAME)
+        self.jac_cdr = jacobian_template(ZeroJacobian(), names.BASE_FRAME, TCP_FRAME)
         self.wrench_msg = WrenchStamped()
-        self.wrench_msg.header.frame_id = rc.BASE_FRAME
+        self.wrench_msg.header.frame_id = names.BASE_FRAME
 
     def _publish(self, s: ds.RobotSample, plan: ds.PublishPlan) -> None:
         """Control thread: patch the serialized templates and publish them (publish copies)."""
@@ -176,7 +177,7 @@ class MockFrankaDriver(Node):
         stamp = rc.ns_to_stamp(state.stamp_ns)
         js = JointState()
         js.header.stamp = stamp
-        js.header.frame_id = rc.WORLD_FRAME
+        js.header.frame_id = names.WORLD_FRAME
         js.name = list(LIMB_JOINT_NAMES)
         js.position = [float(v) for v in state.theta]
         js.effort = [float(v) for v in state.muscle_torques]

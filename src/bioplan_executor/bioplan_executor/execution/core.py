@@ -52,7 +52,7 @@ import numpy as np
 
 from bioplan_safety.errors import BioplanError
 from bioplan_safety.params import param
-from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.names import SafetyState
 
 from bioplan_executor.robot.timing import TimedTrajectory
 

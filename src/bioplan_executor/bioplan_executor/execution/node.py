@@ -86,9 +86,10 @@ from bioplan_msgs.srv import (GetPlan, PlanLimbTrajectory, PlanRobotMotion, Star
                               StopRecording)
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.errors import BioplanError
-from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.names import SafetyState
 
 from bioplan_safety.robot.panda import PandaModel, RobotCoreError
 
@@ -140,44 +141,44 @@ class ExecutorNode(RecoveryActions, Node):
         self._client_group = ReentrantCallbackGroup()
 
         # canonical CDR on the wire and in the bag (bioplan_safety.ros.common.CanonicalPublisher)
-        self._limb_pub = rc.create_publisher(self, LimbTrajectory, rc.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
-        self._robot_plan_pub = rc.create_publisher(self, RobotPlan, rc.ROBOT_PLAN_TOPIC,
+        self._limb_pub = rc.create_publisher(self, LimbTrajectory, names.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
+        self._robot_plan_pub = rc.create_publisher(self, RobotPlan, names.ROBOT_PLAN_TOPIC,
                                                    rc.LATCHED_QOS)
-        self._trajectory_pub = rc.create_publisher(self, JointTrajectory, rc.TRAJECTORY_TOPIC,
+        self._trajectory_pub = rc.create_publisher(self, JointTrajectory, names.TRAJECTORY_TOPIC,
                                                    rc.COMMAND_QOS)
 
         # Hidden, never spun: its subscriptions are taken on demand by the supervisor.
         self._poll_node = Node('_executor_state_poll', context=self.context)
-        self._state = LatestMessage(self._poll_node, FrankaRobotState, rc.ROBOT_STATE_TOPIC, QoSProfile(
+        self._state = LatestMessage(self._poll_node, FrankaRobotState, names.ROBOT_STATE_TOPIC, QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
             durability=DurabilityPolicy.VOLATILE), decode=measured_joints)
-        self._status = LatestMessage(self._poll_node, SafetyStatus, rc.SAFETY_STATUS_TOPIC, QoSProfile(
+        self._status = LatestMessage(self._poll_node, SafetyStatus, names.SAFETY_STATUS_TOPIC, QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        self._grasp = LatestMessage(self._poll_node, Bool, rc.GRASP_STATE_TOPIC, rc.LATCHED_QOS)
+        self._grasp = LatestMessage(self._poll_node, Bool, names.GRASP_STATE_TOPIC, rc.LATCHED_QOS)
 
         self._client_cache = {
-            rc.GET_PLAN_SERVICE: self.create_client(GetPlan, rc.GET_PLAN_SERVICE,
+            names.GET_PLAN_SERVICE: self.create_client(GetPlan, names.GET_PLAN_SERVICE,
                                                     callback_group=self._client_group),
-            rc.RECORDER_START_SERVICE: self.create_client(StartRecording, rc.RECORDER_START_SERVICE,
+            names.RECORDER_START_SERVICE: self.create_client(StartRecording, names.RECORDER_START_SERVICE,
                                                           callback_group=self._client_group),
-            rc.RECORDER_STOP_SERVICE: self.create_client(StopRecording, rc.RECORDER_STOP_SERVICE,
+            names.RECORDER_STOP_SERVICE: self.create_client(StopRecording, names.RECORDER_STOP_SERVICE,
                                                          callback_group=self._client_group),
-            rc.PLAN_LIMB_SERVICE: self.create_client(PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE,
+            names.PLAN_LIMB_SERVICE: self.create_client(PlanLimbTrajectory, names.PLAN_LIMB_SERVICE,
                                                      callback_group=self._client_group),
         }
-        for name in (rc.MONITOR_START_RECOVERY_SERVICE, rc.MONITOR_END_RECOVERY_SERVICE,
-                     rc.GRIPPER_OPEN_SERVICE):
+        for name in (names.MONITOR_START_RECOVERY_SERVICE, names.MONITOR_END_RECOVERY_SERVICE,
+                     names.GRIPPER_OPEN_SERVICE):
             self._client_cache[name] = self.create_client(Trigger, name,
                                                           callback_group=self._client_group)
-        self.create_service(PlanRobotMotion, rc.PLAN_ROBOT_SERVICE, self._on_plan_robot_motion,
+        self.create_service(PlanRobotMotion, names.PLAN_ROBOT_SERVICE, self._on_plan_robot_motion,
                             callback_group=self._service_group)
         self._action_server = ActionServer(
-            self, ExecutePlan, rc.EXECUTE_ACTION, execute_callback=self._on_execute,
+            self, ExecutePlan, names.EXECUTE_ACTION, execute_callback=self._on_execute,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
             callback_group=self._action_group)
         self._recover_server = ActionServer(
-            self, Recover, rc.RECOVER_ACTION, execute_callback=self._on_recover,
+            self, Recover, names.RECOVER_ACTION, execute_callback=self._on_recover,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
             callback_group=self._action_group)
         self.get_logger().info(
@@ -315,7 +316,7 @@ class ExecutorNode(RecoveryActions, Node):
 
     def _fetch_limb_plan(self, plan_id: str, timeout: float) -> LimbTrajectory:
         try:
-            response = rc.call_service(self, GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id),
+            response = rc.call_service(self, GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id),
                                        timeout=timeout, client_cache=self._client_cache)
         except rc.ServiceCallError as exc:
             raise ExecutionError('NOT_READY', f'planner not available: {exc}') from exc
@@ -350,10 +351,10 @@ class ExecutorNode(RecoveryActions, Node):
         msg = RobotPlan()
         stamp = self.get_clock().now().to_msg()
         msg.header.stamp = stamp
-        msg.header.frame_id = rc.WORLD_FRAME
+        msg.header.frame_id = names.WORLD_FRAME
         msg.plan_id = plan_id
         msg.base_pose.header.stamp = stamp
-        msg.base_pose.header.frame_id = rc.WORLD_FRAME
+        msg.base_pose.header.frame_id = names.WORLD_FRAME
         msg.base_pose.pose = rc.pose_msg(wMb)
         msg.joint_trajectory = rc.joint_trajectory_msg(traj.joint_names, traj.times, traj.positions,
                                                        traj.velocities)
@@ -444,7 +445,7 @@ class ExecutorNode(RecoveryActions, Node):
             raise ExecutionError('NO_ROBOT_PLAN', f'no robot plan for {plan_id!r} (and the planner '
                                  f'could not say whether the plan exists: {exc})') from exc
         raise ExecutionError('NO_ROBOT_PLAN', f'plan {plan_id!r} has no robot motion yet: call '
-                             f'{rc.PLAN_ROBOT_SERVICE} first')
+                             f'{names.PLAN_ROBOT_SERVICE} first')
 
     def _execute(self, goal_handle, result, body=None, feedback_type=ExecutePlan.Feedback) -> str:
         """Run one goal through ``body`` (default: execute a plan); fill ``result``; return the
@@ -492,9 +493,9 @@ class ExecutorNode(RecoveryActions, Node):
         trajectory = build_execution_trajectory(obs.q, stored.trajectory, scale, self.panda.dq_max, p)
         if goal.dry_run:
             if goal.record:
-                client = self._client_cache[rc.RECORDER_START_SERVICE]
+                client = self._client_cache[names.RECORDER_START_SERVICE]
                 if not client.wait_for_service(timeout_sec=p.service_timeout):
-                    raise ExecutionError('RECORDER_FAILED', f'recorder {rc.RECORDER_START_SERVICE} '
+                    raise ExecutionError('RECORDER_FAILED', f'recorder {names.RECORDER_START_SERVICE} '
                                          'not available')
             result.message = (f'dry run: plan {goal.plan_id} would take {trajectory.duration:.1f} s '
                               f'(approach {trajectory.approach_duration:.1f} s, speed scale {scale:g}); '
@@ -642,7 +643,7 @@ class ExecutorNode(RecoveryActions, Node):
     # --- recorder -------------------------------------------------------------------------------------
     def _start_recording(self, result) -> None:
         try:
-            response = rc.call_service(self, StartRecording, rc.RECORDER_START_SERVICE, StartRecording.Request(),
+            response = rc.call_service(self, StartRecording, names.RECORDER_START_SERVICE, StartRecording.Request(),
                                        timeout=self.params.service_timeout, client_cache=self._client_cache)
         except rc.ServiceCallError as exc:
             raise ExecutionError('RECORDER_FAILED', f'recorder not available: {exc}') from exc
@@ -657,7 +658,7 @@ class ExecutorNode(RecoveryActions, Node):
             time.sleep(self.params.record_tail)
         timeout = 1.0 if self._shutdown.is_set() else self.params.service_timeout
         try:
-            response = rc.call_service(self, StopRecording, rc.RECORDER_STOP_SERVICE, StopRecording.Request(),
+            response = rc.call_service(self, StopRecording, names.RECORDER_STOP_SERVICE, StopRecording.Request(),
                                        timeout=timeout, client_cache=self._client_cache)
             ok, why = response.success, response.message
             if response.bag_path:

@@ -14,9 +14,8 @@ from bioplan_msgs.action import Recover
 from bioplan_msgs.msg import LimbTrajectory, RobotPlan
 from bioplan_msgs.srv import PlanLimbTrajectory
 from std_srvs.srv import Trigger
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
-
-
 from bioplan_executor.execution.core import (ExecutionError, ExecutionSupervisor,
                                              build_execution_trajectory, effective_speed_scale,
                                              reorder_joints)
@@ -142,11 +141,11 @@ class RecoveryActions:
         if mode in ('retreat', 'recover'):
             # The monitor's recovery rule: clears a latched STOP, caps each force at
             # max(limit, its value now + tolerance) until end_recovery.
-            self._trigger(rc.MONITOR_START_RECOVERY_SERVICE, 'NO_MONITOR', 'the monitor\'s recovery rule')
+            self._trigger(names.MONITOR_START_RECOVERY_SERVICE, 'NO_MONITOR', 'the monitor\'s recovery rule')
             run['cleanup'].append(lambda: self._end_recovery())
             self._wait_status_clear(names)
         if mode == 'release':
-            self._trigger(rc.GRIPPER_OPEN_SERVICE, 'NOT_READY', 'opening the gripper')
+            self._trigger(names.GRIPPER_OPEN_SERVICE, 'NOT_READY', 'opening the gripper')
             if not self._wait_detached():
                 raise ExecutionError('NOT_READY', 'the driver did not report the arm detached within '
                                      f'{self._gripper_timeout:.1f} s after opening the gripper')
@@ -170,7 +169,7 @@ class RecoveryActions:
 
     def _end_recovery(self) -> None:
         try:
-            self._trigger(rc.MONITOR_END_RECOVERY_SERVICE, 'NO_MONITOR', 'ending the recovery rule')
+            self._trigger(names.MONITOR_END_RECOVERY_SERVICE, 'NO_MONITOR', 'ending the recovery rule')
         except ExecutionError as exc:
             self.get_logger().warn(f'{exc}')
 
@@ -197,7 +196,7 @@ class RecoveryActions:
         request.start_joints = [float(v) for v in limb_joints]
         request.goal_joints = [float(v) for v in goal.goal_joints]
         try:
-            response = rc.call_service(self, PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE, request,
+            response = rc.call_service(self, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE, request,
                                        timeout=self._recover_plan_timeout, client_cache=self._client_cache)
         except rc.ServiceCallError as exc:
             raise ExecutionError('NOT_READY', f'planner not available: {exc}') from exc

@@ -42,7 +42,7 @@ import numpy as np
 from bioplan_safety.params import param
 from bioplan_safety.robot.panda import PandaModel
 
-from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.names import SafetyState
 
 from bioplan_executor.errors import UnreachableError
 from bioplan_executor.execution.core import ExecutionError

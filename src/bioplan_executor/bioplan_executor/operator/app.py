@@ -48,6 +48,7 @@ from bioplan_safety.biomech import SafetyLimits
 from bioplan_safety.biomech.forces import DEFAULT_LIMITS
 from bioplan_safety.monitor.scene_cdr import read_marker_array
 from bioplan_safety.robot.cdr import CdrError
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.processes import find_executable
 
@@ -60,7 +61,7 @@ from bioplan_executor.operator.station_core import (NOT_CONNECTED_STYLE, STATE_S
 
 __all__ = ['GuiBackend', 'Snapshot', 'create_app', 'main', 'SCENE_MARKERS_TOPIC']
 
-SCENE_MARKERS_TOPIC = rc.SCENE_MARKERS_TOPIC
+SCENE_MARKERS_TOPIC = names.SCENE_MARKERS_TOPIC
 # BEST_EFFORT matches a reliable or a best-effort publisher, and a slow station is never sent
 # the 25 Hz scene again; depth 1: only the latest matters.
 SCENE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -148,7 +149,7 @@ class GuiBackend:
         self.runs: list[RunRecord] = []
         self.client.add_status_listener(self._on_status)
         self.client.reader.subscribe(MarkerArray, SCENE_MARKERS_TOPIC, self._on_markers, SCENE_QOS)
-        self.client.node.create_subscription(Bool, rc.GRASP_STATE_TOPIC, self._on_grasp,
+        self.client.node.create_subscription(Bool, names.GRASP_STATE_TOPIC, self._on_grasp,
                                              rc.LATCHED_QOS)
 
     def close(self) -> None:

@@ -30,7 +30,7 @@ import sys
 from bioplan_safety.ros.common import code_name, from_vector3, message_to_dict
 
 from bioplan_executor.operator.client import OperatorClient, OperatorError
-from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.names import SafetyState
 
 
 def _joints(text: str | None) -> list[float]:

@@ -24,6 +24,7 @@ from std_srvs.srv import Trigger
 from bioplan_msgs.action import ExecutePlan, Recover
 from bioplan_msgs.msg import SafetyStatus
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory, PlanRobotMotion
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.rclpy_private import LockedActionClient
 
@@ -70,10 +71,10 @@ class OperatorClient:
         # on a node no executor spins (rc.RawReader), decoded there.
         self.reader_node = rclpy.create_node(f'{node_name}_reader', context=self._context)
         self.reader = rc.RawReader(self.reader_node, name='operator_status')
-        self.reader.subscribe(SafetyStatus, rc.SAFETY_STATUS_TOPIC, self._on_status_data,
+        self.reader.subscribe(SafetyStatus, names.SAFETY_STATUS_TOPIC, self._on_status_data,
                               rc.LATCHED_QOS)
-        self._execute_client = LockedActionClient(self.node, ExecutePlan, rc.EXECUTE_ACTION)
-        self._recover_client = LockedActionClient(self.node, Recover, rc.RECOVER_ACTION)
+        self._execute_client = LockedActionClient(self.node, ExecutePlan, names.EXECUTE_ACTION)
+        self._recover_client = LockedActionClient(self.node, Recover, names.RECOVER_ACTION)
         # Single-threaded: rclpy 7.1's MultiThreadedExecutor dispatches only ~40 messages/s here,
         # less than the monitor's 50 Hz status. Callers block on futures, never the executor.
         executor = SingleThreadedExecutor(context=self._context)
@@ -111,8 +112,8 @@ class OperatorClient:
 
     def wait_for_graph(self, timeout: float = 30.0) -> list[str]:
         """Wait until the planner, executor and monitor services are up; return the missing ones."""
-        wanted = {rc.LIST_SCENARIOS_SERVICE: ListScenarios, rc.PLAN_ROBOT_SERVICE: PlanRobotMotion,
-                  rc.MONITOR_RESET_SERVICE: Trigger}
+        wanted = {names.LIST_SCENARIOS_SERVICE: ListScenarios, names.PLAN_ROBOT_SERVICE: PlanRobotMotion,
+                  names.MONITOR_RESET_SERVICE: Trigger}
         deadline = time.monotonic() + timeout
         missing = []
         for name, srv_type in wanted.items():
@@ -121,11 +122,11 @@ class OperatorClient:
             if not client.wait_for_service(timeout_sec=max(0.1, deadline - time.monotonic())):
                 missing.append(name)
         if not self._execute_client.wait_for_server(timeout_sec=max(0.1, deadline - time.monotonic())):
-            missing.append(rc.EXECUTE_ACTION)
+            missing.append(names.EXECUTE_ACTION)
         return missing
 
     def list_scenarios(self, timeout: float = 10.0) -> ListScenarios.Response:
-        return self._call(ListScenarios, rc.LIST_SCENARIOS_SERVICE, ListScenarios.Request(), timeout,
+        return self._call(ListScenarios, names.LIST_SCENARIOS_SERVICE, ListScenarios.Request(), timeout,
                           idempotent=True)
 
     def plan(self, start_pose: str = '', goal_pose: str = '', *,
@@ -147,10 +148,10 @@ class OperatorClient:
             fill_msg(request.casualty, casualty)
         request.start_joints = [float(v) for v in start_joints]
         request.goal_joints = [float(v) for v in goal_joints]
-        return self._call(PlanLimbTrajectory, rc.PLAN_LIMB_SERVICE, request, timeout)
+        return self._call(PlanLimbTrajectory, names.PLAN_LIMB_SERVICE, request, timeout)
 
     def get_plan(self, plan_id: str, timeout: float = 10.0) -> GetPlan.Response:
-        return self._call(GetPlan, rc.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id), timeout,
+        return self._call(GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id), timeout,
                           idempotent=True)
 
     def plan_robot(self, plan_id: str, *, seed: int = -1, max_samples: int = 0,
@@ -158,17 +159,17 @@ class OperatorClient:
         """Stage 3: base pose and Panda joint trajectory for a stored limb plan."""
         request = PlanRobotMotion.Request(plan_id=plan_id, seed=int(seed),
                                           max_samples=int(max_samples), time_budget=float(time_budget))
-        return self._call(PlanRobotMotion, rc.PLAN_ROBOT_SERVICE, request, timeout)
+        return self._call(PlanRobotMotion, names.PLAN_ROBOT_SERVICE, request, timeout)
 
     def stop(self, timeout: float = 5.0) -> Trigger.Response:
         """Operator stop: the monitor latches STOP, the executor aborts and the driver holds."""
-        return self._call(Trigger, rc.MONITOR_STOP_SERVICE, Trigger.Request(), timeout,
+        return self._call(Trigger, names.MONITOR_STOP_SERVICE, Trigger.Request(), timeout,
                           idempotent=True)  # a second stop finds STOP latched: no change
 
     def reset(self, timeout: float = 5.0) -> Trigger.Response:
         """Clear a latched STOP/FAULT in the monitor."""
         # Never re-sent: a repeated reset could clear a STOP latched after the first one.
-        return self._call(Trigger, rc.MONITOR_RESET_SERVICE, Trigger.Request(), timeout)
+        return self._call(Trigger, names.MONITOR_RESET_SERVICE, Trigger.Request(), timeout)
 
     # --- status ----------------------------------------------------------------------------------------
     def _on_status_data(self, data: bytes, _info: dict) -> None:
@@ -199,7 +200,7 @@ class OperatorClient:
     def send_heartbeat(self, operator_id: str) -> None:
         """One deadman heartbeat: a std_msgs/Header with ``frame_id = operator_id``."""
         if self._heartbeat_pub is None:
-            self._heartbeat_pub = rc.create_publisher(self.node, Header, rc.OPERATOR_HEARTBEAT_TOPIC,
+            self._heartbeat_pub = rc.create_publisher(self.node, Header, names.OPERATOR_HEARTBEAT_TOPIC,
                                                       rc.HEARTBEAT_QOS)   # canonical CDR
         self._heartbeat_pub.publish(Header(stamp=self.node.get_clock().now().to_msg(),
                                            frame_id=operator_id))
@@ -233,7 +234,7 @@ class OperatorClient:
         goal = ExecutePlan.Goal(plan_id=plan_id, speed_scale=float(speed_scale),
                                 dry_run=bool(dry_run), record=bool(record))
         return self._with_deadman(goal, deadman_id, deadman_timeout, heartbeat_rate,
-                                  lambda: self._run_action(self._execute_client, rc.EXECUTE_ACTION,
+                                  lambda: self._run_action(self._execute_client, names.EXECUTE_ACTION,
                                                            goal, on_feedback, timeout, cancel_after))
 
     def _with_deadman(self, goal, deadman_id: str, deadman_timeout: float, heartbeat_rate: float,
@@ -242,7 +243,7 @@ class OperatorClient:
         > 0, beat from this client's node while ``run()`` waits for the result."""
         beat_timer = None
         if deadman_id:
-            goal.deadman_topic, goal.deadman_id = rc.OPERATOR_HEARTBEAT_TOPIC, deadman_id
+            goal.deadman_topic, goal.deadman_id = names.OPERATOR_HEARTBEAT_TOPIC, deadman_id
             goal.deadman_timeout = float(deadman_timeout)
             if heartbeat_rate > 0:
                 self.send_heartbeat(deadman_id)
@@ -290,7 +291,7 @@ class OperatorClient:
                             speed_scale=float(speed_scale), record=bool(record))
         goal.goal_joints = [float(v) for v in goal_joints]
         return self._with_deadman(goal, deadman_id, deadman_timeout, heartbeat_rate,
-                                  lambda: self._run_action(self._recover_client, rc.RECOVER_ACTION,
+                                  lambda: self._run_action(self._recover_client, names.RECOVER_ACTION,
                                                            goal, on_feedback, timeout, cancel_after))
 
     def _run_action(self, client, name: str, goal, on_feedback, timeout: float,

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from bioplan_safety.ros import common as rc
+from bioplan_safety import names
 
 from bioplan_executor.operator.station_core import NOT_CONNECTED_STYLE, TOKEN_COOKIE, token_matches
 
@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 __all__ = ['OperatorPage', 'FrameStats', 'BusyError', 'RECOVERY_ACTIONS', 'FRAME_JS', 'BEAT_JS',
            'frame_js', 'IDLE_SCENE_FPS']
 
-SCENE_MARKERS_TOPIC = rc.SCENE_MARKERS_TOPIC
+SCENE_MARKERS_TOPIC = names.SCENE_MARKERS_TOPIC
 # The recovery actions: button name -> OperatorClient method (bioplan_msgs/action/Recover).
 RECOVERY_ACTIONS = {'Resume': 'resume', 'Retreat': 'retreat', 'Recover': 'recover', 'Release': 'release'}
 # The round trips (their comments name them for NiceGUI's simulated browser rules): after each

@@ -22,7 +22,7 @@ from typing import Iterable, NamedTuple, Optional, Sequence
 from urllib.parse import parse_qsl, urlencode
 
 from bioplan_safety.errors import BioplanError
-from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.names import SafetyState
 from bioplan_safety.robot.transforms import rotation_rows
 
 __all__ = [

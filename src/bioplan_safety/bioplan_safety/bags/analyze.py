@@ -41,7 +41,7 @@ from bioplan_safety.biomech import (DEFAULT_FORCE_MODEL, FORCE_MODELS, ArmModel,
                                     evaluate_reactions, solve_reactions)
 from bioplan_safety.monitor.wrench import WrenchEstimator, load_panda, unpack_jacobian
 from bioplan_safety.robot.transforms import pose_matrix
-from bioplan_safety.ros.names import (LIMB_PLAN_TOPIC, ROBOT_PLAN_TOPIC, ROBOT_STATE_TOPIC,
+from bioplan_safety.names import (LIMB_PLAN_TOPIC, ROBOT_PLAN_TOPIC, ROBOT_STATE_TOPIC,
                                       SAFETY_STATUS_TOPIC, ZERO_JACOBIAN_TOPIC, SafetyState)
 
 __all__ = ['AnalysisResult', 'analyze', 'main']

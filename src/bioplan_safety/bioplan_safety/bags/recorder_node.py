@@ -53,6 +53,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from bioplan_msgs.msg import ErrorCodes
 from bioplan_msgs.srv import StartRecording, StopRecording
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.rclpy_private import RawWaitSet, take_all
 from bioplan_safety.ros.params import declare
@@ -172,9 +173,9 @@ class RecorderNode(Node):
             self.get_logger().warn(f'realtime_priority {priority}: SCHED_FIFO not permitted, '
                                    'recording with normal scheduling')
         services = MutuallyExclusiveCallbackGroup()
-        self.create_service(StartRecording, rc.RECORDER_START_SERVICE, self._on_start,
+        self.create_service(StartRecording, names.RECORDER_START_SERVICE, self._on_start,
                             callback_group=services)
-        self.create_service(StopRecording, rc.RECORDER_STOP_SERVICE, self._on_stop,
+        self.create_service(StopRecording, names.RECORDER_STOP_SERVICE, self._on_stop,
                             callback_group=services)
         self._discover()
         self.create_timer(v.discovery_period, self._discover)

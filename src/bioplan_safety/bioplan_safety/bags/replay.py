@@ -35,7 +35,7 @@ from bioplan_safety.bags.reader import BagReadError, open_bag, starts_with_heade
 from bioplan_safety.robot.franka_cdr import with_header_stamp
 from bioplan_safety.robot.cdr import Canonicalizer, message_type
 from bioplan_safety.bags.writer import parse_qos_profiles_yaml, topic_matches
-from bioplan_safety.ros.names import SAFETY_STATUS_TOPIC, SCENE_TOPICS, TRAJECTORY_TOPIC
+from bioplan_safety.names import SAFETY_STATUS_TOPIC, SCENE_TOPICS, TRAJECTORY_TOPIC
 
 __all__ = ['main', 'DEFAULT_EXCLUDED']
 

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence
 
 from bioplan_safety.errors import BioplanError
-from bioplan_safety.ros.names import SCENE_TOPICS, TRAJECTORY_TOPIC
+from bioplan_safety.names import SCENE_TOPICS, TRAJECTORY_TOPIC
 
 __all__ = [
     'RecorderError', 'InvalidRunIdError', 'BagExistsError', 'RecorderIOError',

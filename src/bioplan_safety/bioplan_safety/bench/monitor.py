@@ -172,6 +172,7 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
     from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, RobotPlan, SafetyStatus,
                                   ZeroJacobian)
     from bioplan_safety.robot import cdr
+    from bioplan_safety import names
     from bioplan_safety.ros import common as rc
     serialize_message = rclpy_serialize if legacy_cdr else cdr.serialize
     from bioplan_safety.bags.writer import BagWriter, qos_profile_dict, qos_profiles_yaml
@@ -179,19 +180,19 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
     robot_qos = qos_profiles_yaml([qos_profile_dict(depth=100)])
     writer = BagWriter(bags_dir, run_id, chunk_size=8192)
     channels = {topic: writer.add_topic(topic, type_name, qos) for topic, type_name, qos in (
-        (rc.ROBOT_PLAN_TOPIC, 'bioplan_msgs/msg/RobotPlan', latched),
-        (rc.LIMB_PLAN_TOPIC, 'bioplan_msgs/msg/LimbTrajectory', latched),
-        (rc.ROBOT_STATE_TOPIC, 'bioplan_msgs/msg/FrankaRobotState', robot_qos),
-        (rc.ZERO_JACOBIAN_TOPIC, 'bioplan_msgs/msg/ZeroJacobian', robot_qos),
-        (rc.SAFETY_STATUS_TOPIC, 'bioplan_msgs/msg/SafetyStatus', latched))}
+        (names.ROBOT_PLAN_TOPIC, 'bioplan_msgs/msg/RobotPlan', latched),
+        (names.LIMB_PLAN_TOPIC, 'bioplan_msgs/msg/LimbTrajectory', latched),
+        (names.ROBOT_STATE_TOPIC, 'bioplan_msgs/msg/FrankaRobotState', robot_qos),
+        (names.ZERO_JACOBIAN_TOPIC, 'bioplan_msgs/msg/ZeroJacobian', robot_qos),
+        (names.SAFETY_STATUS_TOPIC, 'bioplan_msgs/msg/SafetyStatus', latched))}
     robot_plan = RobotPlan(plan_id=run_id)
     robot_plan.base_pose.pose = rc.pose_msg(scene.wMb)
     robot_plan.hand_to_grasp = rc.pose_msg(scene.eMg)
     limb_plan = LimbTrajectory(plan_id=run_id, side=scene.arm.side, force_model=plan_model)
     for s in scene.samples[:samples:10]:
         limb_plan.trajectory.points.append(JointTrajectoryPoint(positions=[float(v) for v in s.theta]))
-    writer.write(channels[rc.ROBOT_PLAN_TOPIC], t0_ns - 10 * period_ns, serialize_message(robot_plan))
-    writer.write(channels[rc.LIMB_PLAN_TOPIC], t0_ns - 9 * period_ns, serialize_message(limb_plan))
+    writer.write(channels[names.ROBOT_PLAN_TOPIC], t0_ns - 10 * period_ns, serialize_message(robot_plan))
+    writer.write(channels[names.LIMB_PLAN_TOPIC], t0_ns - 9 * period_ns, serialize_message(limb_plan))
     truth = []
     for k in range(samples):
         s = scene.samples[k % len(scene.samples)]
@@ -206,7 +207,7 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
         jac.header.stamp = rc.ns_to_stamp(stamp)
         jac.q = s.q.astype(float)
         jac.zero_jacobian = s.J.reshape(-1, order='F').astype(float)
-        pair = [(rc.ROBOT_STATE_TOPIC, state), (rc.ZERO_JACOBIAN_TOPIC, jac)]
+        pair = [(names.ROBOT_STATE_TOPIC, state), (names.ZERO_JACOBIAN_TOPIC, jac)]
         for topic, msg in (pair if k % 2 else pair[::-1]):
             writer.write(channels[topic], stamp + period_ns // 5, serialize_message(msg))
         if status_at == k:
@@ -214,7 +215,7 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
                                   plan_id=run_id)
             status.limits = rc.safety_limits_msg(SafetyLimits())
             status.sample_stamp = rc.ns_to_stamp(stamp)
-            writer.write(channels[rc.SAFETY_STATUS_TOPIC], stamp + period_ns // 3,
+            writer.write(channels[names.SAFETY_STATUS_TOPIC], stamp + period_ns // 3,
                          serialize_message(status))
         truth.append((s.theta, wrench))
     writer.close()
@@ -261,49 +262,50 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
     from rclpy.serialization import serialize_message
     from bioplan_msgs.msg import FrankaRobotState, LimbTrajectory, RobotPlan, ZeroJacobian
     from trajectory_msgs.msg import JointTrajectoryPoint
+    from bioplan_safety import names
     from bioplan_safety.ros import common as rc
     from bioplan_safety.robot.panda import ARM_JOINT_NAMES
 
     scene = SyntheticScene(model=args.model, amplitude_deg=args.amplitude_deg)
     rclpy.init(args=None)
     node = rclpy.create_node('synthetic_robot')
-    state_pub = node.create_publisher(FrankaRobotState, rc.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
-    jac_pub = node.create_publisher(ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC, rc.ROBOT_STATE_QOS)
+    state_pub = node.create_publisher(FrankaRobotState, names.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
+    jac_pub = node.create_publisher(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC, rc.ROBOT_STATE_QOS)
     latched = []
     if not args.no_plans:
         robot_plan = RobotPlan(plan_id=args.plan_id)
-        robot_plan.header.frame_id = rc.WORLD_FRAME
-        robot_plan.base_pose.header.frame_id = rc.WORLD_FRAME
+        robot_plan.header.frame_id = names.WORLD_FRAME
+        robot_plan.base_pose.header.frame_id = names.WORLD_FRAME
         robot_plan.base_pose.pose = rc.pose_msg(scene.wMb)
         robot_plan.hand_to_grasp = rc.pose_msg(scene.eMg)
         limb_plan = LimbTrajectory(plan_id=args.plan_id, side=scene.arm.side,
                                    force_model=args.plan_model, planner='synthetic')
-        limb_plan.header.frame_id = rc.WORLD_FRAME
+        limb_plan.header.frame_id = names.WORLD_FRAME
         limb_plan.trajectory.joint_names = list(scene.arm.joint_names)
         step = max(1, len(scene.samples) // 40)
         for i, sample in enumerate(scene.samples[::step]):
             limb_plan.trajectory.points.append(JointTrajectoryPoint(
                 positions=[float(v) for v in sample.theta],
                 time_from_start=rc.sec_to_duration(i * step / scene.grid_hz)))
-        for topic, msg_type, msg in ((rc.ROBOT_PLAN_TOPIC, RobotPlan, robot_plan),
-                                     (rc.LIMB_PLAN_TOPIC, LimbTrajectory, limb_plan)):
+        for topic, msg_type, msg in ((names.ROBOT_PLAN_TOPIC, RobotPlan, robot_plan),
+                                     (names.LIMB_PLAN_TOPIC, LimbTrajectory, limb_plan)):
             pub = node.create_publisher(msg_type, topic, rc.LATCHED_QOS)
             pub.publish(msg)
             latched.append(pub)
 
     def build(sample: SceneSample, tau: np.ndarray) -> tuple[bytes, bytes]:
         state = FrankaRobotState()
-        state.header.frame_id = rc.BASE_FRAME
+        state.header.frame_id = names.BASE_FRAME
         js = state.measured_joint_state
         js.name = list(ARM_JOINT_NAMES)
         js.position = [float(v) for v in sample.q]
         js.velocity = [0.0] * 7
         js.effort = [float(v) for v in tau]
-        state.o_t_ee.header.frame_id = rc.BASE_FRAME
+        state.o_t_ee.header.frame_id = names.BASE_FRAME
         state.o_t_ee.pose = rc.pose_msg(sample.bMe)
         state.robot_mode = FrankaRobotState.ROBOT_MODE_MOVE
         jac = ZeroJacobian()
-        jac.header.frame_id = rc.BASE_FRAME
+        jac.header.frame_id = names.BASE_FRAME
         jac.end_effector_frame = 'panda_hand_tcp'
         jac.q = sample.q.astype(float)
         jac.zero_jacobian = sample.J.reshape(-1, order='F').astype(float)
@@ -428,6 +430,7 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
     from bioplan_msgs.msg import SafetyStatus
     from bioplan_msgs.srv import StartRecording, StopRecording
+    from bioplan_safety import names
     from bioplan_safety.ros import common as rc
     from bioplan_safety.bags.reader import open_bag
     from bioplan_safety.ros.processes import NodeProcess
@@ -462,7 +465,7 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
             if status.name == 'safety_monitor':
                 diag.update({kv.key: kv.value for kv in status.values})
 
-    node.create_subscription(SafetyStatus, rc.SAFETY_STATUS_TOPIC, on_status, 1000)
+    node.create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, on_status, 1000)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
     results = {}
     monitor = None
@@ -477,7 +480,7 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
         monitor = NodeProcess('bioplan_safety', 'safety_monitor',
                               args=['--ros-args', '-p', f'scene_rate_hz:={scene_rate}'] + extra,
                               log_path=work / f'monitor_{run_id}.log', env=env).start()
-        start = rc.call_service(node, StartRecording, rc.RECORDER_START_SERVICE,
+        start = rc.call_service(node, StartRecording, names.RECORDER_START_SERVICE,
                                 StartRecording.Request(run_id=run_id), timeout=30.0)
         if not start.success:
             raise RuntimeError(f'recorder start failed: {start.message}')
@@ -504,7 +507,7 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
                        int(diag.get('jacobians_received', 0)))
         t0, c0 = cpu0 or cpu_end
         cpu = 100.0 * (cpu_end[1] - c0) / max(cpu_end[0] - t0, 1e-9)
-        stop = rc.call_service(node, StopRecording, rc.RECORDER_STOP_SERVICE,
+        stop = rc.call_service(node, StopRecording, names.RECORDER_STOP_SERVICE,
                                StopRecording.Request(), timeout=30.0)
         in_bag = {}
         for message in open_bag(stop.bag_path).messages:
@@ -523,10 +526,10 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
             'scene_mean_us': float(diag.get('scene_mean_us', 'nan')),
             # the recorder with the scene topics on: every 1 kHz message in the bag?
             'recorded': {topic: in_bag.get(topic, 0) for topic in (
-                rc.ROBOT_STATE_TOPIC, rc.ZERO_JACOBIAN_TOPIC, rc.SCENE_MARKERS_TOPIC,
-                rc.SCENE_WRENCH_TOPIC, rc.SCENE_LIMB_JOINTS_TOPIC, rc.SCENE_ROBOT_JOINTS_TOPIC)},
+                names.ROBOT_STATE_TOPIC, names.ZERO_JACOBIAN_TOPIC, names.SCENE_MARKERS_TOPIC,
+                names.SCENE_WRENCH_TOPIC, names.SCENE_LIMB_JOINTS_TOPIC, names.SCENE_ROBOT_JOINTS_TOPIC)},
         }
-        phase['scene_markers_hz'] = round(in_bag.get(rc.SCENE_MARKERS_TOPIC, 0)
+        phase['scene_markers_hz'] = round(in_bag.get(names.SCENE_MARKERS_TOPIC, 0)
                                           / max(duration, 1e-9), 2)
         phase['monitor_params'] = list(args.monitor_param)
         # the monitor's own per-sample figures (its /diagnostics)
@@ -544,10 +547,10 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
         results['without_scene'] = baseline
 
         # Phase 2: recorder throughput alone.
-        start = rc.call_service(node, StartRecording, rc.RECORDER_START_SERVICE,
+        start = rc.call_service(node, StartRecording, names.RECORDER_START_SERVICE,
                                 StartRecording.Request(run_id='bench_recorder',
-                                                       topics=[rc.ROBOT_STATE_TOPIC,
-                                                               rc.ZERO_JACOBIAN_TOPIC]),
+                                                       topics=[names.ROBOT_STATE_TOPIC,
+                                                               names.ZERO_JACOBIAN_TOPIC]),
                                 timeout=30.0)
         publisher = NodeProcess('bioplan_safety', 'monitor_bench',
                                 args=['publish', '--rate', str(args.recorder_rate), '--duration',
@@ -556,7 +559,7 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
                                 log_path=work / 'publisher_recorder.log', env=env).start()
         publisher.popen.wait(timeout=args.recorder_duration + 120.0)
         time.sleep(1.0)
-        stop = rc.call_service(node, StopRecording, rc.RECORDER_STOP_SERVICE,
+        stop = rc.call_service(node, StopRecording, names.RECORDER_STOP_SERVICE,
                                StopRecording.Request(), timeout=60.0)
         done = next((e for e in _read_events(work / 'publisher_recorder.log')
                      if e.get('event') == 'done'), {})
@@ -585,13 +588,13 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
              f"{results.get('scene_markers_hz')}"),
             ('sample age p99 [ms]', results.get('sample_age_p99_ms')),
             ('recorded states / Jacobians / published', '{} / {} / {}'.format(
-                results.get('recorded', {}).get(rc.ROBOT_STATE_TOPIC),
-                results.get('recorded', {}).get(rc.ZERO_JACOBIAN_TOPIC), results.get('published'))),
+                results.get('recorded', {}).get(names.ROBOT_STATE_TOPIC),
+                results.get('recorded', {}).get(names.ZERO_JACOBIAN_TOPIC), results.get('published'))),
             ('without the scene: CPU [%], latency p99 [ms], sample age p99 [ms]',
              '{} / {} / {}'.format(base.get('cpu_percent'), base.get('latency_ms', {}).get('p99'),
                                    base.get('sample_age_p99_ms'))),
             ('without the scene: recorded states / published', '{} / {}'.format(
-                base.get('recorded', {}).get(rc.ROBOT_STATE_TOPIC), base.get('published'))),
+                base.get('recorded', {}).get(names.ROBOT_STATE_TOPIC), base.get('published'))),
             ('monitor callback mean / max [us]', '{} / {}'.format(
                 *(results.get('monitor_diagnostics', {}).get(k) for k in ('callback_mean_us',
                                                                           'callback_max_us')))),

@@ -68,7 +68,7 @@ from bioplan_safety.monitor.casualty_tracker import CasualtyTracker, TrackerPara
 from bioplan_safety.params import group, param
 from bioplan_safety.biomech.limb_reference import LimbReference
 from bioplan_safety.robot.panda import PandaModel
-from bioplan_safety.ros.names import SafetyState
+from bioplan_safety.names import SafetyState
 from bioplan_safety.monitor.wrench import (Measurement, MonitorError, WrenchEstimator, _finite,
                                            load_panda)
 

@@ -74,6 +74,7 @@ from visualization_msgs.msg import MarkerArray
 from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
                               SafetyStatus, ZeroJacobian)
 from bioplan_safety import biomech
+from bioplan_safety import names
 from bioplan_safety.ros import common as rc
 from bioplan_safety.ros.rclpy_private import RawWaitSet, clock_now_ns, take
 from bioplan_safety.ros.params import declare
@@ -165,9 +166,9 @@ class SampleReader:
         self.node = node
         self.realtime_priority = int(realtime_priority)
         self.realtime = False
-        self.state_sub = node.create_subscription(FrankaRobotState, rc.ROBOT_STATE_TOPIC,
+        self.state_sub = node.create_subscription(FrankaRobotState, names.ROBOT_STATE_TOPIC,
                                                   lambda *_: None, rc.ROBOT_STATE_QOS, raw=True)
-        self.jacobian_sub = node.create_subscription(ZeroJacobian, rc.ZERO_JACOBIAN_TOPIC,
+        self.jacobian_sub = node.create_subscription(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC,
                                                      lambda *_: None, rc.ROBOT_STATE_QOS, raw=True)
         self._handlers = ((self.state_sub, on_state), (self.jacobian_sub, on_jacobian))
         self._stop = threading.Event()
@@ -251,7 +252,7 @@ class SafetyMonitorNode(Node):
         self._lag_max = 0.0
         self._late = 0          # samples older than 10 ms when processed
         self._age_hist = [0] * _AGE_BINS   # sample age in 0.1 ms bins (p99 without a sort)
-        self.status_pub = rc.create_publisher(self, SafetyStatus, rc.SAFETY_STATUS_TOPIC,
+        self.status_pub = rc.create_publisher(self, SafetyStatus, names.SAFETY_STATUS_TOPIC,
                                               rc.LATCHED_QOS)
         self.diag_pub = rc.create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self._scene = _ScenePublisher(self, p.scene_force_scale)
@@ -261,13 +262,13 @@ class SafetyMonitorNode(Node):
         self.reader = SampleReader(self.sample_node, self._on_state, self._on_jacobian,
                                    p.realtime_priority)
         self.reader.on_drained = self._on_drained
-        self.create_subscription(RobotPlan, rc.ROBOT_PLAN_TOPIC, self._on_robot_plan, rc.LATCHED_QOS)
-        self.create_subscription(LimbTrajectory, rc.LIMB_PLAN_TOPIC, self._on_limb_plan,
+        self.create_subscription(RobotPlan, names.ROBOT_PLAN_TOPIC, self._on_robot_plan, rc.LATCHED_QOS)
+        self.create_subscription(LimbTrajectory, names.LIMB_PLAN_TOPIC, self._on_limb_plan,
                                  rc.LATCHED_QOS)
-        self.create_service(Trigger, rc.MONITOR_RESET_SERVICE, self._on_reset)
-        self.create_service(Trigger, rc.MONITOR_STOP_SERVICE, self._on_stop)
-        self.create_service(Trigger, rc.MONITOR_START_RECOVERY_SERVICE, self._on_start_recovery)
-        self.create_service(Trigger, rc.MONITOR_END_RECOVERY_SERVICE, self._on_end_recovery)
+        self.create_service(Trigger, names.MONITOR_RESET_SERVICE, self._on_reset)
+        self.create_service(Trigger, names.MONITOR_STOP_SERVICE, self._on_stop)
+        self.create_service(Trigger, names.MONITOR_START_RECOVERY_SERVICE, self._on_start_recovery)
+        self.create_service(Trigger, names.MONITOR_END_RECOVERY_SERVICE, self._on_end_recovery)
         self.create_timer(1.0 / rate, self._heartbeat)
         self.create_timer(p.diagnostics_period, self._diagnostics)
         scene_rate = p.scene_rate_hz
@@ -435,7 +436,7 @@ class SafetyMonitorNode(Node):
         core = self.core
         msg = SafetyStatus()
         msg.header.stamp = self._clock.now().to_msg()
-        msg.header.frame_id = rc.WORLD_FRAME
+        msg.header.frame_id = names.WORLD_FRAME
         msg.sample_stamp = rc.ns_to_stamp(core.sample_stamp_ns)
         msg.state = int(core.state)  # a plain int: the CDR writer is slower on an IntEnum
         msg.latched = core.latched
@@ -586,13 +587,13 @@ class _ScenePublisher:
         self.node = node
         self.force_scale = force_scale
         self.grasp_path = np.zeros((0, 3))
-        self.markers_pub = rc.create_publisher(node, MarkerArray, rc.SCENE_MARKERS_TOPIC,
+        self.markers_pub = rc.create_publisher(node, MarkerArray, names.SCENE_MARKERS_TOPIC,
                                                rc.SCENE_QOS)
-        self.wrench_pub = rc.create_publisher(node, WrenchStamped, rc.SCENE_WRENCH_TOPIC,
+        self.wrench_pub = rc.create_publisher(node, WrenchStamped, names.SCENE_WRENCH_TOPIC,
                                               rc.SCENE_QOS)
-        self.limb_pub = rc.create_publisher(node, JointState, rc.SCENE_LIMB_JOINTS_TOPIC,
+        self.limb_pub = rc.create_publisher(node, JointState, names.SCENE_LIMB_JOINTS_TOPIC,
                                             rc.SCENE_QOS)
-        self.robot_pub = rc.create_publisher(node, JointState, rc.SCENE_ROBOT_JOINTS_TOPIC,
+        self.robot_pub = rc.create_publisher(node, JointState, names.SCENE_ROBOT_JOINTS_TOPIC,
                                              rc.SCENE_QOS)
         self._key = None              # (estimator, grasp path) the messages were built for
         self._messages: SceneMessages | None = None
@@ -620,7 +621,7 @@ class _ScenePublisher:
             geometry = SceneGeometry(panda, estimator.arm, estimator.wMb, self.grasp_path,
                                      self.force_scale)
             self._messages = SceneMessages(geometry, biomech.JOINT_NAMES, panda.joint_names,
-                                           rc.WORLD_FRAME)
+                                           names.WORLD_FRAME)
             self._key = key
             self._theta_held = None
         msgs = self._messages

@@ -1,6 +1,6 @@
 """The scene of :mod:`bioplan_safety.monitor.scene` as ROS messages, in canonical CDR (no rclpy here).
 
-Topics (the interface the operator GUI and the Foxglove layout read; names in bioplan_safety.ros.names):
+Topics (the interface the operator GUI and the Foxglove layout read; names in bioplan_safety.names):
 
 - ``/bioplan/scene/markers`` visualization_msgs/MarkerArray, frame ``world``, one Marker per
   :class:`~bioplan_safety.monitor.scene.SceneObject` (namespaces casualty, panda, grasp_path, base; ids

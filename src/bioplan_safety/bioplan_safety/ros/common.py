@@ -1,4 +1,4 @@
-"""ROS glue shared by every bioplan node: names, QoS profiles, message conversions, service calls.
+"""ROS glue shared by every bioplan node: QoS profiles, message conversions, service calls.
 
 This is the one place for patterns that every node repeats; the science modules never import it
 (they stay importable without rclpy). Frames: vectors and poses keep the frame they came in
@@ -29,7 +29,7 @@ from bioplan_safety.robot import cdr
 from bioplan_safety.errors import BioplanError
 from bioplan_safety.robot.transforms import pose_matrix, quaternion_from_matrix
 
-from bioplan_safety.ros.names import *  # noqa: F401,F403 (the nodes import the graph's names with the glue)
+from bioplan_safety.names import WORLD_FRAME
 
 # Latched state: a late joiner (the recorder, the operator GUI) gets the last value at once.
 LATCHED_QOS = QoSProfile(
