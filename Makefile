@@ -39,7 +39,7 @@ bench: build browser
 	  && ros2 run bioplan_planner plan_bench --json bench/plan.json --planner bitstar --planner rrtconnect \
 	  && ros2 run bioplan_executor robot_bench --json bench/robot.json --driver \
 	  && ros2 run bioplan_safety monitor_bench --json bench/monitor.json \
-	  && ros2 run bioplan_planner study_bench --json bench/study.json \
+	  && ros2 run bioplan_executor study_bench --json bench/study.json \
 	  && ros2 run bioplan_executor gui_bench --json bench/gui.json \
 	  && ros2 run bioplan_executor graph_bench --json bench/graph.json
 

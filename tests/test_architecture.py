@@ -2,12 +2,16 @@
 
 - rclpy's private API is used in exactly one module (bioplan_safety.ros.rclpy_private);
 - the graph's names (topics, services, actions) are spelled only in bioplan_safety.names;
-- no Python file under src/ is longer than MAX_LINES, except the KNOWN_LONG ones being split.
+- no Python file under src/ is longer than MAX_LINES, except the KNOWN_LONG ones being split;
+- a package imports (also lazily, inside a function) only bioplan packages its package.xml
+  declares, and the declared graph has no cycle.
 """
 
 from __future__ import annotations
 
+import ast
 import re
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
@@ -96,3 +100,52 @@ def test_no_module_is_longer_than_the_limit(path):
         assert lines > MAX_LINES, f'{name} is short now: remove it from KNOWN_LONG'
     else:
         assert lines <= MAX_LINES, f'{name}: {lines} lines (split it by job)'
+
+
+def _declared_bioplan_depends(package: str) -> set:
+    root = ET.parse(SRC / package / 'package.xml').getroot()
+    return {e.text.strip() for e in root if e.tag.endswith('depend') and e.text
+            and e.text.strip().startswith('bioplan_')}
+
+
+def _imported_bioplan_packages(path: Path) -> set:
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {a.name.partition('.')[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.add(node.module.partition('.')[0])
+    return {name for name in found if name.startswith('bioplan_')}
+
+
+PACKAGES = sorted(p.name for p in SRC.iterdir() if (p / 'package.xml').exists())
+
+
+@pytest.mark.parametrize('package', [p for p in PACKAGES if (SRC / p / p).is_dir()])
+def test_a_package_imports_only_the_bioplan_packages_it_declares(package):
+    declared = _declared_bioplan_depends(package) | {package}
+    undeclared = {str(path.relative_to(SRC)): sorted(_imported_bioplan_packages(path) - declared)
+                  for path in sorted((SRC / package).glob('**/*.py'))}
+    assert {k: v for k, v in undeclared.items() if v} == {}
+
+
+def test_the_declared_package_graph_has_no_cycle():
+    graph = {p: _declared_bioplan_depends(p) & set(PACKAGES) for p in PACKAGES}
+    done: set = set()
+
+    def visit(p, path):
+        assert p not in path, f'cycle: {" -> ".join(path + (p,))}'
+        if p not in done:
+            for q in graph[p]:
+                visit(q, path + (p,))
+            done.add(p)
+
+    for p in PACKAGES:
+        visit(p, ())
+    assert graph['bioplan_executor'] >= {'bioplan_planner', 'bioplan_safety'}
+
+
+def test_the_import_check_sees_a_lazy_import(tmp_path):
+    lazy = tmp_path / 'lazy.py'
+    lazy.write_text('def f():\n    from bioplan_executor.robot import planner\n    return planner\n')
+    assert _imported_bioplan_packages(lazy) == {'bioplan_executor'}

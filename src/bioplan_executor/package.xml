@@ -9,6 +9,7 @@
 
   <exec_depend>bioplan_msgs</exec_depend>
   <exec_depend>bioplan_safety</exec_depend>
+  <exec_depend>bioplan_planner</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>

@@ -31,6 +31,8 @@ setup(
             'gui_bench = bioplan_executor.bench.gui:main',
             'graph_bench = bioplan_executor.bench.graph:main',
             'launch_graph = bioplan_executor.launcher:main',
+            'study = bioplan_executor.study.cli:main',
+            'study_bench = bioplan_executor.study.bench:main',
         ],
     },
 )

@@ -25,8 +25,6 @@ setup(
         'console_scripts': [
             'planner = bioplan_planner.planner_node:main',
             'plan_bench = bioplan_planner.plan_bench:main',
-            'study = bioplan_planner.study.cli:main',
-            'study_bench = bioplan_planner.study.bench:main',
         ],
     },
 )

@@ -27,7 +27,7 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
-from .store import ResultStore
+from bioplan_executor.study.store import ResultStore
 
 __all__ = ['build_report', 'main', 'ABBREV']
 

@@ -25,7 +25,7 @@ import socket
 import sys
 import time
 
-from .config import StudyError, load_study
+from bioplan_executor.study.config import StudyError, load_study
 
 __all__ = ['main']
 
@@ -53,7 +53,7 @@ class _Exit(Exception):
 
 def _prepare(args):
     """Validate everything that can be validated before Ray starts (StudyError -> exit 2)."""
-    from .store import ResultStore
+    from bioplan_executor.study.store import ResultStore
     if args.workers is not None and args.workers < 1:
         raise StudyError(f'--workers must be >= 1, got {args.workers}')
     if args.tasks is not None and args.tasks < 1:
@@ -91,7 +91,7 @@ def _run(argv) -> int:
     done = store.done_ids() if store.exists() else set()
     todo = [t for t in tasks if t['task_id'] not in done]
 
-    from .engine import EngineError, Progress, connect, run_tasks
+    from bioplan_executor.study.engine import EngineError, Progress, connect, run_tasks
     try:
         info = connect(args.address, args.workers if args.address is None else None)
     except EngineError as exc:
@@ -147,7 +147,7 @@ def _run(argv) -> int:
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == 'report':
-        from .report import main as report_main
+        from bioplan_executor.study.report import main as report_main
         return report_main(argv[1:])
     return _run(argv)
 

@@ -36,9 +36,9 @@ import numpy as np
 from bioplan_safety.biomech import (LIMIT_NAMES, ArmModel, CollisionModel, SafetyLimits,
                                     evaluate_safety, evaluate_safety_batch)
 
-from ..errors import PlannerError
-from ..limb_planner import PlannerConfig, plan_limb_path
-from ..objective import dense_path
+from bioplan_planner.errors import PlannerError
+from bioplan_planner.limb_planner import PlannerConfig, plan_limb_path
+from bioplan_planner.objective import dense_path
 
 __all__ = ['run_task', 'make_arm', 'planner_config', 'CONSTRAINTS', 'ROW_FIELDS']
 
@@ -131,7 +131,7 @@ def _recheck(arm, cm, path, cfg):
 
 
 def _robot_planner(settings: dict):
-    from bioplan_executor.robot.planner import RobotPlanner   # ROS-free, optional
+    from bioplan_executor.robot.planner import RobotPlanner   # Pinocchio: loaded only when used
     key = 'default'
     if key not in _ROBOT_PLANNERS:
         _ROBOT_PLANNERS[key] = RobotPlanner()

@@ -29,7 +29,7 @@ from collections import deque
 from typing import Callable, Optional
 from urllib.parse import urlparse
 
-from .task import run_task
+from bioplan_executor.study.task import run_task
 
 __all__ = ['EngineError', 'connect', 'run_tasks', 'Progress', 'check_address', 'cluster_cpus']
 
@@ -119,7 +119,7 @@ def _ray_task(settings: dict, task: dict) -> dict:
     except Exception:
         pass
     if not _blas_limited:
-        from ..blas_threads import limit_blas_threads
+        from bioplan_planner.blas_threads import limit_blas_threads
         limit_blas_threads(1)
         _blas_limited = True
     return run_task(task, settings)

@@ -1,7 +1,7 @@
 # Example population safety study (216 tasks; about a minute on 2 cores: 56 s with --workers 2):
-#   ros2 run bioplan_planner study --config src/bioplan_planner/config/study_example.yaml --out study_out
-#   ros2 run bioplan_planner study report study_out
-# Format and meaning of every field: bioplan_planner/study/config.py.
+#   ros2 run bioplan_executor study --config src/bioplan_executor/config/study_example.yaml --out study_out
+#   ros2 run bioplan_executor study report study_out
+# Format and meaning of every field: bioplan_executor/study/config.py.
 name: example
 population:
   sexes: [male, female]

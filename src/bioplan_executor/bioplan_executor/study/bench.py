@@ -39,7 +39,7 @@ _DEFAULT_CONFIG = os.path.join(os.path.dirname(__file__), '..', '..', 'config',
 def _default_config() -> str:
     try:
         from ament_index_python.packages import get_package_share_directory
-        return os.path.join(get_package_share_directory('bioplan_planner'), 'config',
+        return os.path.join(get_package_share_directory('bioplan_executor'), 'config',
                             'study_example.yaml')
     except Exception:
         return os.path.abspath(_DEFAULT_CONFIG)
@@ -50,7 +50,7 @@ def _load() -> tuple:
 
 
 def _direct(tasks, settings) -> dict:
-    from .task import run_task
+    from bioplan_executor.study.task import run_task
     t0 = time.perf_counter()
     rows = [run_task(t, settings) for t in tasks]
     wall = time.perf_counter() - t0
@@ -61,8 +61,8 @@ def _direct(tasks, settings) -> dict:
 
 def _ray(tasks, warmup, settings, workers: int, max_retries: int) -> dict:
     import ray
-    from .engine import connect, run_tasks
-    from .store import ResultStore
+    from bioplan_executor.study.engine import connect, run_tasks
+    from bioplan_executor.study.store import ResultStore
     t0 = time.perf_counter()
     connect(None, workers)
     t_init = time.perf_counter() - t0
@@ -91,8 +91,8 @@ def _ray(tasks, warmup, settings, workers: int, max_retries: int) -> dict:
 
 def run_bench(config: str, n_tasks: int, workers=(1, 2), log=print) -> dict:
     """Run the three phases (see the module docstring); return the JSON-ready report."""
-    from ..blas_threads import limit_blas_threads
-    from .config import load_study
+    from bioplan_planner.blas_threads import limit_blas_threads
+    from bioplan_executor.study.config import load_study
     limit_blas_threads(1)
     study = load_study(config)
     every = study.tasks()
@@ -137,7 +137,7 @@ def main(argv=None) -> int:
     p.add_argument('--tasks', type=int, default=24, help='tasks per phase (default 24)')
     p.add_argument('--workers', default='1,2', help='local Ray worker counts (default 1,2)')
     args = p.parse_args(argv)
-    from .config import StudyError
+    from bioplan_executor.study.config import StudyError
     try:
         workers = tuple(int(x) for x in args.workers.split(','))
         if not workers or min(workers) < 1 or args.tasks < 1:

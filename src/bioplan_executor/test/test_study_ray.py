@@ -1,7 +1,7 @@
 """Population study on a real Ray: rows equal direct plans, a killed worker, a killed driver.
 
-The study command runs as a real process (``python -m bioplan_planner.study.cli``, what
-``ros2 run bioplan_planner study`` starts).  The first test uses the embedded default (the
+The study command runs as a real process (``python -m bioplan_executor.study.cli``, what
+``ros2 run bioplan_executor study`` starts).  The first test uses the embedded default (the
 command starts its own local Ray with 2 workers); the others share one Ray cluster that this
 module starts (``ray start --head --block``, 2 CPUs) and join it with ``--address``, through its
 GCS address or through Ray Client (``ray://``), as a study joins a real cluster.  Planning budgets are generous but the searches stop early (stall batches, TO
@@ -23,8 +23,8 @@ import yaml
 from bioplan_safety.biomech import ArmModel, SafetyLimits
 
 from bioplan_planner.limb_planner import PlannerConfig, plan_limb_path
-from bioplan_planner.study.config import load_study
-from bioplan_planner.study.store import ResultStore
+from bioplan_executor.study.config import load_study
+from bioplan_executor.study.store import ResultStore
 
 EXAMPLE = os.path.join(os.path.dirname(__file__), '..', 'config', 'study_example.yaml')
 PLANNER = {'mp_time_budget': 10.0, 'to_time_budget': 10.0, 'to_max_iter': 20,
@@ -42,7 +42,7 @@ def study_file(tmp_path):
 
 
 def _cmd(*args):
-    return [sys.executable, '-m', 'bioplan_planner.study.cli', *args]
+    return [sys.executable, '-m', 'bioplan_executor.study.cli', *args]
 
 
 def _run(*args, timeout=240):

@@ -48,8 +48,8 @@ import yaml
 
 from bioplan_safety.biomech import DEFAULT_FORCE_MODEL, FORCE_MODELS, SIDES, ArmModel, SafetyLimits
 
-from ..errors import PlannerError
-from ..limb_planner import PlannerConfig
+from bioplan_planner.errors import PlannerError
+from bioplan_planner.limb_planner import PlannerConfig
 
 __all__ = ['StudyError', 'StudyConfig', 'Person', 'load_study', 'parse_study',
            'DEFAULT_REFERENCE', 'percentile_value']
@@ -266,7 +266,7 @@ def _population(spec: Any) -> tuple[list, str, dict]:
 
 
 def _scenarios(names: Any, scenario_file: Optional[str]) -> dict:
-    from ..scenarios import load_scenarios
+    from bioplan_planner.scenarios import load_scenarios
     names = _list(names, 'scenarios')
     if not names:
         raise StudyError('the study has no scenarios')
@@ -350,11 +350,6 @@ def _robot(spec: Any) -> dict:
         if v <= 0:
             raise StudyError(f'robot.time_budget must be > 0, got {v:g}')
         out['time_budget'] = v
-    if out['enabled']:
-        try:
-            import bioplan_executor.robot.planner  # noqa: F401
-        except ImportError as exc:
-            raise StudyError(f'robot.enabled needs bioplan_executor: {exc}') from None
     return out
 
 

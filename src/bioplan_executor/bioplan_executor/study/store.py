@@ -25,7 +25,7 @@ from typing import Iterable, Optional
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .task import ROW_FIELDS
+from bioplan_executor.study.task import ROW_FIELDS
 
 __all__ = ['SCHEMA', 'ResultStore']
 

@@ -14,12 +14,12 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from bioplan_planner.study import cli
-from bioplan_planner.study.config import (DEFAULT_REFERENCE, StudyError, load_study, parse_study,
+from bioplan_executor.study import cli
+from bioplan_executor.study.config import (DEFAULT_REFERENCE, StudyError, load_study, parse_study,
                                           percentile_value)
-from bioplan_planner.study.report import build_report
-from bioplan_planner.study.store import ResultStore
-from bioplan_planner.study.task import run_task
+from bioplan_executor.study.report import build_report
+from bioplan_executor.study.store import ResultStore
+from bioplan_executor.study.task import run_task
 
 EXAMPLE = os.path.join(os.path.dirname(__file__), '..', 'config', 'study_example.yaml')
 
@@ -68,7 +68,7 @@ def test_explicit_grids_and_the_arm_of_a_task():
                                      'height': {'values': [1.6]}}))
     assert [(p.body_mass, p.height, p.mass_percentile) for p in s.people] == [
         (55.0, 1.6, None), (95.0, 1.6, None)]
-    from bioplan_planner.study.task import make_arm
+    from bioplan_executor.study.task import make_arm
     t = s.tasks()
     light = make_arm(t[0])
     heavy = make_arm(next(x for x in t if x['body_mass_kg'] == 95.0))
@@ -134,7 +134,7 @@ def test_bad_options_and_directories_are_exit_2(tmp_path, capsys):
 
 
 def _row(tid, **kw):
-    from bioplan_planner.study.task import ROW_FIELDS
+    from bioplan_executor.study.task import ROW_FIELDS
     r = {k: None for k in ROW_FIELDS}
     r.update(task_id=tid, key=f'k{tid}', success=True, limb_success=True, robot_enabled=False)
     r.update(kw)
@@ -241,7 +241,7 @@ def test_robot_side_rows_match_the_robot_planner_called_directly():
     row = run_task(task, s.settings())
     assert row['robot_enabled'] and row['limb_success']
     from bioplan_executor.robot.planner import RobotPlanner
-    from bioplan_planner.study.task import make_arm, planner_config
+    from bioplan_executor.study.task import make_arm, planner_config
     from bioplan_planner.limb_planner import plan_limb_path
     arm = make_arm(task)
     limb = plan_limb_path(arm, task['start'], task['goal'], planner_config(task, s.settings()),
@@ -258,9 +258,9 @@ def test_robot_side_rows_match_the_robot_planner_called_directly():
 def test_the_study_needs_no_ros():
     """The study's science and engine import no rclpy (they run on plain Ray workers)."""
     code = ('import sys\n'
-            'import bioplan_planner.study.cli, bioplan_planner.study.engine, '
-            'bioplan_planner.study.report, bioplan_planner.study.bench\n'
-            'from bioplan_planner.study.task import run_task\n'
+            'import bioplan_executor.study.cli, bioplan_executor.study.engine, '
+            'bioplan_executor.study.report, bioplan_executor.study.bench\n'
+            'from bioplan_executor.study.task import run_task\n'
             'bad = [m for m in sys.modules if m.split(".")[0] in ("rclpy", "rcl_interfaces", '
             '"bioplan_msgs")]\n'
             'print(bad)\n'
