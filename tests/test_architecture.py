@@ -4,7 +4,8 @@
 - the graph's names (topics, services, actions) are spelled only in bioplan_safety.names;
 - no Python file under src/ is longer than MAX_LINES, except the KNOWN_LONG ones being split;
 - a package imports (also lazily, inside a function) only bioplan packages its package.xml
-  declares, and the declared graph has no cycle.
+  declares, and the declared graph has no cycle;
+- every public exception class is named ``...Error``.
 """
 
 from __future__ import annotations
@@ -149,3 +150,23 @@ def test_the_import_check_sees_a_lazy_import(tmp_path):
     lazy = tmp_path / 'lazy.py'
     lazy.write_text('def f():\n    from bioplan_executor.robot import planner\n    return planner\n')
     assert _imported_bioplan_packages(lazy) == {'bioplan_executor'}
+
+
+def _exception_classes(path: Path) -> list:
+    """Names of the classes a module defines on an exception base (by the base's name)."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ClassDef):
+            bases = [b.id if isinstance(b, ast.Name) else getattr(b, 'attr', '') for b in node.bases]
+            if any(b.endswith(('Error', 'Exception')) for b in bases):
+                out.append(node.name)
+    return out
+
+
+def test_every_product_exception_is_named_error():
+    # A private class (leading underscore) is control flow inside one module, not an error.
+    misnamed = {str(p.relative_to(SRC)): [c for c in _exception_classes(p)
+                                          if not c.endswith('Error') and not c.startswith('_')]
+                for p in _product_modules()}
+    assert {k: v for k, v in misnamed.items() if v} == {}
+    assert sum(len(_exception_classes(p)) for p in _product_modules()) >= 30

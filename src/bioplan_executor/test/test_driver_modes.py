@@ -231,7 +231,7 @@ def test_sim_user_stop_keeps_a_latched_stop(panda):
     sim.set_params(replace_values(sim.params, {'faults.user_stop': False}))
     held = sim.step(4 * MS).q.copy()
     assert sim.mode is M.STOPPED and sim.sample.robot_mode == ds.ROBOT_MODE_REFLEX
-    with pytest.raises(ds.MotionLocked):
+    with pytest.raises(ds.MotionLockedError):
         sim.command(cmd_to(q0, 1.0), 5 * MS)
     assert np.array_equal(sim.step(50 * MS).q, held) and 'elbow force' in sim.stop_reason
 

@@ -110,7 +110,7 @@ def test_build_spline_reorders_prepends_and_rejects(panda):
         ds.TrajectoryCommand(ds.ARM_JOINT_NAMES, np.array([0.01]), (q0 + 0.5)[None, :]),  # speed
     ]
     for c in bad:
-        with pytest.raises(ds.TrajectoryRejected):
+        with pytest.raises(ds.TrajectoryRejectedError):
             ds.build_spline(c, q0, np.zeros(7), panda)
 
 
@@ -362,7 +362,7 @@ def test_safety_stop_holds_until_ok_and_a_new_trajectory(panda):
     t = run(sim, t, 1.0)
     assert sim.sample.robot_mode == ds.ROBOT_MODE_REFLEX
     assert np.array_equal(sim.sample.q, held) and np.allclose(sim.sample.dq, 0.0)
-    with pytest.raises(ds.MotionLocked):
+    with pytest.raises(ds.MotionLockedError):
         sim.command(cmd_to(q0, 1.0), t)
     sim.on_safety_status(ds.STATUS_OK, '', t)
     t = run(sim, t, 0.1)
@@ -385,7 +385,7 @@ def test_fault_status_also_holds(panda):
 
 def test_watchdog_holds_without_monitor_status(panda):
     sim = make_sim(panda, **{'load.enabled': False, 'monitor_timeout_ms': 50.0})
-    with pytest.raises(ds.MotionLocked):   # no status seen yet
+    with pytest.raises(ds.MotionLockedError):   # no status seen yet
         sim.command(cmd_to(sim.sample.q + 0.2, 1.0), 0)
     sim.on_safety_status(ds.STATUS_OK, '', 0)
     sim.command(cmd_to(sim.sample.q + 0.2, 1.0), 0)
@@ -409,7 +409,7 @@ def test_user_stop(panda):
     t = run(sim, t, 0.5)
     assert sim.sample.robot_mode == ds.ROBOT_MODE_USER_STOPPED
     assert np.array_equal(sim.sample.q, held)
-    with pytest.raises(ds.MotionLocked):
+    with pytest.raises(ds.MotionLockedError):
         sim.command(cmd_to(held, 1.0), t)
     sim.set_params(replace_values(sim.params, {'faults.user_stop': False}))
     t = run(sim, t, 0.01)

@@ -10,8 +10,9 @@ from __future__ import annotations
 from bioplan_safety.errors import BioplanError
 
 __all__ = [
-    'PlannerError', 'InvalidArgument', 'UnknownPose', 'UnknownModel', 'UnknownPlanner',
-    'UnknownPlan', 'UnknownSide', 'StartInvalid', 'GoalInvalid', 'NoSolution', 'PlannerCrashed', 'ScenarioError',
+    'PlannerError', 'InvalidArgumentError', 'UnknownPoseError', 'UnknownModelError',
+    'UnknownPlannerError', 'UnknownPlanError', 'UnknownSideError', 'StartInvalidError',
+    'GoalInvalidError', 'NoSolutionError', 'PlannerCrashedError', 'ScenarioError',
 ]
 
 
@@ -26,61 +27,61 @@ class PlannerError(BioplanError):
         return f'{self.code}: {self.message}'
 
 
-class InvalidArgument(PlannerError, ValueError):
+class InvalidArgumentError(PlannerError, ValueError):
     """Malformed request: NaN/inf, wrong vector length, value out of its allowed range."""
 
     code = 'INVALID_ARGUMENT'
 
 
-class UnknownPose(PlannerError, KeyError):
+class UnknownPoseError(PlannerError, KeyError):
     """Named pose not in the loaded scenario file."""
 
     code = 'UNKNOWN_POSE'
 
 
-class UnknownModel(PlannerError, KeyError):
+class UnknownModelError(PlannerError, KeyError):
     """Force model name not known."""
 
     code = 'UNKNOWN_MODEL'
 
 
-class UnknownPlanner(PlannerError, KeyError):
+class UnknownPlannerError(PlannerError, KeyError):
     """Planner name not known or not available in this OMPL build."""
 
     code = 'UNKNOWN_PLANNER'
 
 
-class UnknownPlan(PlannerError, KeyError):
+class UnknownPlanError(PlannerError, KeyError):
     """Plan id not stored."""
 
     code = 'UNKNOWN_PLAN'
 
 
-class UnknownSide(PlannerError, KeyError):
+class UnknownSideError(PlannerError, KeyError):
     """Arm side other than 'right'/'left'."""
 
     code = 'UNKNOWN_SIDE'
 
 
-class StartInvalid(PlannerError):
+class StartInvalidError(PlannerError):
     """Start outside range of motion, in collision, or force-unsafe."""
 
     code = 'START_INVALID'
 
 
-class GoalInvalid(PlannerError):
+class GoalInvalidError(PlannerError):
     """Goal outside range of motion, in collision, or force-unsafe."""
 
     code = 'GOAL_INVALID'
 
 
-class NoSolution(PlannerError):
+class NoSolutionError(PlannerError):
     """No safe limb path within the time budget."""
 
     code = 'NO_SOLUTION'
 
 
-class PlannerCrashed(PlannerError):
+class PlannerCrashedError(PlannerError):
     """The planning worker crashed or overran its budget and no fallback could answer."""
 
     code = 'PLANNER_CRASHED'

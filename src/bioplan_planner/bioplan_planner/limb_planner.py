@@ -22,7 +22,7 @@ TO constraint and re-check use the worst margin over the casualty box (the mass 
 exact, the reactions being linear in the masses; the length corners are samples; see
 :mod:`bioplan_safety.biomech.identify`). Collision stays the nominal arm's. The result reports
 the nominal and the worst-case margin side by side; when no path is safe for the whole box,
-:func:`plan_limb_path` plans the nominal casualty once more and says in its NoSolution whether
+:func:`plan_limb_path` plans the nominal casualty once more and says in its NoSolutionError whether
 that alone would have been plannable.
 """
 
@@ -42,8 +42,8 @@ from bioplan_safety.biomech import (
 from bioplan_safety.biomech.forces import DEFAULT_GROUND_TOLERANCE
 from bioplan_safety.biomech.identify import box_values
 
-from .errors import (GoalInvalid, InvalidArgument, NoSolution, StartInvalid, UnknownModel,
-                     UnknownPlanner)
+from .errors import (GoalInvalidError, InvalidArgumentError, NoSolutionError, StartInvalidError,
+                     UnknownModelError, UnknownPlannerError)
 from .mp import PLANNER_CLASSES, MPConfig, available_planners, plan_motion
 from .objective import PathCost, dense_path, lower_bound
 from .optimizer import TOConfig, optimize_path, resample_keeping_vertices
@@ -123,7 +123,7 @@ class PlannerConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)
                     and (v >= 0 if allow_zero else v > 0)):
-                raise InvalidArgument(f'{name} must be a finite number '
+                raise InvalidArgumentError(f'{name} must be a finite number '
                                       f'{">= 0" if allow_zero else "> 0"}, got {v!r}')
         for name in ('mp_time_budget', 'to_time_budget', 'resolution', 'samples_per_batch',
                      'to_waypoints', 'to_max_iter'):
@@ -135,18 +135,18 @@ class PlannerConfig:
         for name in ('mass_uncertainty', 'length_uncertainty'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v < 1.0):
-                raise InvalidArgument(f'{name} must be in [0, 1), got {v!r}')
+                raise InvalidArgumentError(f'{name} must be in [0, 1), got {v!r}')
         if self.c_p + self.c_o <= 0:
-            raise InvalidArgument('c_p + c_o must be > 0')
+            raise InvalidArgumentError('c_p + c_o must be > 0')
         if not (0.0 <= self.min_force_margin < 1.0):
-            raise InvalidArgument(f'min_force_margin must be in [0, 1), got {self.min_force_margin}')
+            raise InvalidArgumentError(f'min_force_margin must be in [0, 1), got {self.min_force_margin}')
         if self.resolution > 10 * _DEG:
-            raise InvalidArgument('resolution must be <= 10 deg (edges are checked at it)')
+            raise InvalidArgumentError('resolution must be <= 10 deg (edges are checked at it)')
         if self.force_model not in FORCE_MODELS:
-            raise UnknownModel(f'unknown force model {self.force_model!r}; '
+            raise UnknownModelError(f'unknown force model {self.force_model!r}; '
                                f'known: {", ".join(FORCE_MODELS)}')
         if self.planner.lower() not in PLANNER_CLASSES:
-            raise UnknownPlanner(f'unknown planner {self.planner!r}; '
+            raise UnknownPlannerError(f'unknown planner {self.planner!r}; '
                                  f'available: {", ".join(available_planners())}')
 
     def with_overrides(self, **kw) -> 'PlannerConfig':
@@ -154,7 +154,7 @@ class PlannerConfig:
         names = {f.name for f in fields(self)}
         bad = [k for k in kw if k not in names]
         if bad:
-            raise InvalidArgument(f'unknown planner settings: {bad}')
+            raise InvalidArgumentError(f'unknown planner settings: {bad}')
         return replace(self, **{k: v for k, v in kw.items() if v is not None})
 
     def mp_config(self) -> MPConfig:
@@ -191,7 +191,7 @@ class SafetyProblem:
                  min_force_margin: float = 0.0, contact_tolerance: float = 0.01,
                  ground_tolerance: float = DEFAULT_GROUND_TOLERANCE):
         if force_model not in FORCE_MODELS:
-            raise UnknownModel(f'unknown force model {force_model!r}; '
+            raise UnknownModelError(f'unknown force model {force_model!r}; '
                                f'known: {", ".join(FORCE_MODELS)}')
         self.arm = arm
         self.model = force_model
@@ -423,15 +423,15 @@ class PlanResult:
 
 
 def validate_joints(values: Sequence[float], n: int, what: str) -> np.ndarray:
-    """Finite joint vector of length n, else :class:`InvalidArgument` naming ``what``."""
+    """Finite joint vector of length n, else :class:`InvalidArgumentError` naming ``what``."""
     try:
         arr = np.asarray(list(values), dtype=float)
     except (TypeError, ValueError) as exc:
-        raise InvalidArgument(f'{what}: not a list of numbers ({exc})') from None
+        raise InvalidArgumentError(f'{what}: not a list of numbers ({exc})') from None
     if arr.shape != (n,):
-        raise InvalidArgument(f'{what}: expected {n} joint values, got {arr.size}')
+        raise InvalidArgumentError(f'{what}: expected {n} joint values, got {arr.size}')
     if not np.all(np.isfinite(arr)):
-        raise InvalidArgument(f'{what}: values must be finite, got {arr.tolist()}')
+        raise InvalidArgumentError(f'{what}: values must be finite, got {arr.tolist()}')
     return arr
 
 
@@ -465,7 +465,7 @@ def plan_limb_path(arm: ArmModel, start: Sequence[float], goal: Sequence[float],
     collision : CollisionModel, optional
         E.g. with robot obstacles added; default: the body, head and ground of ``arm.body``.
     cancel : callable, optional
-        Returns True to abort (MP then fails with NoSolution, TO keeps the MP path).
+        Returns True to abort (MP then fails with NoSolutionError, TO keeps the MP path).
 
     Returns
     -------
@@ -473,13 +473,13 @@ def plan_limb_path(arm: ArmModel, start: Sequence[float], goal: Sequence[float],
 
     Raises
     ------
-    InvalidArgument
+    InvalidArgumentError
         Start/goal not finite or not 5 values.
-    UnknownModel, UnknownPlanner
+    UnknownModelError, UnknownPlannerError
         Bad names in ``config``.
-    StartInvalid, GoalInvalid
+    StartInvalidError, GoalInvalidError
         Outside the range of motion, in collision, or force-unsafe (the message says which).
-    NoSolution
+    NoSolutionError
         No safe path within the MP budget.
     """
     config = config or PlannerConfig()
@@ -487,20 +487,20 @@ def plan_limb_path(arm: ArmModel, start: Sequence[float], goal: Sequence[float],
         return _plan(arm, start, goal, config, seed, collision, cancel)
     try:
         return _plan(arm, start, goal, config, seed, collision, cancel)
-    except (NoSolution, StartInvalid, GoalInvalid) as exc:
+    except (NoSolutionError, StartInvalidError, GoalInvalidError) as exc:
         box = (f'masses +-{100 * config.mass_uncertainty:g} %, lengths '
                f'+-{100 * config.length_uncertainty:g} %')
         nominal = replace(config, mass_uncertainty=0.0, length_uncertainty=0.0)
         try:
             r = _plan(arm, start, goal, nominal, seed, collision, cancel)
-        except (NoSolution, StartInvalid, GoalInvalid) as nominal_exc:
+        except (NoSolutionError, StartInvalidError, GoalInvalidError) as nominal_exc:
             # not even the nominal casualty: that is the answer (START/GOAL_INVALID keep their code)
             err = type(nominal_exc)(
                 f'{nominal_exc.message} (and no plan is safe for the whole casualty box, '
                 f'{box}: {exc.message}); the nominal casualty alone is not plannable either')
             err.nominal_plannable = False
             raise err from None
-        err = NoSolution(f'no plan is safe for the whole casualty box ({box}): {exc.message}; '
+        err = NoSolutionError(f'no plan is safe for the whole casualty box ({box}): {exc.message}; '
                          f'the nominal casualty alone is plannable (min force margin '
                          f'{r.min_force_margin:.3f})')
         err.nominal_plannable = True
@@ -543,15 +543,15 @@ def _plan(arm, start, goal, config: PlannerConfig, seed, collision, cancel) -> P
                                 config.ground_tolerance)
     name = config.planner.lower()
     if name not in available_planners():
-        raise UnknownPlanner(
+        raise UnknownPlannerError(
             f'planner {config.planner!r} is not available: the installed OMPL python bindings '
             f'do not expose {PLANNER_CLASSES[name]}; available: {", ".join(available_planners())}')
     why = problem.explain(start)
     if why is not None:
-        raise StartInvalid(f'start is invalid: {why}')
+        raise StartInvalidError(f'start is invalid: {why}')
     why = problem.explain(goal)
     if why is not None:
-        raise GoalInvalid(f'goal is invalid: {why}')
+        raise GoalInvalidError(f'goal is invalid: {why}')
 
     T_s, T_g = problem.fk(start[None])[0], problem.fk(goal[None])[0]
     lb = lower_bound(T_s, T_g, config.c_p, config.c_o)
@@ -564,8 +564,8 @@ def _plan(arm, start, goal, config: PlannerConfig, seed, collision, cancel) -> P
     else:
         try:
             mp = plan_motion(problem, start, goal, config.mp_config(), seed=seed, cancel=cancel)
-        except NoSolution as exc:
-            raise NoSolution(f'no safe path under {config.force_model} with {name}: '
+        except NoSolutionError as exc:
+            raise NoSolutionError(f'no safe path under {config.force_model} with {name}: '
                              f'{exc.message}{_direct_path_hint(arm, start, goal, config)}'
                              ) from None
         mp_path, stop = mp.path, mp.stop_reason
@@ -574,7 +574,7 @@ def _plan(arm, start, goal, config: PlannerConfig, seed, collision, cancel) -> P
         if not ok:
             # Cannot happen while the edge check and the re-check share the resolution; if it
             # does, refuse rather than return an unsafe path.
-            raise NoSolution(f'the MP path failed the dense re-check on segments {bad.tolist()}')
+            raise NoSolutionError(f'the MP path failed the dense re-check on segments {bad.tolist()}')
         if config.to_enabled:
             to = optimize_path(problem, mp_path, config.to_config(), cancel=cancel)
             final = to.path
@@ -594,7 +594,7 @@ def _plan(arm, start, goal, config: PlannerConfig, seed, collision, cancel) -> P
     min_margin = robust_margin
     if not valid:
         # Both stages only return densely re-checked paths: this is a bug, never ship it.
-        raise NoSolution('internal: the returned path failed the final dense re-check')
+        raise NoSolutionError('internal: the returned path failed the final dense re-check')
     sb = evaluate_safety_batch(arm, final, config.force_model, config.limits,
                                ground_tolerance=config.ground_tolerance)
     return PlanResult(

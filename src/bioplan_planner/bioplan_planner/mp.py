@@ -16,7 +16,7 @@ OMPL 2 python API (nanobind) notes, checked against ompl 2.0.1:
 * ``Planner.solve`` takes a ``ob.PlannerTerminationCondition(fn)`` built from a python callable;
 * AIT* and EIT* are compiled into libompl but not exposed by the 2.0.1 python bindings: they are
   listed in :data:`PLANNER_CLASSES` and become available by themselves in a build that binds
-  them (:func:`available_planners`); requesting them here raises ``UnknownPlanner``;
+  them (:func:`available_planners`); requesting them here raises ``UnknownPlannerError``;
 * ``ou.RNG.setSeed`` re-seeds OMPL's seed generator even after sampling started (it logs an
   error saying it might not; two runs with the same seed give the same path, see the tests).
 
@@ -40,7 +40,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from .errors import NoSolution, UnknownPlanner
+from .errors import NoSolutionError, UnknownPlannerError
 from .objective import dense_path, path_cost
 
 __all__ = [
@@ -371,16 +371,16 @@ def plan_motion(problem: LimbProblem, start: np.ndarray, goal: np.ndarray, confi
 
     Raises
     ------
-    UnknownPlanner
+    UnknownPlannerError
         ``config.planner`` is not available.
-    NoSolution
+    NoSolutionError
         No exact solution within the budget.
     """
     ob, og, ou = _ompl()
     name = config.planner.lower()
     cls_name = PLANNER_CLASSES.get(name)
     if cls_name is None or not hasattr(og, cls_name):
-        raise UnknownPlanner(
+        raise UnknownPlannerError(
             f'planner {config.planner!r} is not available; available: {available_planners()}'
             + ('' if cls_name is None else
                f' ({cls_name} exists in OMPL but the installed python bindings do not expose it)'))
@@ -469,7 +469,7 @@ def plan_motion(problem: LimbProblem, start: np.ndarray, goal: np.ndarray, confi
     elapsed = time.monotonic() - t0
     exact = pdef.hasExactSolution()
     if not exact:
-        raise NoSolution(
+        raise NoSolutionError(
             f'{cls_name} found no exact solution in {elapsed:.2f} s (budget '
             f'{config.time_budget:.2f} s, status: {status}, edges checked: {mv.calls})')
 

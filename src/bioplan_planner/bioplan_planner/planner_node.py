@@ -77,11 +77,12 @@ from bioplan_safety.ros import common as rc
 from bioplan_safety.params import group, param
 from bioplan_safety.ros.params import declare
 from bioplan_safety.biomech import DEFAULT_FORCE_MODEL, FORCE_MODELS, SIDES, ArmModel, SafetyLimits
-from bioplan_safety.biomech.errors import InvalidArgumentError
+from bioplan_safety.biomech import errors as biomech_errors
 from bioplan_safety.biomech.casualty import CasualtySpec, fill_msg, resolve, spec_from_msg
 
 from .blas_threads import limit_blas_threads
-from .errors import InvalidArgument, PlannerCrashed, PlannerError, UnknownPlan, UnknownSide
+from .errors import (InvalidArgumentError, PlannerCrashedError, PlannerError, UnknownPlanError,
+                     UnknownSideError)
 from .limb_planner import PlannerConfig, PlanResult, validate_joints
 from .mp import available_planners
 from .plan_worker import PlanWorker, WorkerOutcome, parse_fault
@@ -161,18 +162,18 @@ class PlannerNode(Node):
         try:
             self.config = self.params.planner_config()
             if self.params.planner not in available_planners():
-                raise InvalidArgument(f'planner {self.params.planner!r} is not available; '
+                raise InvalidArgumentError(f'planner {self.params.planner!r} is not available; '
                                       f'available: {", ".join(available_planners())}')
             if self.params.fallback_planner and \
                     self.params.fallback_planner not in available_planners():
-                raise InvalidArgument(f'fallback_planner {self.params.fallback_planner!r} is not '
+                raise InvalidArgumentError(f'fallback_planner {self.params.fallback_planner!r} is not '
                                       f'available; available: {", ".join(available_planners())}')
             try:
                 parse_fault(self.params.worker_fault)
             except ValueError as exc:
-                raise InvalidArgument(str(exc)) from None
+                raise InvalidArgumentError(str(exc)) from None
             if self.params.default_side not in SIDES:
-                raise InvalidArgument(f'default_side must be right or left, '
+                raise InvalidArgumentError(f'default_side must be right or left, '
                                       f'got {self.params.default_side!r}')
             self.scenarios: ScenarioSet = load_scenarios(self.params.scenario_file or None)
         except PlannerError as exc:
@@ -254,7 +255,7 @@ class PlannerNode(Node):
         except PlannerError as exc:
             self._fail(response, exc.code, exc.message)
             response.nominal_plannable = bool(exc.nominal_plannable)
-        except InvalidArgumentError as exc:   # the casualty model (names the field)
+        except biomech_errors.InvalidArgumentError as exc:   # the casualty model (names the field)
             self._fail(response, exc.code, exc.message)
         except Exception as exc:  # a bug: say what, keep serving
             self.get_logger().error(f'plan request failed unexpectedly:\n{traceback.format_exc()}')
@@ -277,7 +278,7 @@ class PlannerNode(Node):
         with self._plans_lock:
             traj = self._plans.get(request.plan_id)
         if traj is None:
-            self._fail(response, UnknownPlan.code,
+            self._fail(response, UnknownPlanError.code,
                        f'no stored plan {request.plan_id!r} ({len(self._plans)} stored)')
             return response
         response.success = True
@@ -308,9 +309,9 @@ class PlannerNode(Node):
     # ------------------------------------------------------------------------------ planning
     def _budget(self, value: float, default: float, what: str) -> float:
         if not math.isfinite(value) or value < 0.0:
-            raise InvalidArgument(f'{what} must be >= 0 (0 = node default), got {value}')
+            raise InvalidArgumentError(f'{what} must be >= 0 (0 = node default), got {value}')
         if value > self.params.max_time_budget:
-            raise InvalidArgument(f'{what} {value} s exceeds max_time_budget '
+            raise InvalidArgumentError(f'{what} {value} s exceeds max_time_budget '
                                   f'{self.params.max_time_budget} s')
         return default if value == 0.0 else float(value)
 
@@ -322,7 +323,7 @@ class PlannerNode(Node):
     def _plan(self, req) -> tuple[PlanResult, str, str, bool, CasualtySpec]:
         side = req.side or self.params.default_side
         if side not in SIDES:
-            raise UnknownSide(f'unknown side {req.side!r}; expected right or left')
+            raise UnknownSideError(f'unknown side {req.side!r}; expected right or left')
         arm, casualty = resolve(spec_from_msg(req.casualty), side, self.arms[side])
         start = self._joints(req.start_pose, req.start_joints, 'start')
         goal = self._joints(req.goal_pose, req.goal_joints, 'goal')
@@ -360,16 +361,16 @@ class PlannerNode(Node):
         self.get_logger().error(f'planning worker: {what}')
         fb = self.params.fallback_planner
         if self._closing or not fb or fb == config.planner.lower():
-            raise PlannerCrashed(f'{what}; no fallback planner' + (
+            raise PlannerCrashedError(f'{what}; no fallback planner' + (
                 '' if fb else ' configured (fallback_planner "")'))
         fb_config = config.with_overrides(planner=fb, to_enabled=True)
         out2 = self.worker.plan(arm, start, goal, fb_config, seed)
         if out2.status in ('crashed', 'hung'):
-            raise PlannerCrashed(f'{what}; the fallback {fb} failed too ({out2.message})')
+            raise PlannerCrashedError(f'{what}; the fallback {fb} failed too ({out2.message})')
         try:
             result = self._unwrap(out2)
         except PlannerError as exc:
-            raise PlannerCrashed(f'{what}; the fallback {fb} + TO answered {exc.code}: '
+            raise PlannerCrashedError(f'{what}; the fallback {fb} + TO answered {exc.code}: '
                                  f'{exc.message}') from None
         return result, f' [{what}; answered by the fallback {fb} + TO]'
 

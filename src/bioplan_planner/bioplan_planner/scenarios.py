@@ -14,7 +14,7 @@ Validation (each failure raises a :class:`ScenarioError` subclass whose ``code``
 bioplan_msgs/ErrorCodes constant and whose message says where): unreadable YAML or wrong
 structure, unknown keys, wrong vector length, NaN/inf (INVALID_ARGUMENT); a pose outside the
 range of motion or in collision with the body/head/ground, checked for both arm sides
-(:class:`InvalidPose`, INVALID_ARGUMENT); a scenario naming an unknown pose (UNKNOWN_POSE);
+(:class:`InvalidPoseError`, INVALID_ARGUMENT); a scenario naming an unknown pose (UNKNOWN_POSE);
 duplicate names or several defaults (INVALID_ARGUMENT).  Force safety depends on the model chosen
 per request and is checked when planning.
 
@@ -34,19 +34,19 @@ import yaml
 
 from bioplan_safety.biomech import SIDES, ArmModel, CollisionModel
 
-from .errors import ScenarioError, UnknownPose
+from .errors import ScenarioError, UnknownPoseError
 
-__all__ = ['NamedPose', 'Scenario', 'ScenarioSet', 'InvalidPose', 'load_scenarios',
-           'default_scenario_file', 'UnknownScenario']
+__all__ = ['NamedPose', 'Scenario', 'ScenarioSet', 'InvalidPoseError', 'load_scenarios',
+           'default_scenario_file', 'UnknownScenarioError']
 
 
-class InvalidPose(ScenarioError):
+class InvalidPoseError(ScenarioError):
     """A named pose is outside the range of motion or in collision."""
 
     code = 'INVALID_ARGUMENT'
 
 
-class UnknownScenario(UnknownPose):
+class UnknownScenarioError(UnknownPoseError):
     """A scenario name that the loaded file does not define (reported as UNKNOWN_POSE)."""
 
 
@@ -86,19 +86,19 @@ class ScenarioSet:
     source: str = ''
 
     def pose(self, name: str) -> NamedPose:
-        """The pose called ``name``; :class:`UnknownPose` otherwise."""
+        """The pose called ``name``; :class:`UnknownPoseError` otherwise."""
         try:
             return self.poses[name]
         except KeyError:
-            raise UnknownPose(f'unknown pose {name!r}; known: {", ".join(self.poses)}') from None
+            raise UnknownPoseError(f'unknown pose {name!r}; known: {", ".join(self.poses)}') from None
 
     def scenario(self, name: str) -> Scenario:
-        """The scenario called ``name`` ('' = the default); :class:`UnknownScenario` otherwise."""
+        """The scenario called ``name`` ('' = the default); :class:`UnknownScenarioError` otherwise."""
         name = name or self.default_scenario
         try:
             return self.scenarios[name]
         except KeyError:
-            raise UnknownScenario(f'unknown scenario {name!r}; known: '
+            raise UnknownScenarioError(f'unknown scenario {name!r}; known: '
                                   f'{", ".join(self.scenarios)}') from None
 
 
@@ -207,7 +207,7 @@ def load_scenarios(path: Optional[str] = None, arms: Optional[list] = None,
         if check_poses:
             why = _pose_reason(arms, collisions, theta)
             if why is not None:
-                raise InvalidPose(f'{where}: {why}')
+                raise InvalidPoseError(f'{where}: {why}')
         out.poses[name] = NamedPose(name, str(spec.get('description', '')),
                                     tuple(float(v) for v in theta))
 
@@ -223,7 +223,7 @@ def load_scenarios(path: Optional[str] = None, arms: Optional[list] = None,
         _require(name not in out.scenarios, 'duplicate scenario name', where)
         for key in ('start', 'goal'):
             if spec[key] not in out.poses:
-                raise UnknownPose(f'{where}: {key} pose {spec[key]!r} is not defined; poses: '
+                raise UnknownPoseError(f'{where}: {key} pose {spec[key]!r} is not defined; poses: '
                                   f'{", ".join(out.poses)}')
         default = spec.get('default', False)
         _require(isinstance(default, bool), 'default must be true or false', where)

@@ -14,7 +14,7 @@ import re
 import numpy as np
 import pytest
 
-from bioplan_planner.errors import NoSolution
+from bioplan_planner.errors import NoSolutionError
 from bioplan_planner.limb_planner import PlannerConfig, plan_limb_path
 from bioplan_planner.scenarios import load_scenarios
 from bioplan_safety.biomech import evaluate_safety
@@ -39,7 +39,7 @@ def test_heavy_casualty_safe_at_start_and_goal_has_no_safe_lift(scen):
     assert np.linalg.norm(held.reactions.shoulder_force) == pytest.approx(30.0 * arm.gravity / 2.0,
                                                                           rel=1e-6)
     assert evaluate_safety(arm, start, cfg.force_model, cfg.limits).safe
-    with pytest.raises(NoSolution) as info:
+    with pytest.raises(NoSolutionError) as info:
         plan_limb_path(arm, start, goal, cfg, seed=1)
     err = info.value
     assert err.code == 'NO_SOLUTION'
@@ -60,7 +60,7 @@ def test_heavy_casualty_safe_at_start_and_goal_has_no_safe_lift(scen):
 def test_heavy_casualty_robust_request_says_nominal_is_not_plannable_either(scen):
     arm, _ = resolve(HEAVY)
     start, goal = scen.pose('rest').theta, scen.pose('raised_vertical').theta
-    with pytest.raises(NoSolution) as info:
+    with pytest.raises(NoSolutionError) as info:
         plan_limb_path(arm, start, goal, PlannerConfig(mass_uncertainty=0.2, **FAST), seed=1)
     err = info.value
     assert err.nominal_plannable is False and err.code == 'NO_SOLUTION'

@@ -11,8 +11,8 @@ import pytest
 
 from bioplan_safety.biomech import CollisionModel, evaluate_safety_batch
 
-from bioplan_planner.errors import (GoalInvalid, InvalidArgument, NoSolution, StartInvalid,
-                                    UnknownModel, UnknownPlanner)
+from bioplan_planner.errors import (GoalInvalidError, InvalidArgumentError, NoSolutionError,
+                                    StartInvalidError, UnknownModelError, UnknownPlannerError)
 from bioplan_planner.limb_planner import PlannerConfig, SafetyProblem, plan_limb_path
 from bioplan_planner.mp import MPConfig, available_planners, plan_motion
 from bioplan_planner.objective import dense_path, path_cost
@@ -100,20 +100,20 @@ def test_aitstar_eitstar_are_either_available_or_refused(arm, poses):
             _independent_check(arm, plan_limb_path(arm, poses['rest'], poses['raised_vertical'],
                                                    cfg, seed=1).path)
         else:
-            with pytest.raises(UnknownPlanner, match='bindings|available'):
+            with pytest.raises(UnknownPlannerError, match='bindings|available'):
                 plan_limb_path(arm, poses['rest'], poses['raised_vertical'], cfg)
 
 
 def test_bad_requests_get_their_codes(arm, poses, short_config):
     rest = poses['rest']
     cases = [
-        (dict(start=[0, 0, float('nan'), 0, 0], goal=rest), InvalidArgument, 'INVALID_ARGUMENT'),
-        (dict(start=[0, 0, 0, 0], goal=rest), InvalidArgument, 'INVALID_ARGUMENT'),
-        (dict(start=rest, goal=[0, 0, 0, 170 * DEG, 0]), GoalInvalid, 'GOAL_INVALID'),
-        (dict(start=[0, -30 * DEG, 0, 0, 0], goal=rest), StartInvalid, 'START_INVALID'),
-        (dict(start=rest, goal=[0, 0, 0, 0, 0], config=dict(force_model='nope')), UnknownModel,
+        (dict(start=[0, 0, float('nan'), 0, 0], goal=rest), InvalidArgumentError, 'INVALID_ARGUMENT'),
+        (dict(start=[0, 0, 0, 0], goal=rest), InvalidArgumentError, 'INVALID_ARGUMENT'),
+        (dict(start=rest, goal=[0, 0, 0, 170 * DEG, 0]), GoalInvalidError, 'GOAL_INVALID'),
+        (dict(start=[0, -30 * DEG, 0, 0, 0], goal=rest), StartInvalidError, 'START_INVALID'),
+        (dict(start=rest, goal=[0, 0, 0, 0, 0], config=dict(force_model='nope')), UnknownModelError,
          'UNKNOWN_MODEL'),
-        (dict(start=rest, goal=rest, config=dict(planner='dijkstra')), UnknownPlanner,
+        (dict(start=rest, goal=rest, config=dict(planner='dijkstra')), UnknownPlannerError,
          'UNKNOWN_PLANNER'),
     ]
     for kw, exc, code in cases:
@@ -121,9 +121,9 @@ def test_bad_requests_get_their_codes(arm, poses, short_config):
             cfg = PlannerConfig(**kw.pop('config')) if 'config' in kw else short_config
             plan_limb_path(arm, kw['start'], kw['goal'], cfg)
         assert ei.value.code == code
-    with pytest.raises(GoalInvalid, match='elbow_flexion'):
+    with pytest.raises(GoalInvalidError, match='elbow_flexion'):
         plan_limb_path(arm, rest, [0, 0, 0, 170 * DEG, 0], short_config)
-    with pytest.raises(StartInvalid, match='collision'):
+    with pytest.raises(StartInvalidError, match='collision'):
         plan_limb_path(arm, [0, -30 * DEG, 0, 0, 0], rest, short_config)
 
 
@@ -131,7 +131,7 @@ def test_shoulder_relief_cannot_lift_the_arm_off_the_ground(arm, poses):
     # Paper Fig. 4: the imbalanced distributions exceed the limits as the arm leaves the
     # ground; between ground support (< ~6.5 deg) and safe elevations there is no safe state.
     cfg = PlannerConfig(force_model='shoulder_relief', mp_time_budget=0.4, to_enabled=False)
-    with pytest.raises(NoSolution) as ei:
+    with pytest.raises(NoSolutionError) as ei:
         plan_limb_path(arm, poses['rest'], poses['raised_vertical'], cfg, seed=1)
     assert ei.value.code == 'NO_SOLUTION'
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from bioplan_planner.errors import GoalInvalid, NoSolution
+from bioplan_planner.errors import GoalInvalidError, NoSolutionError
 from bioplan_planner.limb_planner import PlannerConfig, RobustSafetyProblem, plan_limb_path
 from bioplan_planner.objective import dense_path
 from bioplan_planner.scenarios import load_scenarios
@@ -69,7 +69,7 @@ def test_box_unplannable_but_nominal_plannable_says_so(scen):
     start, goal = scen.pose('raised_vertical').theta, scen.pose('elbow_bent_90_raised').theta
     nominal = plan_limb_path(arm, start, goal, PlannerConfig(**FAST), seed=1)
     assert nominal.min_force_margin > 0.0
-    with pytest.raises(NoSolution, match='nominal casualty alone is plannable') as info:
+    with pytest.raises(NoSolutionError, match='nominal casualty alone is plannable') as info:
         plan_limb_path(arm, start, goal, PlannerConfig(mass_uncertainty=0.2, **FAST), seed=1)
     assert info.value.nominal_plannable is True and info.value.code == 'NO_SOLUTION'
     assert 'casualty box' in info.value.message
@@ -78,7 +78,7 @@ def test_box_unplannable_but_nominal_plannable_says_so(scen):
 def test_a_forty_kg_upper_arm_cannot_be_lifted(scen):
     """Far too heavy for any lift: refused with the limit that the goal would cross, no path."""
     arm, _ = resolve(CasualtySpec(explicit_segments=True, upper_mass=40.0, fore_mass=3.0))
-    with pytest.raises(GoalInvalid, match=r'shoulder force 196\.2 N reaches the limit 150 N'):
+    with pytest.raises(GoalInvalidError, match=r'shoulder force 196\.2 N reaches the limit 150 N'):
         plan_limb_path(arm, scen.pose('rest').theta, scen.pose('raised_vertical').theta,
                        PlannerConfig(mass_uncertainty=0.1, **FAST), seed=1)
 

@@ -8,8 +8,8 @@ import pytest
 
 from bioplan_safety.biomech import reference_poses
 
-from bioplan_planner.errors import ScenarioError, UnknownPose
-from bioplan_planner.scenarios import InvalidPose, load_scenarios
+from bioplan_planner.errors import ScenarioError, UnknownPoseError
+from bioplan_planner.scenarios import InvalidPoseError, load_scenarios
 
 HEADER = """\
 units: deg
@@ -53,12 +53,12 @@ def test_user_file_in_radians(tmp_path):
     ("poses:\n  a: {positions: [0, 0, 0, 0]}\n", ScenarioError, 'INVALID_ARGUMENT', '5 numbers'),
     ("poses:\n  a: {positions: [0, .nan, 0, 0, 0]}\n", ScenarioError, 'INVALID_ARGUMENT', 'finite'),
     ("poses:\n  a: {positions: [0, x, 0, 0, 0]}\n", ScenarioError, 'INVALID_ARGUMENT', 'numbers'),
-    ("poses:\n  a: {positions: [0, 0, 0, 170, 0]}\n", InvalidPose, 'INVALID_ARGUMENT',
+    ("poses:\n  a: {positions: [0, 0, 0, 170, 0]}\n", InvalidPoseError, 'INVALID_ARGUMENT',
      'elbow_flexion'),
-    ("poses:\n  a: {positions: [0, -30, 0, 0, 0]}\n", InvalidPose, 'INVALID_ARGUMENT',
+    ("poses:\n  a: {positions: [0, -30, 0, 0, 0]}\n", InvalidPoseError, 'INVALID_ARGUMENT',
      'collision'),
     ("poses:\n  a: {positions: [0, 0, 0, 0, 0]}\nscenarios:\n  - {name: s, start: a, goal: zz}\n",
-     UnknownPose, 'UNKNOWN_POSE', "'zz'"),
+     UnknownPoseError, 'UNKNOWN_POSE', "'zz'"),
     ("poses:\n  a: {positions: [0, 0, 0, 0, 0], colour: red}\n", ScenarioError,
      'INVALID_ARGUMENT', 'unknown keys'),
     ("poses:\n  a: {positions: [0, 0, 0, 0, 0]}\nscenarios:\n"
@@ -84,8 +84,8 @@ def test_wrong_joint_order_and_missing_file(tmp_path):
 
 def test_unknown_names_are_typed():
     ss = load_scenarios()
-    with pytest.raises(UnknownPose) as ei:
+    with pytest.raises(UnknownPoseError) as ei:
         ss.pose('handstand')
     assert ei.value.code == 'UNKNOWN_POSE'
-    with pytest.raises(UnknownPose):
+    with pytest.raises(UnknownPoseError):
         ss.scenario('nope')

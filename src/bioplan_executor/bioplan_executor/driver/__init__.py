@@ -24,7 +24,7 @@ FK/Jacobian/gravity and a few small vector operations), and the load worker's la
 
 from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel
 
-from .errors import DriverSimError, InvalidArgumentError, MotionLocked, TrajectoryRejected
+from .errors import DriverSimError, InvalidArgumentError, MotionLockedError, TrajectoryRejectedError
 from .faults import FaultInjector, PublishPlan
 from .limb_load import LimbLoadModel, LoadState, limb_jacobian, true_arm, wrench_on_robot_at_tcp
 from .loop import DriverRuntime, LoopStats, PeriodicLoop, set_realtime_priority
@@ -38,7 +38,7 @@ from .sim import DriverSim
 from .trajectory import JointSpline, TrajectoryCommand, build_spline
 
 __all__ = [
-    'DriverSimError', 'InvalidArgumentError', 'TrajectoryRejected', 'MotionLocked',
+    'DriverSimError', 'InvalidArgumentError', 'TrajectoryRejectedError', 'MotionLockedError',
     'ROBOT_MODE_OTHER', 'ROBOT_MODE_IDLE', 'ROBOT_MODE_MOVE', 'ROBOT_MODE_REFLEX',
     'ROBOT_MODE_USER_STOPPED', 'ROBOT_MODE_NAMES',
     'STATUS_OK', 'STATUS_WARN', 'STATUS_STOP', 'STATUS_FAULT',

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from bioplan_safety.errors import BioplanError
 
-__all__ = ['DriverSimError', 'InvalidArgumentError', 'TrajectoryRejected', 'MotionLocked']
+__all__ = ['DriverSimError', 'InvalidArgumentError', 'TrajectoryRejectedError', 'MotionLockedError']
 
 
 class DriverSimError(BioplanError):
@@ -17,11 +17,11 @@ class InvalidArgumentError(DriverSimError, ValueError):
     code = 'INVALID_ARGUMENT'
 
 
-class TrajectoryRejected(InvalidArgumentError):
+class TrajectoryRejectedError(InvalidArgumentError):
     """A streamed trajectory cannot be followed (names, timing, limits, start jump)."""
 
 
-class MotionLocked(DriverSimError):
+class MotionLockedError(DriverSimError):
     """A trajectory arrived while the robot is held by a stop (safety, watchdog, user stop)."""
 
     code = 'SAFETY_STOP'

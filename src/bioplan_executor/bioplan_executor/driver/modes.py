@@ -115,7 +115,7 @@ class Act(enum.Enum):
     #                     also drop a command handed over and not yet taken (it never starts)
     FOLLOW = 'follow'   # start the taken trajectory
     ACCEPT = 'accept'   # hand the offered trajectory over to the loop
-    REFUSE = 'refuse'   # refuse the offered trajectory (MotionLocked with the message)
+    REFUSE = 'refuse'   # refuse the offered trajectory (MotionLockedError with the message)
     DROP = 'drop'       # drop the taken trajectory or the placement
     PLACE = 'place'     # place the robot at the plan's first configuration
 

@@ -200,7 +200,7 @@ class MockFrankaDriver(Node):
             cmd = ds.TrajectoryCommand(tuple(names), times, positions,
                                        velocities if has_vel else None, stamp_ns or None)
             self.sim.command(cmd, self._now_ns())
-        except ds.MotionLocked as exc:
+        except ds.MotionLockedError as exc:
             self.get_logger().warning(f'trajectory ignored: {exc}')
         except (ds.DriverSimError, ValueError) as exc:
             self.get_logger().error(f'trajectory rejected: {exc}')

@@ -31,7 +31,7 @@ import pinocchio as pin
 from bioplan_safety import biomech
 from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp
 
-from .errors import InvalidArgumentError, MotionLocked, TrajectoryRejected
+from .errors import InvalidArgumentError, MotionLockedError, TrajectoryRejectedError
 from .faults import FaultInjector
 from .limb_load import LimbLoadModel, LoadState, wrench_on_robot_at_tcp
 from .modes import (STATUS_FAULT, STATUS_STOP, Act, Action, DriverMode, Event, Inputs, robot_mode,
@@ -199,8 +199,8 @@ class DriverSim:
     def command(self, cmd: TrajectoryCommand, now_ns: int) -> None:
         """Hand a new trajectory to the control loop (it replaces the current one).
 
-        Raises MotionLocked while a stop holds the robot (rules 7-9; the trajectory is ignored),
-        and TrajectoryRejected (at the next cycle it is only logged) for a malformed command that
+        Raises MotionLockedError while a stop holds the robot (rules 7-9; the trajectory is ignored),
+        and TrajectoryRejectedError (at the next cycle it is only logged) for a malformed command that
         fails the checks which do not need the current state.
         """
         p = self.params
@@ -209,9 +209,9 @@ class DriverSim:
             action = self._decide(Inputs(Event.OFFER, self._stop_reason or '',
                                          p.faults.user_stop, status_seen=seen))
             if action.kind is Act.REFUSE:
-                raise MotionLocked(action.message)
+                raise MotionLockedError(action.message)
             if len(cmd.times) and sorted(cmd.joint_names) != sorted(ARM_JOINT_NAMES):
-                raise TrajectoryRejected(f'joint_names must be the 7 Panda joints, got '
+                raise TrajectoryRejectedError(f'joint_names must be the 7 Panda joints, got '
                                          f'{list(cmd.joint_names)}')
             self._pending = (cmd, now_ns)
 
@@ -276,7 +276,7 @@ class DriverSim:
         try:
             spline = build_spline(cmd, s.q_d, s.dq_d, self.panda, self.params.interpolation,
                                   self.params.start_tolerance)
-        except TrajectoryRejected as exc:
+        except TrajectoryRejectedError as exc:
             self.events.append(('error', f'trajectory rejected: {exc}'))
             return
         detail = '' if spline is None else (f'a trajectory of {len(spline.times)} points, '

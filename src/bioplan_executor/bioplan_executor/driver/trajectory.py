@@ -16,7 +16,7 @@ import numpy as np
 
 from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel
 
-from .errors import TrajectoryRejected
+from .errors import TrajectoryRejectedError
 
 __all__ = ['TrajectoryCommand', 'JointSpline', 'build_spline']
 
@@ -95,7 +95,7 @@ def build_spline(cmd: TrajectoryCommand, q_now: np.ndarray, dq_now: np.ndarray,
                  start_tolerance: float = 0.01) -> Optional[JointSpline]:
     """Validate a command and turn it into a spline that starts at the current state.
 
-    Returns None for an empty command (hold). Raises TrajectoryRejected with the reason.
+    Returns None for an empty command (hold). Raises TrajectoryRejectedError with the reason.
 
     joint_trajectory_controller semantics: the columns are matched by name (all seven Panda
     joints, any order); when the first point lies in the future, the current state is prepended
@@ -107,31 +107,31 @@ def build_spline(cmd: TrajectoryCommand, q_now: np.ndarray, dq_now: np.ndarray,
         return None
     names = tuple(cmd.joint_names)
     if sorted(names) != sorted(ARM_JOINT_NAMES) or len(set(names)) != 7:
-        raise TrajectoryRejected(f'joint_names must be the 7 Panda joints {list(ARM_JOINT_NAMES)},'
+        raise TrajectoryRejectedError(f'joint_names must be the 7 Panda joints {list(ARM_JOINT_NAMES)},'
                                  f' got {list(names)}')
     order = [names.index(n) for n in ARM_JOINT_NAMES]
     times = np.asarray(cmd.times, dtype=float)
     pos = np.asarray(cmd.positions, dtype=float)
     if pos.shape != (n_pts, 7):
-        raise TrajectoryRejected(f'positions: expected {n_pts} x 7 values, got shape {pos.shape}')
+        raise TrajectoryRejectedError(f'positions: expected {n_pts} x 7 values, got shape {pos.shape}')
     pos = pos[:, order]
     vel = None
     if cmd.velocities is not None and interpolation == 'cubic':
         vel = np.asarray(cmd.velocities, dtype=float)
         if vel.shape != (n_pts, 7):
-            raise TrajectoryRejected(f'velocities: expected {n_pts} x 7 values, got {vel.shape}')
+            raise TrajectoryRejectedError(f'velocities: expected {n_pts} x 7 values, got {vel.shape}')
         vel = vel[:, order]
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(pos))
             and (vel is None or np.all(np.isfinite(vel)))):
-        raise TrajectoryRejected('trajectory contains NaN or inf')
+        raise TrajectoryRejectedError('trajectory contains NaN or inf')
     if times[0] < 0.0 or np.any(np.diff(times) <= 0.0):
-        raise TrajectoryRejected('time_from_start must be >= 0 and strictly increasing')
+        raise TrajectoryRejectedError('time_from_start must be >= 0 and strictly increasing')
     tol = 1e-6
     if np.any(pos < panda.q_min - tol) or np.any(pos > panda.q_max + tol):
         j = int(np.argmax(np.any((pos < panda.q_min - tol) | (pos > panda.q_max + tol), axis=0)))
-        raise TrajectoryRejected(f'positions outside the joint limits ({ARM_JOINT_NAMES[j]})')
+        raise TrajectoryRejectedError(f'positions outside the joint limits ({ARM_JOINT_NAMES[j]})')
     if vel is not None and np.any(np.abs(vel) > panda.dq_max * (1.0 + 1e-6)):
-        raise TrajectoryRejected('velocities exceed the Panda joint velocity limits')
+        raise TrajectoryRejectedError('velocities exceed the Panda joint velocity limits')
     if times[0] > 0.0:
         times = np.concatenate([[0.0], times])
         pos = np.vstack([q_now, pos])
@@ -140,14 +140,14 @@ def build_spline(cmd: TrajectoryCommand, q_now: np.ndarray, dq_now: np.ndarray,
     else:
         jump = float(np.max(np.abs(pos[0] - q_now)))
         if jump > start_tolerance:
-            raise TrajectoryRejected(f'first point at t = 0 is {jump:.4f} rad from the current '
+            raise TrajectoryRejectedError(f'first point at t = 0 is {jump:.4f} rad from the current '
                                      f'position (tolerance {start_tolerance} rad)')
         pos = pos.copy()
         pos[0] = q_now
     if len(times) >= 2:
         speed = np.abs(np.diff(pos, axis=0)) / np.diff(times)[:, None]
         if np.any(speed > panda.dq_max * (1.0 + 1e-6)):
-            raise TrajectoryRejected('a segment needs joint speeds above the Panda limits')
+            raise TrajectoryRejectedError('a segment needs joint speeds above the Panda limits')
     else:  # a single point at t = 0 (at the current position): hold there
         return None
     return JointSpline(times, pos, vel)
