@@ -1,11 +1,11 @@
 """The README's screenshots of the operator station: idle, mid-run, STOP latched.
 
-``python tests/helpers/gui_screenshots.py OUT_DIR`` (after `. ros2_ws/env.sh`, under the heavy
-lock): starts the graph and one station, drives the page in headless Chromium (plan the
-default scenario, robot plan, execute, STOP at ~40 %) and writes station_idle.png,
-station_running.png and station_stopped.png (viewport screenshots). The station runs with a
-10 s deadman (the executor's maximum) so that the screenshots themselves (slow in a
-software-rendering browser) cannot hold the run; a documentation tool, not a test.
+``python tests/helpers/gui_screenshots.py OUT_DIR`` (after `. ros2_ws/env.sh`, with no test
+suite or benchmark running beside it): starts the graph and one station, drives the page in
+headless Chromium (plan the default scenario, robot plan, execute, STOP at ~40 %) and writes
+station_idle.png, station_running.png and station_stopped.png (viewport screenshots). The
+station runs with a 10 s deadman (the executor's maximum) so that the screenshots themselves
+(slow in a software-rendering browser) cannot hold the run; a documentation tool, not a test.
 """
 from __future__ import annotations
 

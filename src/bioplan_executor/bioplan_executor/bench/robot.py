@@ -7,9 +7,9 @@ straight line in limb joint space from its start to its goal pose (the real plan
 planner; this isolates stage 3). Per run: wall time of sampling + IK, total planning time,
 samples tried, rejections per cause, success, IK errors, trajectory duration.
 
-Part 2 (hook, see :func:`driver_rate_benchmark`): the mock Franka driver's achieved publish rate
-and period jitter. It belongs to the driver's engineer; until it is filled in, ``--driver``
-reports it as not available.
+Part 2 (``--driver``, :func:`driver_rate_benchmark`): the mock Franka driver's achieved publish
+rate and period jitter, measured by :mod:`.driver`; without ROS 2 or a built workspace,
+``--driver`` reports it as not available.
 
 Part 3 (``--recovery``, :func:`bench_recovery`): for every successful stage-3 plan, stops at
 10 %, 40 % and 80 % of its waypoints, and the time to build each recovery motion from there with
@@ -274,10 +274,8 @@ def summarise(runs: List[Dict]) -> List[Dict]:
 
 
 # ============================================================================================
-# Part 2 - driver rate / jitter: HOOK for the mock-driver engineer.
-# Fill in: start the mock driver (real process), subscribe to /panda/robot_state for a few
-# seconds, return e.g. {'rate_hz': ..., 'period_p50_ms': ..., 'period_p99_jitter_ms': ...,
-# 'samples': ...}. main() stores whatever dict it returns under "driver" in the JSON.
+# Part 2 - driver rate / jitter: the mock driver (real process) measured by bench/driver.py.
+# main() stores the dict it returns under "driver" in the JSON.
 # ============================================================================================
 def driver_rate_benchmark(duration: float = 5.0) -> Optional[Dict]:
     """Achieved publish rate and period jitter of the mock Franka driver (:mod:`.driver`).
