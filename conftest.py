@@ -96,7 +96,7 @@ def ros_node(starts_nodes):
     rclpy.init(context=context)
     node = rclpy.create_node(f'test_client_{os.getpid()}_{random.randint(0, 1_000_000)}',
                              context=context)
-    from bioplan_safety.ros.common import BackgroundSpinner
+    from bioplan_safety.ros.lifecycle import BackgroundSpinner
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spinner = BackgroundSpinner(executor)

@@ -31,7 +31,7 @@ def set_parameters(node, target_node: str, values: dict, timeout: float = 10.0):
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
-    from bioplan_safety.ros.common import call_service
+    from bioplan_safety.ros.services import call_service
 
     def value(v):
         if isinstance(v, bool):
@@ -43,7 +43,7 @@ def set_parameters(node, target_node: str, values: dict, timeout: float = 10.0):
         return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
 
     request = SetParameters.Request(parameters=[Parameter(name=k, value=value(v)) for k, v in values.items()])
-    # Setting the same values twice is harmless: retry a lost answer (bioplan_safety.ros.common.call_service).
+    # Setting the same values twice is harmless: retry a lost answer (bioplan_safety.ros.services.call_service).
     return call_service(node, SetParameters, f'/{target_node}/set_parameters', request, timeout,
                         client_cache=_clients_of(node), retries=2).results
 
@@ -91,7 +91,7 @@ def wait_for_launcher(launcher, timeout: float) -> list[str]:
 
 
 def _plain(value):
-    """A rosbags-decoded message (dataclasses, numpy arrays) as rc.message_to_dict makes an rclpy one."""
+    """A rosbags-decoded message (dataclasses, numpy arrays) as convert.message_to_dict makes an rclpy one."""
     import dataclasses
     import math
     if dataclasses.is_dataclass(value):
@@ -127,7 +127,7 @@ def check_bag_with_rosbags(bag_path) -> dict:
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    from bioplan_safety.ros.common import message_to_dict
+    from bioplan_safety.ros.convert import message_to_dict
 
     path = Path(bag_path)
     counts = {}

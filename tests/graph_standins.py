@@ -1,7 +1,7 @@
 """Stand-ins for a node of the graph, for tests about its neighbours.
 
 A stand-in is not a mock: it is real rclpy publishers and timers on a real node of the test
-process (spun by an executor in a background thread, e.g. ``rc.BackgroundSpinner``), on the same
+process (spun by an executor in a background thread, e.g. ``BackgroundSpinner``), on the same
 topic, type and QoS as the node it replaces, so the node under test (in its own process) sees it
 through DDS exactly as it would see the real one. Use one only where the test has to control what
 the real node would decide (a STOP on cue, a monitor that dies at a given instant); everywhere
@@ -14,7 +14,7 @@ import threading
 
 from bioplan_msgs.msg import SafetyStatus
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.qos import LATCHED_QOS
 class FakeMonitor:
     """The safety monitor's side of the contract: a latched SafetyStatus heartbeat at 20 Hz.
 
@@ -44,7 +44,7 @@ class FakeMonitor:
             self.state, self.reason = state, reason
             if self.publisher is None:
                 self.publisher = self.node.create_publisher(SafetyStatus, names.SAFETY_STATUS_TOPIC,
-                                                            rc.LATCHED_QOS)
+                                                            LATCHED_QOS)
                 self.timer = self.node.create_timer(self.period, self.beat)
         self.beat()
 

@@ -170,3 +170,29 @@ def test_every_product_exception_is_named_error():
                 for p in _product_modules()}
     assert {k: v for k, v in misnamed.items() if v} == {}
     assert sum(len(_exception_classes(p)) for p in _product_modules()) >= 30
+
+
+def _shadowed_module_uses(path: Path, module: str = 'names') -> list:
+    """Functions that read ``module.X`` while a local of the same name (an argument or an
+    assignment) shadows the module there: ``module.X`` then reads the local, at run time."""
+    found = []
+    for fn in ast.walk(ast.parse(path.read_text())):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        local = any(a.arg == module for a in fn.args.args + fn.args.kwonlyargs) or any(
+            isinstance(n, ast.Name) and n.id == module and isinstance(n.ctx, ast.Store)
+            for n in ast.walk(fn))
+        if local and any(isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+                         and n.value.id == module and n.attr.isupper() for n in ast.walk(fn)):
+            found.append(f'{fn.name} (line {fn.lineno})')
+    return found
+
+
+def test_no_function_shadows_the_graph_names_it_reads(tmp_path):
+    tests = sorted((SRC.parent / 'tests').glob('**/*.py')) + sorted(SRC.glob('*/test/*.py'))
+    shadowed = {str(p): _shadowed_module_uses(p) for p in _product_modules() + tests}
+    assert {k: v for k, v in shadowed.items() if v} == {}
+    bad = tmp_path / 'bad.py'
+    bad.write_text('from bioplan_safety import names\n'
+                   'def f(msg):\n    names = msg.joint_names\n    return names.TRAJECTORY_TOPIC\n')
+    assert _shadowed_module_uses(bad) == ['f (line 2)']

@@ -81,7 +81,7 @@ def test_muscle_tone_bias_is_reported(graph_with, operator):
     ref = _statuses(clean.bag_path)[-1]
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
-    from bioplan_safety.ros.common import call_service
+    from bioplan_safety.ros.services import call_service
     value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
                            double_array_value=[2.0, 2.0, 2.0, 2.0, 2.0])
     r = call_service(operator.node, SetParameters, '/mock_franka_driver/set_parameters',

@@ -16,7 +16,8 @@ from bioplan_msgs.msg import CasualtyModel, ErrorCodes
 from bioplan_msgs.srv import ListScenarios, PlanLimbTrajectory
 from bioplan_planner.objective import dense_path
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import from_vector3
+from bioplan_safety.ros.services import call_service
 from bioplan_safety.biomech import ArmModel, evaluate_safety_batch
 from bioplan_safety.biomech.identify import box_arms
 from bioplan_safety.biomech.casualty import arm_of, spec_from_msg
@@ -37,7 +38,7 @@ def planner(node_process, ros_node):
 def _plan(node, casualty: CasualtyModel, start='rest', goal='raised_vertical', seed=1):
     request = PlanLimbTrajectory.Request(start_pose=start, goal_pose=goal, seed=seed,
                                          casualty=casualty)
-    return rc.call_service(node, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE, request, timeout=60.0)
+    return call_service(node, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE, request, timeout=60.0)
 
 
 def test_casualty_in_and_out_robust_box_and_refusals(planner, ros_node):
@@ -60,7 +61,7 @@ def test_casualty_in_and_out_robust_box_and_refusals(planner, ros_node):
                 for a in box_arms(arm, 0.2, 0.1))
     assert worst > 0.0 and worst >= t.robust_min_force_margin - 1e-6
     # the predicted forces per waypoint are this casualty's, not Table I's
-    f0 = np.array([np.linalg.norm(rc.from_vector3(f.shoulder_force)) for f in t.predicted_forces])
+    f0 = np.array([np.linalg.norm(from_vector3(f.shoulder_force)) for f in t.predicted_forces])
     expected = evaluate_safety_batch(arm, path, t.force_model).values[:, 0]
     assert np.allclose(f0, expected, atol=1e-6)
 

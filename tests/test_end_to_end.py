@@ -183,7 +183,7 @@ def test_every_node_parameter_is_described(graph, ros_node):
     description, and every number the monitor and the recorder take has its admissible range."""
     from rcl_interfaces.msg import ParameterType
     from rcl_interfaces.srv import DescribeParameters, ListParameters
-    from bioplan_safety.ros.common import call_service
+    from bioplan_safety.ros.services import call_service
     builtin = {'use_sim_time', 'start_type_description_service'}
     numeric = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER)
     for node in graph.processes:

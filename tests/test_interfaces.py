@@ -190,7 +190,8 @@ def test_service_and_topic_between_processes(ros_node):
     echoes SafetyStatus; this process is the client."""
     from bioplan_msgs.msg import ErrorCodes, SafetyStatus
     from bioplan_msgs.srv import GetPlan
-    from bioplan_safety.ros.common import LATCHED_QOS, ServiceCallError, call_service
+    from bioplan_safety.ros.qos import LATCHED_QOS
+    from bioplan_safety.ros.services import ServiceCallError, call_service
 
     helper = subprocess.Popen([sys.executable, str(Path(__file__).parent / 'helpers' / 'echo_node.py')],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)

@@ -21,7 +21,8 @@ from std_msgs.msg import Bool
 
 from bioplan_safety import names
 
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import from_vector3, stamp_to_ns
+from bioplan_safety.ros.qos import LATCHED_QOS
 pytestmark = pytest.mark.realtime
 
 DEG = math.pi / 180.0
@@ -29,8 +30,8 @@ DEG = math.pi / 180.0
 
 def _forces(status) -> np.ndarray:
     m = status.measured
-    return np.array([np.linalg.norm(rc.from_vector3(m.shoulder_force)),
-                     np.linalg.norm(rc.from_vector3(m.elbow_force)), abs(m.elbow_torque)])
+    return np.array([np.linalg.norm(from_vector3(m.shoulder_force)),
+                     np.linalg.norm(from_vector3(m.elbow_force)), abs(m.elbow_torque)])
 
 
 def _stopped_mid_lift(operator, seed: int, at: float = 0.4, stop=None):
@@ -72,21 +73,21 @@ def test_lift_reconstruction_follows_the_true_limb_and_holds_still(graph, operat
     node = operator.node
     subs = [node.create_subscription(JointState, '/mock_franka_driver/limb_state', truth.append, 1000),
             node.create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, statuses.append,
-                                     rc.LATCHED_QOS)]
+                                     LATCHED_QOS)]
     plan, _ = plan_default(operator, seed=11)
     outcome = operator.execute(plan.plan_id, record=False)
     assert outcome.result.success, outcome.result.message
     lift = list(statuses)
-    truth_t = np.array([rc.stamp_to_ns(m.header.stamp) for m in truth])
+    truth_t = np.array([stamp_to_ns(m.header.stamp) for m in truth])
     truth_q = np.array([m.position for m in truth])
     errors = []
     ours = [s for s in lift if len(s.limb_joints) == 5 and s.plan_id == plan.plan_id]
     # From 0.5 s on (the approach's hold at the start): before, the simulated arm is being put
     # at the new plan's start (the driver places the robot and rebuilds its arm), a transient of
     # the simulator seen once as one status 61 deg off, not of the reconstruction.
-    t_first = rc.stamp_to_ns(ours[0].sample_stamp)
+    t_first = stamp_to_ns(ours[0].sample_stamp)
     for s in ours:
-        t = rc.stamp_to_ns(s.sample_stamp)
+        t = stamp_to_ns(s.sample_stamp)
         if t < t_first + 500_000_000:
             continue
         k = int(np.argmin(np.abs(truth_t - t)))
@@ -187,7 +188,7 @@ def test_overload_drill_retreat_never_exceeds_the_stop_and_release_at_rest(graph
     assert forces[:, 0].max() <= at_stop[0] + tolerance[0]
     assert operator.status().measured.ground_supported
     grasp = []
-    operator.node.create_subscription(Bool, names.GRASP_STATE_TOPIC, grasp.append, rc.LATCHED_QOS)
+    operator.node.create_subscription(Bool, names.GRASP_STATE_TOPIC, grasp.append, LATCHED_QOS)
     assert wait_for(lambda: grasp and grasp[-1].data, 5.0)
     released = operator.release()
     assert released.result.success, released.result.message

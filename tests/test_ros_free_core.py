@@ -33,7 +33,11 @@ PACKAGES = ('bioplan_safety', 'bioplan_planner', 'bioplan_executor')
 ROS_MODULES: dict[str, dict[str, str]] = {
     'bioplan_safety': {
         # ROS glue; the graph's names (bioplan_safety.names) and bioplan_safety.params stay ROS-free.
-        'bioplan_safety.ros.common': 'ROS glue',
+        'bioplan_safety.ros.qos': 'ROS glue',
+        'bioplan_safety.ros.convert': 'ROS glue',
+        'bioplan_safety.ros.services': 'ROS glue',
+        'bioplan_safety.ros.lifecycle': 'ROS glue',
+        'bioplan_safety.ros.raw': 'ROS glue',
         'bioplan_safety.ros.params': 'declares node parameters',
         'bioplan_safety.ros.rclpy_private': "rclpy's private API",
         'bioplan_safety.monitor.node': 'node',
@@ -261,7 +265,7 @@ def test_the_unmodified_copy_passes(tree_copy):
 @pytest.mark.parametrize('injected, blocked', [
     ('import rclpy\n', 'rclpy'),
     ('from geometry_msgs.msg import Point\n', 'geometry_msgs'),
-    ('from bioplan_safety.ros import common\n', 'rclpy'),       # through the ROS glue
+    ('from bioplan_safety.ros import lifecycle\n', 'rclpy'),    # through the ROS glue
 ], ids=['rclpy', 'message-package', 'ros-glue'])
 def test_a_core_module_that_imports_ros_fails_and_is_named(tree_copy, injected, blocked):
     root = tree_copy()

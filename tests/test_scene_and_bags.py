@@ -14,7 +14,8 @@ from e2e_helpers import check_bag_with_rosbags, plan_default, read_bag
 
 from bioplan_safety import names
 
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import from_pose, stamp_to_ns
+from bioplan_safety.ros.qos import ROBOT_STATE_QOS
 SCENE_TOPICS = (names.SCENE_MARKERS_TOPIC, names.SCENE_WRENCH_TOPIC, names.SCENE_LIMB_JOINTS_TOPIC,
                 names.SCENE_ROBOT_JOINTS_TOPIC)
 RUN_TOPICS = (names.ROBOT_STATE_TOPIC, names.ZERO_JACOBIAN_TOPIC, names.SAFETY_STATUS_TOPIC,
@@ -42,8 +43,8 @@ def test_main_job_bag_is_canonical_and_holds_the_scene(graph, operator, ros_node
     true_limb = []
     truth_sub = ros_node.create_subscription(
         JointState, '/mock_franka_driver/limb_state',
-        lambda m: true_limb.append((rc.stamp_to_ns(m.header.stamp), np.array(m.position))),
-        rc.ROBOT_STATE_QOS)
+        lambda m: true_limb.append((stamp_to_ns(m.header.stamp), np.array(m.position))),
+        ROBOT_STATE_QOS)
     plan, robot = plan_default(operator, seed=2)
     outcome = operator.execute(plan.plan_id, record=True)
     result = outcome.result
@@ -59,23 +60,23 @@ def test_main_job_bag_is_canonical_and_holds_the_scene(graph, operator, ros_node
     topics = {}
     for topic, _, msg in read_bag(result.bag_path):
         topics.setdefault(topic, []).append(msg)
-    states = {rc.stamp_to_ns(s.header.stamp): s for s in topics[names.ROBOT_STATE_TOPIC]}
+    states = {stamp_to_ns(s.header.stamp): s for s in topics[names.ROBOT_STATE_TOPIC]}
     span_s = (max(states) - min(states)) * 1e-9
 
     # 2. At >= 20 Hz over the run, world frame, every header stamped with a recorded robot state.
     # (a scene message recorded before the recorder's first robot state may show an earlier one)
     first = min(states)
-    in_run = lambda msg: rc.stamp_to_ns(msg.header.stamp) >= first  # noqa: E731
+    in_run = lambda msg: stamp_to_ns(msg.header.stamp) >= first  # noqa: E731
     arrays = [a for a in topics[names.SCENE_MARKERS_TOPIC] if in_run(a.markers[0])]
     for topic in SCENE_TOPICS:
         assert len(topics[topic]) >= 20.0 * span_s, (topic, len(topics[topic]), span_s)
     for array in arrays:
-        stamps = {rc.stamp_to_ns(m.header.stamp) for m in array.markers}
+        stamps = {stamp_to_ns(m.header.stamp) for m in array.markers}
         assert len(stamps) == 1 and stamps <= set(states), 'marker stamps: not one robot state'
         assert {m.header.frame_id for m in array.markers} == {names.WORLD_FRAME}
         assert {m.ns for m in array.markers} == {'casualty', 'panda', 'grasp_path', 'base'}
     for topic in SCENE_TOPICS[1:]:
-        assert all(rc.stamp_to_ns(m.header.stamp) in states
+        assert all(stamp_to_ns(m.header.stamp) in states
                    for m in topics[topic] if in_run(m)), topic
         assert {m.header.frame_id for m in topics[topic]} == {names.WORLD_FRAME}, topic
     # the same (ns, id) set in every array: viewers update the objects in place
@@ -84,10 +85,10 @@ def test_main_job_bag_is_canonical_and_holds_the_scene(graph, operator, ros_node
 
     # 3. The robot: every capsule end where the recorded joints put it (world = wMb * base).
     panda = PandaModel.load()
-    wMb = rc.from_pose(topics[names.ROBOT_PLAN_TOPIC][-1].base_pose.pose)
+    wMb = from_pose(topics[names.ROBOT_PLAN_TOPIC][-1].base_pose.pose)
     worst_robot = 0.0
     for array in arrays[::5]:
-        state = states[rc.stamp_to_ns(array.markers[0].header.stamp)]
+        state = states[stamp_to_ns(array.markers[0].header.stamp)]
         q = np.array(state.measured_joint_state.position)
         _, A, B, _ = panda.capsules_in_base(q)
         for k in range(len(A)):
@@ -97,7 +98,7 @@ def test_main_job_bag_is_canonical_and_holds_the_scene(graph, operator, ros_node
                 worst_robot = max(worst_robot, np.linalg.norm(drawn - world))
     assert worst_robot < 1e-3, f'robot capsules off by {1e3 * worst_robot:.3f} mm'
     for js in filter(in_run, topics[names.SCENE_ROBOT_JOINTS_TOPIC]):
-        q = states[rc.stamp_to_ns(js.header.stamp)].measured_joint_state.position
+        q = states[stamp_to_ns(js.header.stamp)].measured_joint_state.position
         assert np.allclose(js.position, q, atol=0.0)
 
     # 4. The casualty's arm: elbow and wrist where the driver's simulated arm is (its ~/limb_state,
@@ -109,7 +110,7 @@ def test_main_job_bag_is_canonical_and_holds_the_scene(graph, operator, ros_node
     arm = ArmModel.default(side=topics[names.LIMB_PLAN_TOPIC][-1].side)
     worst_arm, compared = 0.0, 0
     for array in arrays:
-        t = float(rc.stamp_to_ns(array.markers[0].header.stamp))
+        t = float(stamp_to_ns(array.markers[0].header.stamp))
         if not t_true[0] <= t <= t_true[-1]:
             continue
         theta = np.array([np.interp(t, t_true, th_true[:, j]) for j in range(5)])

@@ -117,15 +117,15 @@ def test_kill_9_idle_planner_is_restarted_and_the_graph_plans_on(launcher, ros_n
 def test_idle_recorder_is_restarted_but_a_recording_one_stops_the_graph(launcher, ros_node):
     from bioplan_msgs.srv import StartRecording
     from bioplan_safety import names
-    from bioplan_safety.ros import common as rc
+    from bioplan_safety.ros.services import call_service
     monitor = launcher.node_pid('safety_monitor')
     os.kill(launcher.node_pid('recorder'), signal.SIGKILL)
     assert launcher.wait_for('[launcher] restarted recorder', 30.0), launcher.text()
     assert launcher.node_pid('safety_monitor') == monitor
     client = ros_node.create_client(StartRecording, names.RECORDER_START_SERVICE)
     assert client.wait_for_service(timeout_sec=60.0)
-    started = rc.call_service(ros_node, StartRecording, names.RECORDER_START_SERVICE,
-                              StartRecording.Request(run_id='supervision_drill'), timeout=60.0)
+    started = call_service(ros_node, StartRecording, names.RECORDER_START_SERVICE,
+                           StartRecording.Request(run_id='supervision_drill'), timeout=60.0)
     assert started.success, started.message
     os.kill(launcher.node_pid('recorder'), signal.SIGKILL)   # at once: no poll to wait for
     launcher.proc.wait(timeout=90)

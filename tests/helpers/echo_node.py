@@ -16,7 +16,8 @@ from rclpy.executors import MultiThreadedExecutor
 from bioplan_msgs.action import ExecutePlan
 from bioplan_msgs.msg import ErrorCodes, SafetyStatus
 from bioplan_msgs.srv import GetPlan
-from bioplan_safety.ros.common import LATCHED_QOS, init_node_process, spin_until_stopped
+from bioplan_safety.ros.lifecycle import init_node_process, spin_until_stopped
+from bioplan_safety.ros.qos import LATCHED_QOS
 
 
 def main(args=None):

@@ -167,7 +167,7 @@ class Graph:
         from bioplan_msgs.msg import FrankaRobotState, SafetyStatus
         from bioplan_msgs.srv import ListScenarios, PlanRobotMotion, StartRecording
         from bioplan_safety import names
-        from bioplan_safety.ros import common as rc
+        from bioplan_safety.ros.qos import LATCHED_QOS, ROBOT_STATE_QOS
         checks_srv = {'planner': (ListScenarios, names.LIST_SCENARIOS_SERVICE),
                       'executor': (PlanRobotMotion, names.PLAN_ROBOT_SERVICE),
                       'recorder': (StartRecording, names.RECORDER_START_SERVICE),
@@ -180,9 +180,9 @@ class Graph:
         executor.add_node(node)
         seen = {'robot_state': False, 'safety_status': False}
         node.create_subscription(FrankaRobotState, names.ROBOT_STATE_TOPIC,
-                                 lambda _: seen.__setitem__('robot_state', True), rc.ROBOT_STATE_QOS)
+                                 lambda _: seen.__setitem__('robot_state', True), ROBOT_STATE_QOS)
         node.create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC,
-                                 lambda _: seen.__setitem__('safety_status', True), rc.LATCHED_QOS)
+                                 lambda _: seen.__setitem__('safety_status', True), LATCHED_QOS)
         clients = {name: node.create_client(t, srv) for name, (t, srv) in checks_srv.items()
                    if name in self.processes}
         deadline = time.monotonic() + timeout

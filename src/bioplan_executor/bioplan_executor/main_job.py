@@ -38,7 +38,7 @@ def run(args) -> int:
 
     from bioplan_executor.operator.client import OperatorClient
     from bioplan_safety.names import SafetyState
-    from bioplan_safety.ros.common import code_name
+    from bioplan_safety.ros.services import code_name
 
     graph = Graph(args.params)
     _step(f'starting the graph ({", ".join(graph.processes)}); logs in {graph.log_dir}')

@@ -17,7 +17,9 @@ from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces,
 from geometry_msgs.msg import WrenchStamped
 from bioplan_safety import biomech
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import (from_pose, from_vector3, from_wrench, joint_trajectory_msg,
+                                        pose_msg, stamp_to_ns)
+from bioplan_safety.ros.qos import COMMAND_QOS, LATCHED_QOS, ROBOT_STATE_QOS
 from bioplan_safety.ros.processes import wait_until
 from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel, default_hand_to_grasp
 
@@ -94,12 +96,12 @@ class Probe:
                 (WrenchStamped, '/mock_franka_driver/true_wrench', self.true_wrenches),
                 (ReactionForces, '/mock_franka_driver/true_reactions', self.reactions)):
             node.create_subscription(msg_type, topic, lambda raw, d=store: d.append(raw),
-                                     rc.ROBOT_STATE_QOS, raw=True)
-        self.traj_pub = node.create_publisher(JointTrajectory, names.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
-        self.status_pub = node.create_publisher(SafetyStatus, names.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
-        self.robot_plan_pub = node.create_publisher(RobotPlan, names.ROBOT_PLAN_TOPIC, rc.LATCHED_QOS)
+                                     ROBOT_STATE_QOS, raw=True)
+        self.traj_pub = node.create_publisher(JointTrajectory, names.TRAJECTORY_TOPIC, COMMAND_QOS)
+        self.status_pub = node.create_publisher(SafetyStatus, names.SAFETY_STATUS_TOPIC, LATCHED_QOS)
+        self.robot_plan_pub = node.create_publisher(RobotPlan, names.ROBOT_PLAN_TOPIC, LATCHED_QOS)
         self.limb_plan_pub = node.create_publisher(LimbTrajectory, names.LIMB_PLAN_TOPIC,
-                                                   rc.LATCHED_QOS)
+                                                   LATCHED_QOS)
         self.param_client = node.create_client(SetParameters, '/mock_franka_driver/set_parameters')
         self.start_ns = None
 
@@ -138,9 +140,9 @@ class Probe:
         return found[0]
 
     def send_trajectory(self, times, positions, velocities=None, names=ARM_JOINT_NAMES):
-        self.traj_pub.publish(rc.joint_trajectory_msg(names, times, np.asarray(positions),
-                                                      None if velocities is None
-                                                      else np.asarray(velocities)))
+        self.traj_pub.publish(joint_trajectory_msg(names, times, np.asarray(positions),
+                                                   None if velocities is None
+                                                   else np.asarray(velocities)))
 
     def send_status(self, state, reason=''):
         self.status_pub.publish(SafetyStatus(state=state, reason=reason))
@@ -160,7 +162,7 @@ def q_of(msg):
 
 
 def stamp_ns(msg):
-    return rc.stamp_to_ns(msg.header.stamp)
+    return stamp_to_ns(msg.header.stamp)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -188,7 +190,7 @@ def test_publishes_state_and_jacobian_at_rate(node_process, ros_node, panda):
     assert np.array_equal(np.array(j.q), q) and j.end_effector_frame == 'panda_hand_tcp'
     J = np.array(j.zero_jacobian).reshape((6, 7), order='F')
     assert np.allclose(J, panda.zero_jacobian(q), atol=1e-12)
-    M = rc.from_pose(s.o_t_ee.pose)
+    M = from_pose(s.o_t_ee.pose)
     assert np.allclose(M, panda.tcp_pose(q), atol=1e-9)
     assert list(s.measured_joint_state.name) == list(ARM_JOINT_NAMES)
     assert np.allclose(s.measured_joint_state.effort, panda.gravity_torques(q), atol=1e-9)
@@ -233,11 +235,11 @@ def holding_plan(panda, theta, q):
     wMb = wMg @ np.linalg.inv(eMg) @ np.linalg.inv(panda.tcp_pose(q))
     plan = RobotPlan(plan_id='test_plan')
     plan.base_pose.header.frame_id = names.WORLD_FRAME
-    plan.base_pose.pose = rc.pose_msg(wMb)
-    plan.hand_to_grasp = rc.pose_msg(eMg)
-    plan.joint_trajectory = rc.joint_trajectory_msg(ARM_JOINT_NAMES, [0.0], q[None, :])
+    plan.base_pose.pose = pose_msg(wMb)
+    plan.hand_to_grasp = pose_msg(eMg)
+    plan.joint_trajectory = joint_trajectory_msg(ARM_JOINT_NAMES, [0.0], q[None, :])
     limb = LimbTrajectory(plan_id='test_plan', side='right', force_model='balanced')
-    limb.trajectory = rc.joint_trajectory_msg(biomech.JOINT_NAMES, [0.0], np.asarray(theta)[None, :])
+    limb.trajectory = joint_trajectory_msg(biomech.JOINT_NAMES, [0.0], np.asarray(theta)[None, :])
     return plan, limb, arm, wMb, eMg
 
 
@@ -252,7 +254,7 @@ def test_tau_round_trip_recovers_the_simulated_wrench(node_process, ros_node, pa
     probe.limb_plan_pub.publish(limb)
     probe.robot_plan_pub.publish(plan)   # the driver places the idle robot at q: the hand holds
     assert wait_until(lambda: probe.true_wrenches and np.linalg.norm(
-        rc.from_vector3(probe.true_wrenches[-1].wrench.force)) > 10.0, 15.0), 'arm never attached'
+        from_vector3(probe.true_wrenches[-1].wrench.force)) > 10.0, 15.0), 'arm never attached'
     probe.states.clear()
     probe.jacobians.clear()
     assert wait_until(lambda: len(probe.states) > 300 and len(probe.jacobians) > 300, 20.0)
@@ -282,12 +284,12 @@ def test_tau_round_trip_recovers_the_simulated_wrench(node_process, ros_node, pa
     assert np.all(np.abs(errors.mean(axis=0)) < 5.0 * sigma / np.sqrt(len(errors)))
     assert errors.std(axis=0) == pytest.approx(sigma, rel=0.25)   # the noise is really there
     truth = probe.true_wrenches[-1].wrench
-    assert np.allclose(rc.from_wrench(truth), expected, atol=1e-6)
+    assert np.allclose(from_wrench(truth), expected, atol=1e-6)
     assert np.linalg.norm(expected[:3]) > 20.0
     assert wait_until(lambda: len(probe.reactions) > 0, 5.0)
     r = probe.reactions[-1]
     assert r.model == 'min_reaction'
-    assert np.allclose(rc.from_vector3(r.shoulder_force), rx.shoulder_force, atol=1e-6)
+    assert np.allclose(from_vector3(r.shoulder_force), rx.shoulder_force, atol=1e-6)
 
 
 def test_stop_status_holds_and_watchdog(node_process, ros_node, panda):
@@ -468,7 +470,7 @@ def test_cdr_templates_equal_ordinary_serialisation(panda):
     for header in (m.header, m.measured_joint_state.header, m.desired_joint_state.header,
                    m.tau_ext_hat_filtered.header, m.o_f_ext_hat_k.header, m.o_t_ee.header,
                    m.o_t_ee_d.header):
-        assert rc.stamp_to_ns(header.stamp) == stamp
+        assert stamp_to_ns(header.stamp) == stamp
     for header in (m.header, m.o_f_ext_hat_k.header, m.o_t_ee.header, m.o_t_ee_d.header):
         assert header.frame_id == 'panda_link0'
     js = m.measured_joint_state
@@ -479,9 +481,9 @@ def test_cdr_templates_equal_ordinary_serialisation(panda):
     assert np.array_equal(jd.position, s.q_d) and np.array_equal(jd.velocity, s.dq_d)
     assert np.array_equal(jd.effort, s.tau_J_d)
     assert np.array_equal(m.tau_ext_hat_filtered.effort, s.tau_ext)
-    assert np.array_equal(rc.from_wrench(m.o_f_ext_hat_k.wrench), s.o_f_ext)
-    assert np.allclose(rc.from_pose(m.o_t_ee.pose), s.bMe, atol=1e-12)
-    assert np.allclose(rc.from_pose(m.o_t_ee_d.pose), s.bMe_d, atol=1e-12)
+    assert np.array_equal(from_wrench(m.o_f_ext_hat_k.wrench), s.o_f_ext)
+    assert np.allclose(from_pose(m.o_t_ee.pose), s.bMe, atol=1e-12)
+    assert np.allclose(from_pose(m.o_t_ee_d.pose), s.bMe_d, atol=1e-12)
     assert not np.allclose(s.bMe, s.bMe_d)   # the lag makes them differ: both really written
     assert m.time == s.time_s and m.control_command_success_rate == 0.5
     assert m.robot_mode == FrankaRobotState.ROBOT_MODE_REFLEX
@@ -489,7 +491,7 @@ def test_cdr_templates_equal_ordinary_serialisation(panda):
     raw = mdn.fill_jacobian_template(jt, s, stamp + 5)
     j = deserialize_message(raw, ZeroJacobian)
     assert cdr.serialize(j) == raw
-    assert rc.stamp_to_ns(j.header.stamp) == stamp + 5 and j.end_effector_frame == 'panda_hand_tcp'
+    assert stamp_to_ns(j.header.stamp) == stamp + 5 and j.end_effector_frame == 'panda_hand_tcp'
     assert np.array_equal(j.q, s.q)
     assert np.array_equal(np.array(j.zero_jacobian).reshape((6, 7), order='F'), s.J)
 

@@ -31,13 +31,16 @@ from bioplan_msgs.msg import (ErrorCodes, FrankaRobotState, LimbTrajectory, Robo
                               SafetyStatus)
 from bioplan_msgs.srv import GetPlan, PlanRobotMotion, StartRecording, StopRecording
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import (from_joint_trajectory, from_pose, joint_trajectory_msg,
+                                        pose_msg)
+from bioplan_safety.ros.lifecycle import BackgroundSpinner
+from bioplan_safety.ros.qos import COMMAND_QOS, LATCHED_QOS, ROBOT_STATE_QOS
 from bioplan_safety.names import SafetyState
 from bioplan_safety.ros.rclpy_private import LockedActionClient
 from bioplan_safety.biomech.model import JOINT_NAMES, ArmModel, grasp_pose_batch
 from bioplan_safety.ros.processes import NodeProcess, wait_until
 from bioplan_executor.execution.node_io import LatestMessage
-from bioplan_executor.execution.node import code_name
+from bioplan_safety.ros.services import code_name
 from bioplan_safety.robot.panda import PandaModel
 
 # Faster quasi-static limits than the paper's so that a run takes seconds, not minutes. Liveness
@@ -66,8 +69,8 @@ def limb_plan(plan_id: str, side: str = 'right', n: int = 6, goal=GOAL_THETA) ->
     msg.side = side
     msg.force_model = 'min_reaction'
     msg.planner = 'test'
-    msg.trajectory = rc.joint_trajectory_msg(JOINT_NAMES, np.arange(n, dtype=float), thetas)
-    msg.grasp_poses = [rc.pose_msg(M) for M in grasp_pose_batch(arm, thetas)]
+    msg.trajectory = joint_trajectory_msg(JOINT_NAMES, np.arange(n, dtype=float), thetas)
+    msg.grasp_poses = [pose_msg(M) for M in grasp_pose_batch(arm, thetas)]
     msg.force_margins = [MARGIN] * n
     msg.min_force_margin = MARGIN
     return msg
@@ -114,7 +117,7 @@ class Graph:
         self.poll_node = rclpy.create_node('_test_executor_poll', context=self.context)
         executor = MultiThreadedExecutor(num_threads=4, context=self.context)
         executor.add_node(self.node)
-        self.spinner = rc.BackgroundSpinner(executor)
+        self.spinner = BackgroundSpinner(executor)
         self.plans: dict = {}
         self.planner_service = None
         self.serve_plans(True)
@@ -122,9 +125,9 @@ class Graph:
         self.recorder = FakeRecorder(self.node)
         self.commands = []   # (monotonic receive time, JointTrajectory)
         self.node.create_subscription(JointTrajectory, names.TRAJECTORY_TOPIC,
-                                      lambda m: self.commands.append((time.monotonic(), m)), rc.COMMAND_QOS)
+                                      lambda m: self.commands.append((time.monotonic(), m)), COMMAND_QOS)
         self.latched = {}
-        self.state = LatestMessage(self.poll_node, FrankaRobotState, names.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
+        self.state = LatestMessage(self.poll_node, FrankaRobotState, names.ROBOT_STATE_TOPIC, ROBOT_STATE_QOS)
         self.plan_client = self.node.create_client(PlanRobotMotion, names.PLAN_ROBOT_SERVICE)
         self.action = LockedActionClient(self.node, ExecutePlan, names.EXECUTE_ACTION)
         self.processes = {}
@@ -302,24 +305,24 @@ def test_robot_motion_service(graph):
     assert response.success, response.message
     plan = response.robot_plan
     assert plan.plan_id == 'svc' and plan.base_pose.header.frame_id == names.WORLD_FRAME
-    joints, times, q, dq = rc.from_joint_trajectory(plan.joint_trajectory)
+    joints, times, q, dq = from_joint_trajectory(plan.joint_trajectory)
     assert tuple(joints) == graph.panda.joint_names and len(times) >= 6
     assert times[0] == 0.0 and np.all(np.diff(times) > 0)
     assert np.all(q >= graph.panda.q_min) and np.all(q <= graph.panda.q_max)
     np.testing.assert_allclose(dq[0], 0.0)
     np.testing.assert_allclose(dq[-1], 0.0)
     # The robot carries the grasp where the limb plan says: wMb bMe(q) eMg = wMg at both ends.
-    wMb, eMg = rc.from_pose(plan.base_pose.pose), rc.from_pose(plan.hand_to_grasp)
+    wMb, eMg = from_pose(plan.base_pose.pose), from_pose(plan.hand_to_grasp)
     limb = graph.plans['svc']
     for k, pose in ((0, limb.grasp_poses[0]), (-1, limb.grasp_poses[-1])):
         wMg = wMb @ graph.panda.tcp_pose(q[k]) @ eMg
-        np.testing.assert_allclose(wMg[:3, 3], rc.from_pose(pose)[:3, 3], atol=1.5e-3)
+        np.testing.assert_allclose(wMg[:3, 3], from_pose(pose)[:3, 3], atol=1.5e-3)
     assert plan.max_ik_position_error <= 1e-3 and plan.samples_tried >= 1
     # Same seed, same plan.
     again = graph.plan_robot('svc', seed=4).robot_plan
     assert again.base_pose.pose == plan.base_pose.pose
     # The RobotPlan is latched on /bioplan/robot_plan: a late subscriber gets it.
-    sub = graph.node.create_subscription(RobotPlan, names.ROBOT_PLAN_TOPIC, latched.append, rc.LATCHED_QOS)
+    sub = graph.node.create_subscription(RobotPlan, names.ROBOT_PLAN_TOPIC, latched.append, LATCHED_QOS)
     assert wait_until(lambda: latched, 10.0), 'robot plan not latched'
     graph.node.destroy_subscription(sub)
     assert latched[-1].plan_id == 'svc'
@@ -400,7 +403,7 @@ def test_dry_run_checks_and_does_not_move(graph):
 def test_execution_streams_and_the_driver_follows(graph):
     graph.monitor.start()
     robot_plan = graph.new_plan('run')
-    _, times, q_plan, _ = rc.from_joint_trajectory(robot_plan.joint_trajectory)
+    _, times, q_plan, _ = from_joint_trajectory(robot_plan.joint_trajectory)
     n_commands = len(graph.commands)
     graph.recorder.enable(True)
     n_calls = len(graph.recorder.calls)
@@ -414,7 +417,7 @@ def test_execution_streams_and_the_driver_follows(graph):
     # One trajectory: the measured start, then every plan waypoint at its scaled time.
     sent = [m for _, m in graph.commands[n_commands:]]
     assert len(sent) == 1
-    _, t_cmd, q_cmd, _ = rc.from_joint_trajectory(sent[0])
+    _, t_cmd, q_cmd, _ = from_joint_trajectory(sent[0])
     np.testing.assert_allclose(q_cmd[1:], q_plan, atol=1e-12)
     np.testing.assert_allclose((t_cmd[1:] - t_cmd[1]) * 0.8, times, atol=1e-6)
     # The driver followed: the robot is at the plan's last waypoint, at rest.
@@ -435,7 +438,7 @@ def test_execution_streams_and_the_driver_follows(graph):
     assert all(m.safety_state == SafetyStatus.OK and m.margin == pytest.approx(MARGIN) for m in fb)
     # The executed plans are latched for the monitor, the driver and the recorder.
     got = {}
-    subs = [graph.node.create_subscription(t, topic, lambda m, k=topic: got.__setitem__(k, m), rc.LATCHED_QOS)
+    subs = [graph.node.create_subscription(t, topic, lambda m, k=topic: got.__setitem__(k, m), LATCHED_QOS)
             for t, topic in ((LimbTrajectory, names.LIMB_PLAN_TOPIC), (RobotPlan, names.ROBOT_PLAN_TOPIC))]
     assert wait_until(lambda: len(got) == 2, 10.0)
     for sub in subs:
@@ -446,7 +449,7 @@ def test_execution_streams_and_the_driver_follows(graph):
 def test_second_goal_is_busy_and_cancel_holds(graph):
     graph.monitor.start()
     graph.new_plan('long')
-    q_goal = rc.from_joint_trajectory(graph.plan_robot('long').robot_plan.joint_trajectory)[2][-1]
+    q_goal = from_joint_trajectory(graph.plan_robot('long').robot_plan.joint_trajectory)[2][-1]
     first = graph.execute('long', speed_scale=0.3)
     first.wait_progress(0.3)
     status, second = graph.execute('long').result()

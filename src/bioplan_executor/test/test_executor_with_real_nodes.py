@@ -22,11 +22,13 @@ from bioplan_msgs.action import ExecutePlan
 from bioplan_msgs.msg import FrankaRobotState, SafetyStatus
 from bioplan_msgs.srv import PlanLimbTrajectory, PlanRobotMotion
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.lifecycle import BackgroundSpinner
+from bioplan_safety.ros.qos import COMMAND_QOS, LATCHED_QOS, ROBOT_STATE_QOS
+from bioplan_safety.ros.services import call_service
 from bioplan_safety.ros.rclpy_private import LockedActionClient
 from bioplan_safety.ros.processes import NodeProcess, wait_until
 from bioplan_executor.execution.node_io import LatestMessage
-from bioplan_executor.execution.node import code_name
+from bioplan_safety.ros.services import code_name
 
 # Fast quasi-static limits (a run in seconds) and lenient liveness limits: this test is about
 # the executor among real nodes on a shared 2-core machine, not about reaction times.
@@ -44,7 +46,7 @@ def real_graph(tmp_path_factory, starts_graph):
     poll = rclpy.create_node('_test_executor_real_poll', context=context)
     executor = MultiThreadedExecutor(num_threads=4, context=context)
     executor.add_node(node)
-    spinner = rc.BackgroundSpinner(executor)
+    spinner = BackgroundSpinner(executor)
     processes = {}
 
     def start(name, package, executable, *args):
@@ -52,7 +54,7 @@ def real_graph(tmp_path_factory, starts_graph):
         return processes[name]
 
     graph = {'node': node, 'tmp': tmp, 'processes': processes, 'start': start,
-             'state': LatestMessage(poll, FrankaRobotState, names.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)}
+             'state': LatestMessage(poll, FrankaRobotState, names.ROBOT_STATE_TOPIC, ROBOT_STATE_QOS)}
     try:
         start('driver', 'bioplan_executor', 'mock_franka_driver', '--ros-args', '-p', 'seed:=2')
         # Lenient data-age limits: this test is about the executor among real nodes, on a
@@ -80,17 +82,17 @@ def real_graph(tmp_path_factory, starts_graph):
 
 def _reset_monitor(graph):
     """Clear a latched STOP/FAULT left by an earlier test (the real monitor latches)."""
-    assert rc.call_service(graph['node'], Trigger, names.MONITOR_RESET_SERVICE, Trigger.Request(),
-                           timeout=30.0).success
+    assert call_service(graph['node'], Trigger, names.MONITOR_RESET_SERVICE, Trigger.Request(),
+                        timeout=30.0).success
     latest = []
-    sub = graph['node'].create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, latest.append, rc.LATCHED_QOS)
+    sub = graph['node'].create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, latest.append, LATCHED_QOS)
     ok = wait_until(lambda: latest and latest[-1].state in (SafetyStatus.OK, SafetyStatus.WARN), 10.0)
     graph['node'].destroy_subscription(sub)
     assert ok, f'monitor not OK after reset: {latest[-1].reason if latest else "no status"}'
     # A mock driver that has held on a STOP/FAULT places its robot at a new plan's start only
     # after its next command: an empty trajectory (hold) re-arms it.
     from trajectory_msgs.msg import JointTrajectory
-    hold = graph['node'].create_publisher(JointTrajectory, names.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
+    hold = graph['node'].create_publisher(JointTrajectory, names.TRAJECTORY_TOPIC, COMMAND_QOS)
     wait_until(lambda: hold.get_subscription_count() > 0, 5.0)
     hold.publish(JointTrajectory())
     time.sleep(0.2)
@@ -100,12 +102,12 @@ def _reset_monitor(graph):
 def _plan(graph, seed):
     node = graph['node']
     _reset_monitor(graph)
-    limb = rc.call_service(node, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE,
-                           PlanLimbTrajectory.Request(start_pose='rest', goal_pose='raised_vertical', seed=seed),
-                           timeout=120.0)
+    limb = call_service(node, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE,
+                        PlanLimbTrajectory.Request(start_pose='rest', goal_pose='raised_vertical', seed=seed),
+                        timeout=120.0)
     assert limb.success, limb.message
-    robot = rc.call_service(node, PlanRobotMotion, names.PLAN_ROBOT_SERVICE,
-                            PlanRobotMotion.Request(plan_id=limb.plan_id, seed=seed), timeout=120.0)
+    robot = call_service(node, PlanRobotMotion, names.PLAN_ROBOT_SERVICE,
+                         PlanRobotMotion.Request(plan_id=limb.plan_id, seed=seed), timeout=120.0)
     assert robot.success, robot.message
     return limb, robot.robot_plan
 

@@ -73,7 +73,9 @@ from bioplan_msgs.msg import ErrorCodes, LimbTrajectory, NamedPose as NamedPoseM
 from bioplan_msgs.msg import Scenario as ScenarioMsg
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import joint_trajectory_msg, pose_msg, reaction_forces_msg
+from bioplan_safety.ros.lifecycle import run_node
+from bioplan_safety.ros.services import code_value
 from bioplan_safety.params import group, param
 from bioplan_safety.ros.params import declare
 from bioplan_safety.biomech import DEFAULT_FORCE_MODEL, FORCE_MODELS, SIDES, ArmModel, SafetyLimits
@@ -271,7 +273,7 @@ class PlannerNode(Node):
 
     def _fail(self, response, code: str, message: str) -> None:
         response.success = False
-        response.error_code = rc.code_value(code)
+        response.error_code = code_value(code)
         response.message = f'{code}: {message}'
 
     def _on_get_plan(self, request, response):
@@ -400,14 +402,14 @@ class PlannerNode(Node):
         msg.planner = r.planner
         steps = np.max(np.abs(np.diff(r.path, axis=0)), axis=1) if len(r.path) > 1 else []
         times = np.concatenate([[0.0], np.cumsum(steps) / self.params.limb_joint_speed])
-        msg.trajectory = rc.joint_trajectory_msg(r.joint_names, times, r.path,
-                                                 frame_id=names.WORLD_FRAME)
+        msg.trajectory = joint_trajectory_msg(r.joint_names, times, r.path,
+                                              frame_id=names.WORLD_FRAME)
         msg.trajectory.header.stamp = stamp
-        msg.grasp_poses = [rc.pose_msg(T) for T in r.grasp_poses]
+        msg.grasp_poses = [pose_msg(T) for T in r.grasp_poses]
         rx = r.reactions
         msg.predicted_forces = [
-            rc.reaction_forces_msg(rx[i], r.force_model, stamp=stamp, frame_id=names.WORLD_FRAME,
-                                   axis=rx.elbow_torque_axis[i])
+            reaction_forces_msg(rx[i], r.force_model, stamp=stamp, frame_id=names.WORLD_FRAME,
+                                axis=rx.elbow_torque_axis[i])
             for i in range(len(r.path))]
         msg.force_margins = [float(m) for m in r.force_margins]
         msg.min_force_margin = float(r.min_force_margin)
@@ -432,8 +434,8 @@ class PlannerNode(Node):
 
 def main(args=None) -> int:
     limit_blas_threads(1)   # tiny matrices: OpenBLAS threads only spin (see blas_threads)
-    return rc.run_node('planner', PlannerNode, lambda: MultiThreadedExecutor(num_threads=3),
-                       (ConfigError,), args)
+    return run_node('planner', PlannerNode, lambda: MultiThreadedExecutor(num_threads=3),
+                    (ConfigError,), args)
 
 
 if __name__ == '__main__':

@@ -14,7 +14,7 @@ import pytest
 from bioplan_msgs.msg import ErrorCodes
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.services import call_service
 from bioplan_safety.ros.processes import wait_until
 
 PLANNER = ('bioplan_planner', 'planner')
@@ -23,8 +23,8 @@ DEG = math.pi / 180.0
 
 
 def _plan(node, timeout=30.0, **fields):
-    return rc.call_service(node, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE,
-                           PlanLimbTrajectory.Request(**fields), timeout=timeout)
+    return call_service(node, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE,
+                        PlanLimbTrajectory.Request(**fields), timeout=timeout)
 
 
 @pytest.fixture
@@ -37,8 +37,8 @@ def planner(node_process, ros_node):
 
 
 def test_list_plan_and_get(planner, ros_node):
-    ls = rc.call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
-                         ListScenarios.Request())
+    ls = call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
+                      ListScenarios.Request())
     assert ls.success and ls.error_code == ErrorCodes.SUCCESS
     assert ls.default_scenario == 'rest_to_raised_vertical' and len(ls.scenarios) == 5
     assert 'bitstar' in ls.planners and 'balanced' in ls.force_models
@@ -56,7 +56,7 @@ def test_list_plan_and_get(planner, ros_node):
     assert list(t.trajectory.joint_names)[0] == 'shoulder_flexion'
     assert t.trajectory.points[-1].positions[0] == pytest.approx(90 * DEG, abs=1e-12)
     assert t.to_position_length <= t.mp_position_length + 1e-6 or t.to_improved
-    g = rc.call_service(ros_node, GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id=r.plan_id))
+    g = call_service(ros_node, GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id=r.plan_id))
     assert g.success and g.trajectory.plan_id == r.plan_id
     assert len(g.trajectory.trajectory.points) == n
 
@@ -93,7 +93,7 @@ def test_bad_requests_answered_with_codes_and_node_keeps_serving(planner, ros_no
         r = _plan(ros_node, **fields)
         assert not r.success and r.error_code == code, (fields, r.error_code, r.message)
         assert r.message and r.plan_id == ''
-    g = rc.call_service(ros_node, GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id='nope'))
+    g = call_service(ros_node, GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id='nope'))
     assert not g.success and g.error_code == ErrorCodes.UNKNOWN_PLAN
     ok = _plan(ros_node, start_pose='rest', goal_pose='abducted_90', seed=2)
     assert ok.success, ok.message
@@ -112,8 +112,8 @@ def test_second_concurrent_plan_is_busy_and_queries_stay_responsive(planner, ros
     time.sleep(1.0)      # let the node start planning the first request
     t0 = time.monotonic()
     second = _plan(ros_node, start_pose='rest', goal_pose='abducted_90', seed=1)
-    ls = rc.call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
-                         ListScenarios.Request())
+    ls = call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
+                      ListScenarios.Request())
     answered_while_planning = not done.is_set()
     assert second.error_code == ErrorCodes.BUSY and not second.success, second.message
     assert ls.success
@@ -178,8 +178,8 @@ def test_a_crash_without_fallback_is_refused_with_its_code(node_process, ros_nod
     r = _plan(ros_node, start_pose='rest', goal_pose='raised_vertical', seed=1)
     assert not r.success and r.error_code == ErrorCodes.PLANNER_CRASHED, r.message
     assert 'no fallback' in r.message and r.plan_id == ''
-    ls = rc.call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
-                         ListScenarios.Request())
+    ls = call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
+                      ListScenarios.Request())
     assert ls.success
 
 
@@ -196,8 +196,8 @@ def test_a_hung_worker_is_killed_at_its_deadline_and_queries_keep_answering(node
         seed=1))
     fut.add_done_callback(lambda _: done.set())
     time.sleep(0.5)
-    ls = rc.call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
-                         ListScenarios.Request())
+    ls = call_service(ros_node, ListScenarios, names.LIST_SCENARIOS_SERVICE,
+                      ListScenarios.Request())
     assert ls.success and not done.is_set()
     assert done.wait(30.0)
     r = fut.result()

@@ -3,7 +3,7 @@
 ``code`` is the *name* of a constant of ``bioplan_msgs/msg/ErrorCodes`` (e.g. ``'UNKNOWN_POSE'``),
 so a core never imports ROS and a node answers any core error the same way:
 ``success=False, error_code=getattr(ErrorCodes, exc.code), message=exc.message``
-(:func:`bioplan_safety.ros.common.error_code_value` does exactly that). Each package subclasses it
+(:func:`bioplan_safety.ros.services.error_code_value` does exactly that). Each package subclasses it
 (BiomechError, PlannerError, RobotCoreError, DriverSimError, MonitorError, RecorderError, ...)
 and sets a class-level default ``code``; an instance may override it.
 """

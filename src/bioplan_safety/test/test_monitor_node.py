@@ -10,7 +10,8 @@ from bioplan_msgs.msg import SafetyStatus
 from std_srvs.srv import Trigger
 
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import from_vector3, from_wrench, stamp_to_ns
+from bioplan_safety.ros.services import call_service
 from bioplan_safety.biomech import ArmModel, solve_reactions
 from bioplan_safety.bench.monitor import SyntheticScene
 from bioplan_safety.ros.processes import wait_until
@@ -56,7 +57,7 @@ def start_robot(node_process, *args, name='synthetic_robot'):
 
 
 def trigger(node, name):
-    return rc.call_service(node, Trigger, name, Trigger.Request(), timeout=20.0)
+    return call_service(node, Trigger, name, Trigger.Request(), timeout=20.0)
 
 
 # Latency on a shared 2-core VM: repeated (twice at most) when a host stall hits the episodes.
@@ -90,12 +91,12 @@ def test_overload_stops_within_10_ms_of_the_offending_sample(node_process, ros_n
             continue
         i = next_transition()
         stop = log.items[i]
-        sample = rc.stamp_to_ns(stop.sample_stamp)
+        sample = stamp_to_ns(stop.sample_stamp)
         starts = {e['stamp_ns'] for e in events(robot) if e['event'] == 'overload_episode'}
         assert stop.latched and 'reaches the limit' in stop.reason and stop.plan_id == 'synthetic'
         assert stop.margin <= 0.0 and stop.measured.model == 'measured'
         if sample in starts:  # (a reset inside an episode re-stops on a later sample)
-            latencies.append((rc.stamp_to_ns(stop.header.stamp) - sample) / MS)
+            latencies.append((stamp_to_ns(stop.header.stamp) - sample) / MS)
         assert trigger(ros_node, names.MONITOR_RESET_SERVICE).success
         pos = i + 1
     print(f'STOP published {", ".join(f"{v:.2f}" for v in latencies)} ms after the offending samples')
@@ -120,8 +121,8 @@ def test_stop_is_latched_and_a_reset_during_overload_stops_again(node_process, r
     reset = trigger(ros_node, names.MONITOR_RESET_SERVICE)
     assert reset.success and 'cleared STOP' in reset.message
     assert log.first(lambda m: m.state == SafetyStatus.STOP and
-                     rc.stamp_to_ns(m.sample_stamp) > rc.stamp_to_ns(stop.sample_stamp) and
-                     rc.stamp_to_ns(m.header.stamp) > rc.stamp_to_ns(stop.header.stamp), 20.0)
+                     stamp_to_ns(m.sample_stamp) > stamp_to_ns(stop.sample_stamp) and
+                     stamp_to_ns(m.header.stamp) > stamp_to_ns(stop.header.stamp), 20.0)
 
 
 def test_forces_equal_the_core_and_operator_stop(node_process, ros_node):
@@ -142,12 +143,12 @@ def test_forces_equal_the_core_and_operator_stop(node_process, ros_node):
         measured = solve_reactions(arm, thetas[k], 'min_reaction')  # the "true" load
         predicted = solve_reactions(arm, thetas[k], 'balanced')     # the plan's model
         got = status.measured
-        assert np.allclose(rc.from_vector3(got.shoulder_force), measured.shoulder_force, atol=1e-5)
-        assert np.allclose(rc.from_vector3(got.elbow_force), measured.elbow_force, atol=1e-5)
-        assert np.allclose(rc.from_wrench(got.wrench), measured.wrench, atol=1e-5)
+        assert np.allclose(from_vector3(got.shoulder_force), measured.shoulder_force, atol=1e-5)
+        assert np.allclose(from_vector3(got.elbow_force), measured.elbow_force, atol=1e-5)
+        assert np.allclose(from_wrench(got.wrench), measured.wrench, atol=1e-5)
         assert got.residual < 1e-5 and got.model == 'measured'
         assert status.predicted.model == 'balanced'
-        assert np.allclose(rc.from_vector3(status.predicted.elbow_force), predicted.elbow_force,
+        assert np.allclose(from_vector3(status.predicted.elbow_force), predicted.elbow_force,
                            atol=1e-5)
         checked += 1
     assert checked >= 20
@@ -158,7 +159,7 @@ def test_forces_equal_the_core_and_operator_stop(node_process, ros_node):
     assert trigger(ros_node, names.MONITOR_RESET_SERVICE).success
     assert log.first(lambda m: m.state == SafetyStatus.OK and
                      m.header.stamp.sec * 10**9 + m.header.stamp.nanosec >
-                     rc.stamp_to_ns(latched.header.stamp), 10.0) is not None
+                     stamp_to_ns(latched.header.stamp), 10.0) is not None
 
 
 def test_nan_then_stale_then_silence_give_fault(node_process, ros_node):
@@ -167,7 +168,7 @@ def test_nan_then_stale_then_silence_give_fault(node_process, ros_node):
     log = StatusLog(ros_node)
 
     def after(status):
-        return lambda m: rc.stamp_to_ns(m.header.stamp) > rc.stamp_to_ns(status.header.stamp)
+        return lambda m: stamp_to_ns(m.header.stamp) > stamp_to_ns(status.header.stamp)
 
     robot = start_robot(node_process, '--duration', '2', '--nan-at', '0.8', name='robot_nan')
     fault = log.first(lambda m: m.state == SafetyStatus.FAULT, 60.0)
@@ -205,7 +206,7 @@ def test_heartbeat_and_idle_before_any_plan(node_process, ros_node):
     assert first.waypoint == -1 and first.limits.elbow_force_max == 400.0
     n = len(log.where(lambda m: True))
     assert wait_until(lambda: len(log.where(lambda m: True)) >= n + 25, 10.0)
-    stamps = [rc.stamp_to_ns(m.header.stamp) for m in log.where(lambda m: True)]
+    stamps = [stamp_to_ns(m.header.stamp) for m in log.where(lambda m: True)]
     assert all(b > a for a, b in zip(stamps, stamps[1:]))  # fresh stamps: a live heartbeat
 
 

@@ -1,4 +1,4 @@
-"""ros.common.RawReader: a thread that takes raw messages of an executor-less node, over DDS."""
+"""ros.raw.RawReader: a thread that takes raw messages of an executor-less node, over DDS."""
 
 from __future__ import annotations
 
@@ -10,17 +10,18 @@ import rclpy
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Header, String
 
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.qos import ROBOT_STATE_QOS
+from bioplan_safety.ros.raw import RawReader
 from bioplan_safety.ros.processes import wait_until
 
-QOS = rc.ROBOT_STATE_QOS   # reliable, depth 100: a burst of fewer messages loses none
+QOS = ROBOT_STATE_QOS   # reliable, depth 100: a burst of fewer messages loses none
 
 
 def test_every_message_in_order_a_bad_one_dropped_and_counted_and_a_late_subscription(rclpy_context, capfd):
     tag = f'{os.getpid()}_{time.monotonic_ns()}'
     publisher_node = rclpy.create_node(f'raw_reader_pub_{tag}', context=rclpy_context)
     reader_node = rclpy.create_node(f'raw_reader_{tag}', context=rclpy_context)
-    reader = rc.RawReader(reader_node, name='test_raw_reader').start()
+    reader = RawReader(reader_node, name='test_raw_reader').start()
     try:
         seen, strings, threads = [], [], set()
         lock = threading.Lock()

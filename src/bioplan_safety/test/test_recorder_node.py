@@ -11,7 +11,9 @@ from std_msgs.msg import String
 
 from bioplan_safety import names
 
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import ns_to_stamp
+from bioplan_safety.ros.qos import LATCHED_QOS, ROBOT_STATE_QOS
+from bioplan_safety.ros.services import call_service
 from bioplan_safety.bags.reader import open_bag
 from bioplan_safety.ros.processes import wait_until
 
@@ -22,7 +24,7 @@ def start_recorder(node_process, bags, *extra):
 
 
 def call(node, srv, name, request, timeout=20.0):
-    return rc.call_service(node, srv, name, request, timeout=timeout)
+    return call_service(node, srv, name, request, timeout=timeout)
 
 
 def wait_subscribed(*publishers, timeout=30.0):
@@ -35,10 +37,10 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
     recorder = start_recorder(node_process, tmp_path)
-    plan_pub = ros_node.create_publisher(LimbTrajectory, names.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
+    plan_pub = ros_node.create_publisher(LimbTrajectory, names.LIMB_PLAN_TOPIC, LATCHED_QOS)
     state_pub = ros_node.create_publisher(FrankaRobotState, names.ROBOT_STATE_TOPIC,
-                                          rc.ROBOT_STATE_QOS)
-    status_pub = ros_node.create_publisher(SafetyStatus, names.SAFETY_STATUS_TOPIC, rc.LATCHED_QOS)
+                                          ROBOT_STATE_QOS)
+    status_pub = ros_node.create_publisher(SafetyStatus, names.SAFETY_STATUS_TOPIC, LATCHED_QOS)
     other_pub = ros_node.create_publisher(String, '/not_recorded', 10)
     plan_pub.publish(LimbTrajectory(plan_id='before_start'))  # latched, before the bag opens
     # Latched topics are subscribed as soon as they are discovered, the others on start.
@@ -58,7 +60,7 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
     for i in range(n_states):
         msg = FrankaRobotState()
         msg.time = float(i)
-        msg.header.stamp = rc.ns_to_stamp(time.time_ns())
+        msg.header.stamp = ns_to_stamp(time.time_ns())
         state_pub.publish(msg)
         other_pub.publish(String(data='x'))
         if i % 20 == 0:
@@ -129,7 +131,7 @@ def test_bag_has_rosbag2_schemas_and_exactly_the_published_messages(node_process
 def test_kill_9_loses_at_most_the_last_second(node_process, ros_node, tmp_path):
     recorder = start_recorder(node_process, tmp_path, '-p', 'flush_period:=0.25')
     state_pub = ros_node.create_publisher(FrankaRobotState, names.ROBOT_STATE_TOPIC,
-                                          rc.ROBOT_STATE_QOS)
+                                          ROBOT_STATE_QOS)
     started = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                    StartRecording.Request(run_id='crash'))
     assert started.success, started.message
@@ -144,7 +146,7 @@ def test_kill_9_loses_at_most_the_last_second(node_process, ros_node, tmp_path):
             recorder.kill()  # SIGKILL: no cleanup, no summary, no footer
         msg = FrankaRobotState()
         msg.time = now
-        msg.header.stamp = rc.ns_to_stamp(time.time_ns())
+        msg.header.stamp = ns_to_stamp(time.time_ns())
         state_pub.publish(msg)
         sent.append(now)
         time.sleep(0.002)
@@ -192,7 +194,7 @@ def test_signal_finishes_the_open_bag(node_process, ros_node, tmp_path, sig):
     import signal
     recorder = start_recorder(node_process, tmp_path)
     state_pub = ros_node.create_publisher(FrankaRobotState, names.ROBOT_STATE_TOPIC,
-                                          rc.ROBOT_STATE_QOS)
+                                          ROBOT_STATE_QOS)
     started = call(ros_node, StartRecording, names.RECORDER_START_SERVICE,
                    StartRecording.Request(run_id='signalled'))
     assert started.success, started.message

@@ -11,7 +11,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from bioplan_safety import names
 
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import stamp_to_ns
+from bioplan_safety.ros.qos import LATCHED_QOS, ROBOT_STATE_QOS
 from bioplan_safety.biomech import solve_reactions
 from bioplan_safety.bench.monitor import SyntheticScene, write_scene_bag
 from bioplan_safety.ros.processes import wait_until
@@ -64,8 +65,8 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
                                        names.ROBOT_STATE_TOPIC, names.ZERO_JACOBIAN_TOPIC])
     raw = {name: [] for name in replayed}
     for name, type_name in replayed.items():
-        qos = rc.ROBOT_STATE_QOS if name in (names.ROBOT_STATE_TOPIC, names.ZERO_JACOBIAN_TOPIC) \
-            else rc.LATCHED_QOS
+        qos = ROBOT_STATE_QOS if name in (names.ROBOT_STATE_TOPIC, names.ZERO_JACOBIAN_TOPIC) \
+            else LATCHED_QOS
         ros_node.create_subscription(message_type(type_name), name, raw[name].append, qos, raw=True)
     ros_node.create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, on_status, 100)
     ros_node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
@@ -87,7 +88,7 @@ def test_replay_keeps_timing_and_the_live_monitor_reruns(scene, node_process, ro
     assert all(s.state in (SafetyStatus.OK, SafetyStatus.WARN) for s in seen), \
         [(s.state, s.reason) for s in seen if s.state > 1]
     # Restamped: fresh stamps, on the recorded 2 ms grid replayed at 2x, i.e. 1 ms apart.
-    stamps = sorted({rc.stamp_to_ns(s.sample_stamp) for s in seen})
+    stamps = sorted({stamp_to_ns(s.sample_stamp) for s in seen})
     assert stamps[0] >= t_start and stamps[-1] <= time.time_ns()
     assert all((b - a) % 1_000_000 == 0 for a, b in zip(stamps, stamps[1:]))
     last = seen[-1]

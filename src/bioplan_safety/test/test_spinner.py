@@ -1,4 +1,4 @@
-"""ros.common.spin_until_stopped / BackgroundSpinner: a subscription destroyed while spinning."""
+"""ros.lifecycle.spin_until_stopped / BackgroundSpinner: a subscription destroyed while spinning."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import String
 
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.lifecycle import BackgroundSpinner
 from bioplan_safety.ros.processes import wait_until
 
 
@@ -20,7 +20,7 @@ def test_destroying_subscriptions_under_a_spinning_executor_does_not_kill_it(rcl
     node = rclpy.create_node(f'spinner_churn_{os.getpid()}', context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
-    spinner = rc.BackgroundSpinner(executor, period=0.001)
+    spinner = BackgroundSpinner(executor, period=0.001)
     died = []
     previous_hook = threading.excepthook
     threading.excepthook = lambda args: died.append(args.exc_value)

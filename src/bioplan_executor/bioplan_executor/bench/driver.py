@@ -120,7 +120,7 @@ def _plan_messages(panda, theta):
     from bioplan_msgs.msg import LimbTrajectory, RobotPlan
     from bioplan_safety import biomech
     from bioplan_safety import names
-    from bioplan_safety.ros import common as rc
+    from bioplan_safety.ros.convert import joint_trajectory_msg, pose_msg
     from bioplan_safety.robot.panda import ARM_JOINT_NAMES, default_hand_to_grasp
     arm = biomech.ArmModel.default('right')
     eMg = default_hand_to_grasp('right')
@@ -128,11 +128,11 @@ def _plan_messages(panda, theta):
     wMb = biomech.grasp_pose(arm, theta) @ np.linalg.inv(eMg) @ np.linalg.inv(panda.tcp_pose(q))
     plan = RobotPlan(plan_id='driver_bench')
     plan.base_pose.header.frame_id = names.WORLD_FRAME
-    plan.base_pose.pose = rc.pose_msg(wMb)
-    plan.hand_to_grasp = rc.pose_msg(eMg)
-    plan.joint_trajectory = rc.joint_trajectory_msg(ARM_JOINT_NAMES, [0.0], q[None, :])
+    plan.base_pose.pose = pose_msg(wMb)
+    plan.hand_to_grasp = pose_msg(eMg)
+    plan.joint_trajectory = joint_trajectory_msg(ARM_JOINT_NAMES, [0.0], q[None, :])
     limb = LimbTrajectory(plan_id='driver_bench', side='right', force_model='balanced')
-    limb.trajectory = rc.joint_trajectory_msg(biomech.JOINT_NAMES, [0.0], np.asarray(theta)[None, :])
+    limb.trajectory = joint_trajectory_msg(biomech.JOINT_NAMES, [0.0], np.asarray(theta)[None, :])
     return plan, limb, q, (arm, wMb, eMg)
 
 
@@ -196,7 +196,9 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
 
     from bioplan_msgs.msg import FrankaRobotState, ZeroJacobian
     from bioplan_safety import names
-    from bioplan_safety.ros import common as rc
+    from trajectory_msgs.msg import JointTrajectory
+    from bioplan_safety.ros.convert import joint_trajectory_msg
+    from bioplan_safety.ros.qos import COMMAND_QOS, LATCHED_QOS, ROBOT_STATE_QOS
     from bioplan_safety.ros.processes import NodeProcess, wait_until
     from bioplan_safety.robot.panda import ARM_JOINT_NAMES, PandaModel
 
@@ -218,16 +220,16 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
     node = rclpy.create_node(f'driver_bench_{os.getpid()}', context=context)
     capacity = int(rate_hz * (duration_s + 5.0)) + 1000
     states, jacobians = _RawRecorder(capacity), _RawRecorder(capacity)
-    node.create_subscription(FrankaRobotState, names.ROBOT_STATE_TOPIC, states, rc.ROBOT_STATE_QOS,
+    node.create_subscription(FrankaRobotState, names.ROBOT_STATE_TOPIC, states, ROBOT_STATE_QOS,
                              raw=True)
-    node.create_subscription(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC, jacobians, rc.ROBOT_STATE_QOS,
+    node.create_subscription(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC, jacobians, ROBOT_STATE_QOS,
                              raw=True)
     diagnostics = []
     node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
-    traj_pub = node.create_publisher(rc.JointTrajectory, names.TRAJECTORY_TOPIC, rc.COMMAND_QOS)
+    traj_pub = node.create_publisher(JointTrajectory, names.TRAJECTORY_TOPIC, COMMAND_QOS)
     from bioplan_msgs.msg import LimbTrajectory, RobotPlan
-    plan_pub = node.create_publisher(RobotPlan, names.ROBOT_PLAN_TOPIC, rc.LATCHED_QOS)
-    limb_pub = node.create_publisher(LimbTrajectory, names.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
+    plan_pub = node.create_publisher(RobotPlan, names.ROBOT_PLAN_TOPIC, LATCHED_QOS)
+    limb_pub = node.create_publisher(LimbTrajectory, names.LIMB_PLAN_TOPIC, LATCHED_QOS)
     reset = node.create_client(Trigger, '/mock_franka_driver/reset_loop_stats')
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
@@ -255,7 +257,7 @@ def run_driver_benchmark(duration_s: float = 30.0, rate_hz: float = 1000.0,
         time.sleep(0.5)
         times, positions, velocities = _motion(panda, theta, q0, frames,
                                                duration_s + warmup_s + 2.0)
-        traj_pub.publish(rc.joint_trajectory_msg(ARM_JOINT_NAMES, times, positions, velocities))
+        traj_pub.publish(joint_trajectory_msg(ARM_JOINT_NAMES, times, positions, velocities))
         time.sleep(warmup_s)
         future = reset.call_async(Trigger.Request())
         wait_until(future.done, 5.0)

@@ -47,7 +47,11 @@ from trajectory_msgs.msg import JointTrajectory
 from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, RobotPlan,
                               SafetyStatus, ZeroJacobian)
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import (from_joint_trajectory, from_pose, ns_to_stamp,
+                                        reaction_forces_msg, stamp_to_ns, wrench_msg)
+from bioplan_safety.ros.lifecycle import run_node
+from bioplan_safety.ros.qos import COMMAND_QOS, LATCHED_QOS, ROBOT_STATE_QOS
+from bioplan_safety.ros.raw import create_publisher
 from bioplan_safety.params import group, param, values_of
 from bioplan_safety.ros.params import declare
 from bioplan_safety.ros.rclpy_private import clock_now_ns
@@ -99,26 +103,26 @@ class MockFrankaDriver(Node):
         self._waiting_placement = None
 
         self._make_messages()
-        # Canonical CDR on every topic (bioplan_safety.ros.common.CanonicalPublisher): the 1 kHz ones publish
+        # Canonical CDR on every topic (bioplan_safety.ros.raw.CanonicalPublisher): the 1 kHz ones publish
         # their checked templates' bytes, the others are serialised by bioplan_safety.robot.cdr.
-        pub = lambda *a: rc.create_publisher(self, *a)  # noqa: E731
-        self.state_pub = pub(FrankaRobotState, names.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
-        self.jacobian_pub = pub(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC, rc.ROBOT_STATE_QOS)
-        self.true_wrench_pub = pub(WrenchStamped, '~/true_wrench', rc.ROBOT_STATE_QOS)
-        self.limb_pub = pub(JointState, '~/limb_state', rc.ROBOT_STATE_QOS)
-        self.reactions_pub = pub(ReactionForces, '~/true_reactions', rc.ROBOT_STATE_QOS)
+        pub = lambda *a: create_publisher(self, *a)  # noqa: E731
+        self.state_pub = pub(FrankaRobotState, names.ROBOT_STATE_TOPIC, ROBOT_STATE_QOS)
+        self.jacobian_pub = pub(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC, ROBOT_STATE_QOS)
+        self.true_wrench_pub = pub(WrenchStamped, '~/true_wrench', ROBOT_STATE_QOS)
+        self.limb_pub = pub(JointState, '~/limb_state', ROBOT_STATE_QOS)
+        self.reactions_pub = pub(ReactionForces, '~/true_reactions', ROBOT_STATE_QOS)
         self.diag_pub = pub(DiagnosticArray, '/diagnostics', QoSProfile(depth=10))
         self.create_subscription(JointTrajectory, names.TRAJECTORY_TOPIC, self._on_trajectory,
-                                 rc.COMMAND_QOS)
+                                 COMMAND_QOS)
         self.create_subscription(RobotPlan, names.ROBOT_PLAN_TOPIC, self._on_robot_plan,
-                                 rc.LATCHED_QOS)
+                                 LATCHED_QOS)
         self.create_subscription(LimbTrajectory, names.LIMB_PLAN_TOPIC, self._on_limb_plan,
-                                 rc.LATCHED_QOS)
+                                 LATCHED_QOS)
         self.create_subscription(SafetyStatus, names.SAFETY_STATUS_TOPIC, self._on_status,
-                                 rc.LATCHED_QOS)
+                                 LATCHED_QOS)
         self.create_service(Trigger, '~/reset_loop_stats', self._on_reset_stats)
         self.create_service(Trigger, '~/open_gripper', self._on_open_gripper)
-        self.grasp_pub = self.create_publisher(Bool, names.GRASP_STATE_TOPIC, rc.LATCHED_QOS)
+        self.grasp_pub = self.create_publisher(Bool, names.GRASP_STATE_TOPIC, LATCHED_QOS)
         self._grasped = None
         self.create_timer(0.05, self._drain_events)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -161,7 +165,7 @@ class MockFrankaDriver(Node):
             g = self.wrench_msg
             g.header.stamp.sec = int(plan.state_stamp_ns // 1_000_000_000)
             g.header.stamp.nanosec = int(plan.state_stamp_ns % 1_000_000_000)
-            g.wrench = rc.wrench_msg(s.wrench_true)
+            g.wrench = wrench_msg(s.wrench_true)
             self.true_wrench_pub.publish(g)
         if s.robot_mode != self._last_mode:
             self._last_mode = s.robot_mode
@@ -174,7 +178,7 @@ class MockFrankaDriver(Node):
         if state.attached != self._grasped:
             self._grasped = state.attached
             self.grasp_pub.publish(Bool(data=bool(state.attached)))
-        stamp = rc.ns_to_stamp(state.stamp_ns)
+        stamp = ns_to_stamp(state.stamp_ns)
         js = JointState()
         js.header.stamp = stamp
         js.header.frame_id = names.WORLD_FRAME
@@ -183,7 +187,7 @@ class MockFrankaDriver(Node):
         js.effort = [float(v) for v in state.muscle_torques]
         self.limb_pub.publish(js)
         if state.reactions is not None:
-            self.reactions_pub.publish(rc.reaction_forces_msg(
+            self.reactions_pub.publish(reaction_forces_msg(
                 state.reactions, self.sim.params.load.model, stamp=stamp,
                 axis=state.reactions.elbow_torque_axis))
 
@@ -193,11 +197,11 @@ class MockFrankaDriver(Node):
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         try:
-            names, times, positions, velocities = rc.from_joint_trajectory(msg)
-            n = len(names)
+            joints, times, positions, velocities = from_joint_trajectory(msg)
+            n = len(joints)
             has_vel = bool(msg.points) and all(len(p.velocities) == n for p in msg.points)
-            stamp_ns = rc.stamp_to_ns(msg.header.stamp)
-            cmd = ds.TrajectoryCommand(tuple(names), times, positions,
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            cmd = ds.TrajectoryCommand(tuple(joints), times, positions,
                                        velocities if has_vel else None, stamp_ns or None)
             self.sim.command(cmd, self._now_ns())
         except ds.MotionLockedError as exc:
@@ -207,15 +211,15 @@ class MockFrankaDriver(Node):
 
     def _on_robot_plan(self, msg: RobotPlan) -> None:
         try:
-            wMb = rc.from_pose(msg.base_pose.pose)
-            eMg = rc.from_pose(msg.hand_to_grasp)
+            wMb = from_pose(msg.base_pose.pose)
+            eMg = from_pose(msg.hand_to_grasp)
             first_q = None
             traj = msg.joint_trajectory
             if traj.points:
-                names = list(traj.joint_names)
+                joints = list(traj.joint_names)
                 q = list(traj.points[0].positions)
-                if sorted(names) == sorted(ds.ARM_JOINT_NAMES) and len(q) == 7:
-                    first_q = [q[names.index(n)] for n in ds.ARM_JOINT_NAMES]
+                if sorted(joints) == sorted(ds.ARM_JOINT_NAMES) and len(q) == 7:
+                    first_q = [q[joints.index(n)] for n in ds.ARM_JOINT_NAMES]
             new = msg.plan_id != self._plan_id
             wait = new and first_q is not None and msg.plan_id != self._limb_plan_id
             placed = self.sim.set_robot_plan(wMb, eMg, first_q if new and not wait else None)
@@ -233,10 +237,10 @@ class MockFrankaDriver(Node):
             theta = None
             traj = msg.trajectory
             if traj.points:
-                names = list(traj.joint_names)
+                joints = list(traj.joint_names)
                 q = list(traj.points[0].positions)
-                if sorted(names) == sorted(LIMB_JOINT_NAMES):
-                    theta = [q[names.index(n)] for n in LIMB_JOINT_NAMES]
+                if sorted(joints) == sorted(LIMB_JOINT_NAMES):
+                    theta = [q[joints.index(n)] for n in LIMB_JOINT_NAMES]
                 elif len(q) == 5:
                     theta = q
             self.sim.set_limb_plan(msg.side, theta)
@@ -331,7 +335,7 @@ def main(args=None) -> int:
     # The control thread must get the GIL back promptly after its sleep: the default 5 ms switch
     # interval would let a busy executor callback delay a 1 ms cycle by up to 5 ms.
     sys.setswitchinterval(0.0002)
-    return rc.run_node('mock_franka_driver', MockFrankaDriver, SingleThreadedExecutor, args=args)
+    return run_node('mock_franka_driver', MockFrankaDriver, SingleThreadedExecutor, args=args)
 
 
 if __name__ == '__main__':

@@ -4,7 +4,7 @@
 :mod:`~bioplan_executor.robot.planner` (base pose + IK + timing): it translates messages and parameters, it does
 not decide anything the cores do not.
 
-Interfaces (names in :mod:`bioplan_safety.ros.common`):
+Interfaces (names in :mod:`bioplan_safety.names`):
 
 - service ``/executor/plan_robot_motion`` (PlanRobotMotion): fetches the limb plan by id from
   ``/planner/get_plan``, runs stage 3, keeps the RobotPlan by plan id and publishes it on
@@ -87,7 +87,12 @@ from bioplan_msgs.srv import (GetPlan, PlanLimbTrajectory, PlanRobotMotion, Star
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import (duration_to_sec, from_joint_trajectory, from_vector3,
+                                        joint_trajectory_msg, pose_msg)
+from bioplan_safety.ros.lifecycle import run_node
+from bioplan_safety.ros.qos import COMMAND_QOS, LATCHED_QOS
+from bioplan_safety.ros.raw import create_publisher
+from bioplan_safety.ros.services import ServiceCallError, call_service, code_name, code_value
 from bioplan_safety.errors import BioplanError
 from bioplan_safety.names import SafetyState
 
@@ -106,9 +111,7 @@ from bioplan_executor.execution.node_params import (declare_executor_parameters,
                                                     declare_robot_parameters)
 from bioplan_executor.execution.node_recovery import MODE_NAMES, RecoveryActions
 
-__all__ = ['ExecutorNode', 'main', 'code_value', 'code_name']
-
-code_value, code_name = rc.code_value, rc.code_name
+__all__ = ['ExecutorNode', 'main']
 
 
 # --- the node ------------------------------------------------------------------------------------------
@@ -140,12 +143,12 @@ class ExecutorNode(RecoveryActions, Node):
         self._action_group = ReentrantCallbackGroup()
         self._client_group = ReentrantCallbackGroup()
 
-        # canonical CDR on the wire and in the bag (bioplan_safety.ros.common.CanonicalPublisher)
-        self._limb_pub = rc.create_publisher(self, LimbTrajectory, names.LIMB_PLAN_TOPIC, rc.LATCHED_QOS)
-        self._robot_plan_pub = rc.create_publisher(self, RobotPlan, names.ROBOT_PLAN_TOPIC,
-                                                   rc.LATCHED_QOS)
-        self._trajectory_pub = rc.create_publisher(self, JointTrajectory, names.TRAJECTORY_TOPIC,
-                                                   rc.COMMAND_QOS)
+        # canonical CDR on the wire and in the bag (bioplan_safety.ros.raw.CanonicalPublisher)
+        self._limb_pub = create_publisher(self, LimbTrajectory, names.LIMB_PLAN_TOPIC, LATCHED_QOS)
+        self._robot_plan_pub = create_publisher(self, RobotPlan, names.ROBOT_PLAN_TOPIC,
+                                                LATCHED_QOS)
+        self._trajectory_pub = create_publisher(self, JointTrajectory, names.TRAJECTORY_TOPIC,
+                                                COMMAND_QOS)
 
         # Hidden, never spun: its subscriptions are taken on demand by the supervisor.
         self._poll_node = Node('_executor_state_poll', context=self.context)
@@ -155,7 +158,7 @@ class ExecutorNode(RecoveryActions, Node):
         self._status = LatestMessage(self._poll_node, SafetyStatus, names.SAFETY_STATUS_TOPIC, QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        self._grasp = LatestMessage(self._poll_node, Bool, names.GRASP_STATE_TOPIC, rc.LATCHED_QOS)
+        self._grasp = LatestMessage(self._poll_node, Bool, names.GRASP_STATE_TOPIC, LATCHED_QOS)
 
         self._client_cache = {
             names.GET_PLAN_SERVICE: self.create_client(GetPlan, names.GET_PLAN_SERVICE,
@@ -256,7 +259,7 @@ class ExecutorNode(RecoveryActions, Node):
             response.message = (
                 f'base at ({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) after {plan.samples_tried} samples; '
                 f'{len(plan.joint_trajectory.points)} waypoints over '
-                f'{rc.duration_to_sec(plan.joint_trajectory.points[-1].time_from_start):.1f} s; '
+                f'{duration_to_sec(plan.joint_trajectory.points[-1].time_from_start):.1f} s; '
                 f'planned in {plan.planning_time:.2f} s')
         except (ExecutionError, RobotCoreError) as exc:
             response.success = False
@@ -291,10 +294,10 @@ class ExecutorNode(RecoveryActions, Node):
             raise ExecutionError('BUSY', 'an execution is running; plan the robot motion before or after it')
         limb = self._fetch_limb_plan(plan_id, self.params.plan_fetch_timeout)
         arm = self._arm(limb)
-        names, _, thetas, _ = rc.from_joint_trajectory(limb.trajectory)
+        joints, _, thetas, _ = from_joint_trajectory(limb.trajectory)
         if len(thetas) < 1:
             raise ExecutionError('INVALID_ARGUMENT', f'plan {plan_id} has no waypoints')
-        thetas = np.array([reorder_joints(names, row, arm.joint_names) for row in thetas])
+        thetas = np.array([reorder_joints(joints, row, arm.joint_names) for row in thetas])
         self._check_grasp_consistency(limb, arm, thetas)
         seed = None if request.seed < 0 else int(request.seed)
         result = self._planner.plan_limb(arm, thetas, seed=seed,
@@ -316,9 +319,9 @@ class ExecutorNode(RecoveryActions, Node):
 
     def _fetch_limb_plan(self, plan_id: str, timeout: float) -> LimbTrajectory:
         try:
-            response = rc.call_service(self, GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id),
-                                       timeout=timeout, client_cache=self._client_cache)
-        except rc.ServiceCallError as exc:
+            response = call_service(self, GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id),
+                                    timeout=timeout, client_cache=self._client_cache)
+        except ServiceCallError as exc:
             raise ExecutionError('NOT_READY', f'planner not available: {exc}') from exc
         if not response.success:
             raise ExecutionError(code_name(response.error_code), f'planner: {response.message}')
@@ -339,7 +342,7 @@ class ExecutorNode(RecoveryActions, Node):
             return
         from bioplan_safety.biomech.model import grasp_pose_batch
         ours = grasp_pose_batch(arm, thetas)[:, :3, 3]
-        theirs = np.array([rc.from_vector3(p.position) for p in limb.grasp_poses])
+        theirs = np.array([from_vector3(p.position) for p in limb.grasp_poses])
         gap = float(np.max(np.linalg.norm(ours - theirs, axis=1)))
         if gap > self.robot.grasp_consistency_tolerance:
             raise ExecutionError('INVALID_ARGUMENT',
@@ -355,10 +358,10 @@ class ExecutorNode(RecoveryActions, Node):
         msg.plan_id = plan_id
         msg.base_pose.header.stamp = stamp
         msg.base_pose.header.frame_id = names.WORLD_FRAME
-        msg.base_pose.pose = rc.pose_msg(wMb)
-        msg.joint_trajectory = rc.joint_trajectory_msg(traj.joint_names, traj.times, traj.positions,
-                                                       traj.velocities)
-        msg.hand_to_grasp = rc.pose_msg(eMg)
+        msg.base_pose.pose = pose_msg(wMb)
+        msg.joint_trajectory = joint_trajectory_msg(traj.joint_names, traj.times, traj.positions,
+                                                    traj.velocities)
+        msg.hand_to_grasp = pose_msg(eMg)
         return msg
 
     def _robot_plan_msg(self, plan_id: str, result) -> RobotPlan:
@@ -485,11 +488,11 @@ class ExecutorNode(RecoveryActions, Node):
         p = self.params
         scale = effective_speed_scale(goal.speed_scale)
         stored = self._lookup(goal.plan_id)
-        names = tuple(stored.trajectory.joint_names)
-        run['names'] = names
+        joints = tuple(stored.trajectory.joint_names)
+        run['names'] = joints
         self._start_deadman(goal)
-        self._preflight(names, self._observe_after_startup(names))
-        obs = self._preflight(names, self._observe_at_start(names, stored.trajectory.positions[0]))
+        self._preflight(joints, self._observe_after_startup(joints))
+        obs = self._preflight(joints, self._observe_at_start(joints, stored.trajectory.positions[0]))
         trajectory = build_execution_trajectory(obs.q, stored.trajectory, scale, self.panda.dq_max, p)
         if goal.dry_run:
             if goal.record:
@@ -509,7 +512,7 @@ class ExecutorNode(RecoveryActions, Node):
         self._limb_pub.publish(stored.limb)
         self._robot_plan_pub.publish(stored.robot)
         # Time has passed (recorder start): check again and approach from where the robot is now.
-        obs = self._preflight(names, self._observe(names)[0])
+        obs = self._preflight(joints, self._observe(joints)[0])
         trajectory = build_execution_trajectory(obs.q, stored.trajectory, scale, self.panda.dq_max, p)
         self._held = self._held_context(goal.plan_id, stored)
         supervisor = ExecutionSupervisor(trajectory, p, self._deadman_timeout)
@@ -539,9 +542,9 @@ class ExecutorNode(RecoveryActions, Node):
 
     def _supervise(self, goal_handle, trajectory, supervisor, run) -> tuple[str, str]:
         p = self.params
-        names = trajectory.joint_names
-        msg = rc.joint_trajectory_msg(names, trajectory.commanded.times, trajectory.commanded.positions,
-                                      trajectory.commanded.velocities)
+        joints = trajectory.joint_names
+        msg = joint_trajectory_msg(joints, trajectory.commanded.times, trajectory.commanded.positions,
+                                   trajectory.commanded.velocities)
         self._trajectory_pub.publish(msg)
         supervisor.start(time.monotonic())
         run['moved'] = True
@@ -552,19 +555,19 @@ class ExecutorNode(RecoveryActions, Node):
         next_feedback = next_tick
         last_good = None   # latest observation with finite joints: where a hold is computed from
         while True:
-            obs, statuses = self._observe(names, cancel_requested=goal_handle.is_cancel_requested)
+            obs, statuses = self._observe(joints, cancel_requested=goal_handle.is_cancel_requested)
             for status in statuses:
                 supervisor.note_margin(status.margin)
             if obs.q is not None and np.all(np.isfinite(obs.q)):
                 last_good = obs
             if self._shutdown.is_set():
                 decision_code, decision_message = 'NOT_READY', 'the executor is shutting down'
-                self._send_hold(names, run, last_good)
+                self._send_hold(joints, run, last_good)
                 self.hold_sent_in_shutdown = True
                 break
             decision = supervisor.step(obs)
             if decision.send_hold:
-                self._send_hold(names, run, last_good)
+                self._send_hold(joints, run, last_good)
             if obs.now >= next_feedback or decision.done:
                 self._publish_feedback(goal_handle, supervisor, obs, run['feedback'])
                 next_feedback = obs.now + 1.0 / p.feedback_rate
@@ -576,11 +579,11 @@ class ExecutorNode(RecoveryActions, Node):
             time.sleep(max(0.0, next_tick - time.monotonic()))
         if decision_code in ('CANCELED', 'SAFETY_STOP', 'SAFETY_FAULT', 'NO_MONITOR', 'TRACKING_ERROR',
                              'OPERATOR_LOST'):
-            rest = self._wait_for_rest(names)
+            rest = self._wait_for_rest(joints)
             decision_message += '; robot at rest' if rest else '; robot NOT confirmed at rest'
         return decision_code, decision_message
 
-    def _wait_for_rest(self, names) -> bool:
+    def _wait_for_rest(self, joints) -> bool:
         """Wait (up to stop_settle_timeout) until the hold has played out and the robot rests.
 
         Rest must last a few ticks: while the hold brings a moving robot back to the measured
@@ -592,7 +595,7 @@ class ExecutorNode(RecoveryActions, Node):
         deadline = earliest + p.stop_settle_timeout
         still_since = None
         while True:
-            obs, _ = self._observe(names)
+            obs, _ = self._observe(joints)
             still = (obs.dq is not None and obs.driver_age <= p.driver_timeout
                      and float(np.max(np.abs(obs.dq))) <= p.rest_velocity)
             still_since = (still_since or obs.now) if still else None
@@ -603,22 +606,22 @@ class ExecutorNode(RecoveryActions, Node):
                 return False
             time.sleep(p.supervise_period)
 
-    def _send_hold(self, names, run, obs: Optional[Observation] = None) -> None:
+    def _send_hold(self, joints, run, obs: Optional[Observation] = None) -> None:
         """Hold: one point at rest after hold_duration, where a constant deceleration from the
         measured velocity stops the robot (execution.core.hold_target)."""
         if obs is None or obs.q is None or not np.all(np.isfinite(obs.q)):
-            obs, _ = self._observe(names)
+            obs, _ = self._observe(joints)
         if obs.q is None or not np.all(np.isfinite(obs.q)):
             # No usable measurement: an empty trajectory, which joint_trajectory_controller treats
             # as "stop and hold the current position".
             msg = JointTrajectory()
-            msg.joint_names = list(names)
+            msg.joint_names = list(joints)
         else:
-            limits = ((self.panda.q_min, self.panda.q_max) if tuple(names) == tuple(self.panda.joint_names)
+            limits = ((self.panda.q_min, self.panda.q_max) if tuple(joints) == tuple(self.panda.joint_names)
                       else (None, None))
             target = hold_target(obs.q, obs.dq, obs.driver_age, self.params.hold_duration, *limits)
-            msg = rc.joint_trajectory_msg(names, [self.params.hold_duration], target[None, :],
-                                          np.zeros((1, len(names))))
+            msg = joint_trajectory_msg(joints, [self.params.hold_duration], target[None, :],
+                                       np.zeros((1, len(joints))))
         self._trajectory_pub.publish(msg)
         run['hold_sent'] = True
         self.get_logger().warn('hold sent')
@@ -643,9 +646,9 @@ class ExecutorNode(RecoveryActions, Node):
     # --- recorder -------------------------------------------------------------------------------------
     def _start_recording(self, result) -> None:
         try:
-            response = rc.call_service(self, StartRecording, names.RECORDER_START_SERVICE, StartRecording.Request(),
-                                       timeout=self.params.service_timeout, client_cache=self._client_cache)
-        except rc.ServiceCallError as exc:
+            response = call_service(self, StartRecording, names.RECORDER_START_SERVICE, StartRecording.Request(),
+                                    timeout=self.params.service_timeout, client_cache=self._client_cache)
+        except ServiceCallError as exc:
             raise ExecutionError('RECORDER_FAILED', f'recorder not available: {exc}') from exc
         if not response.success:
             raise ExecutionError('RECORDER_FAILED', f'recorder refused to start '
@@ -658,12 +661,12 @@ class ExecutorNode(RecoveryActions, Node):
             time.sleep(self.params.record_tail)
         timeout = 1.0 if self._shutdown.is_set() else self.params.service_timeout
         try:
-            response = rc.call_service(self, StopRecording, names.RECORDER_STOP_SERVICE, StopRecording.Request(),
-                                       timeout=timeout, client_cache=self._client_cache)
+            response = call_service(self, StopRecording, names.RECORDER_STOP_SERVICE, StopRecording.Request(),
+                                    timeout=timeout, client_cache=self._client_cache)
             ok, why = response.success, response.message
             if response.bag_path:
                 result.bag_path = response.bag_path
-        except rc.ServiceCallError as exc:
+        except ServiceCallError as exc:
             ok, why = False, str(exc)
         if ok:
             return code
@@ -717,8 +720,8 @@ def main(args=None) -> int:
     On Ctrl-C / SIGTERM the node still publishes the hold and stops the recorder
     (:meth:`ExecutorNode.shutdown`): run_node keeps the context alive for that.
     """
-    return rc.run_node('executor', ExecutorNode, lambda: MultiThreadedExecutor(num_threads=6),
-                       (BioplanError, ValueError, OSError), args)
+    return run_node('executor', ExecutorNode, lambda: MultiThreadedExecutor(num_threads=6),
+                    (BioplanError, ValueError, OSError), args)
 
 
 if __name__ == '__main__':

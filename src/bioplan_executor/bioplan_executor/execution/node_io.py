@@ -21,7 +21,7 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import Header
 
 from bioplan_msgs.msg import FrankaRobotState, LimbTrajectory, RobotPlan
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.qos import HEARTBEAT_QOS
 from bioplan_safety.ros.rclpy_private import take_all
 from bioplan_safety.robot.franka_cdr import measured_joints_fields
 
@@ -85,7 +85,7 @@ class HeartbeatWatch:
 
     def __init__(self, node: Node, topic: str, operator_id: str):
         self._id = operator_id
-        self._latest = LatestMessage(node, Header, topic, rc.HEARTBEAT_QOS)
+        self._latest = LatestMessage(node, Header, topic, HEARTBEAT_QOS)
         self._node = node
         self._received: Optional[float] = None   # monotonic time of the latest matching beat
         self._lock = threading.Lock()

@@ -15,7 +15,8 @@ from bioplan_msgs.msg import LimbTrajectory, RobotPlan
 from bioplan_msgs.srv import PlanLimbTrajectory
 from std_srvs.srv import Trigger
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import from_joint_trajectory, from_pose
+from bioplan_safety.ros.services import ServiceCallError, call_service, code_name
 from bioplan_executor.execution.core import (ExecutionError, ExecutionSupervisor,
                                              build_execution_trajectory, effective_speed_scale,
                                              reorder_joints)
@@ -35,11 +36,11 @@ class RecoveryActions:
     def _held_context(self, plan_id: str, stored: StoredPlan) -> HeldContext:
         """recovery_core.HeldContext of a stored plan (the base, the hold and both paths)."""
         arm = self._arm(stored.limb)
-        names, _, thetas, _ = rc.from_joint_trajectory(stored.limb.trajectory)
-        limb = np.array([reorder_joints(names, row, arm.joint_names) for row in thetas]).reshape(-1, 5)
+        joints, _, thetas, _ = from_joint_trajectory(stored.limb.trajectory)
+        limb = np.array([reorder_joints(joints, row, arm.joint_names) for row in thetas]).reshape(-1, 5)
         return HeldContext(plan_id=plan_id, side=stored.limb.side or 'right',
-                           wMb=rc.from_pose(stored.robot.base_pose.pose),
-                           eMg=rc.from_pose(stored.robot.hand_to_grasp),
+                           wMb=from_pose(stored.robot.base_pose.pose),
+                           eMg=from_pose(stored.robot.hand_to_grasp),
                            robot_path=np.asarray(stored.trajectory.positions, dtype=float),
                            limb_path=limb, joint_names=tuple(stored.trajectory.joint_names),
                            arm=arm)
@@ -48,12 +49,12 @@ class RecoveryActions:
         return self._serve_motion(goal_handle, Recover.Result(), 'recovery', self._run_recovery,
                                   Recover.Feedback)
 
-    def _recovery_observation(self, names) -> RecoveryObservation:
+    def _recovery_observation(self, joints) -> RecoveryObservation:
         p = self.params
-        obs = self._observe_after_startup(names)
+        obs = self._observe_after_startup(joints)
         if not (obs.monitor_age <= p.monitor_timeout and obs.driver_age <= p.driver_timeout):
             time.sleep(p.supervise_period)   # staleness is confirmed over two ticks (execution.core)
-            obs, _ = self._observe(names)
+            obs, _ = self._observe(joints)
         status, age = self._status.latest()
         live = status is not None and age <= self.params.monitor_timeout
         limb = np.asarray(status.limb_joints, dtype=float) if live and len(status.limb_joints) == 5 else None
@@ -66,20 +67,20 @@ class RecoveryActions:
         """Call a std_srvs/Trigger service; ExecutionError(code) when it is not there or refuses."""
         try:
             timeout = 1.0 if self._shutdown.is_set() else self.params.service_timeout
-            response = rc.call_service(self, Trigger, name, Trigger.Request(),
-                                       timeout=timeout, client_cache=self._client_cache)
-        except rc.ServiceCallError as exc:
+            response = call_service(self, Trigger, name, Trigger.Request(),
+                                    timeout=timeout, client_cache=self._client_cache)
+        except ServiceCallError as exc:
             raise ExecutionError(code, f'{what}: {name} not available ({exc})') from exc
         if not response.success:
             raise ExecutionError(code, f'{what}: {response.message}')
         return response.message
 
-    def _wait_status_clear(self, names, timeout: float = 1.0) -> None:
+    def _wait_status_clear(self, joints, timeout: float = 1.0) -> None:
         """After the recovery rule cleared a latch: wait for a status that is not STOP/FAULT (the
         driver accepts a trajectory only after one)."""
         deadline = time.monotonic() + timeout
         while True:
-            obs, _ = self._observe(names)
+            obs, _ = self._observe(joints)
             if obs.safety_state is not None and obs.safety_state < 2 and obs.monitor_age < 0.1:
                 return
             if time.monotonic() >= deadline:
@@ -97,10 +98,10 @@ class RecoveryActions:
                                  '1 retreat, 2 recover, 3 release)')
         scale = effective_speed_scale(goal.speed_scale)
         held = self._held
-        names = held.joint_names if held is not None else tuple(self.panda.joint_names)
-        run['names'] = names
+        joints = held.joint_names if held is not None else tuple(self.panda.joint_names)
+        run['names'] = joints
         self._start_deadman(goal)      # the goal's operator deadman, as for execute
-        obs = self._recovery_observation(names)
+        obs = self._recovery_observation(joints)
         target = None
         if mode in ('resume', 'retreat') and goal.plan_id and (held is None or goal.plan_id != held.plan_id):
             target = self._held_context(goal.plan_id, self._lookup(goal.plan_id))
@@ -119,7 +120,7 @@ class RecoveryActions:
             t0 = time.perf_counter()
             limb = self._plan_recovery_limb(goal, ctx, obs.limb_joints)
             arm = ctx.arm
-            lnames, _, thetas, _ = rc.from_joint_trajectory(limb.trajectory)
+            lnames, _, thetas, _ = from_joint_trajectory(limb.trajectory)
             thetas = np.array([reorder_joints(lnames, row, arm.joint_names) for row in thetas])
             motion = self._recovery.recover(ctx, q_now, arm, thetas)
             motion.planning_time = time.perf_counter() - t0
@@ -143,7 +144,7 @@ class RecoveryActions:
             # max(limit, its value now + tolerance) until end_recovery.
             self._trigger(names.MONITOR_START_RECOVERY_SERVICE, 'NO_MONITOR', 'the monitor\'s recovery rule')
             run['cleanup'].append(lambda: self._end_recovery())
-            self._wait_status_clear(names)
+            self._wait_status_clear(joints)
         if mode == 'release':
             self._trigger(names.GRIPPER_OPEN_SERVICE, 'NOT_READY', 'opening the gripper')
             if not self._wait_detached():
@@ -157,7 +158,7 @@ class RecoveryActions:
             self._limb_pub.publish(stored.limb)
             self._robot_plan_pub.publish(stored.robot)
             self._held = self._held_context(result.plan_id, stored)
-        obs2 = self._preflight(names, self._observe(names)[0])
+        obs2 = self._preflight(joints, self._observe(joints)[0])
         if float(np.max(np.abs(obs2.q - q_now))) > self.recovery_params.path_tolerance:
             raise ExecutionError('LIMB_MISMATCH', 'the robot moved while the recovery was planned')
         trajectory = build_execution_trajectory(obs2.q, motion.trajectory, scale, self.panda.dq_max, p)
@@ -196,12 +197,12 @@ class RecoveryActions:
         request.start_joints = [float(v) for v in limb_joints]
         request.goal_joints = [float(v) for v in goal.goal_joints]
         try:
-            response = rc.call_service(self, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE, request,
-                                       timeout=self._recover_plan_timeout, client_cache=self._client_cache)
-        except rc.ServiceCallError as exc:
+            response = call_service(self, PlanLimbTrajectory, names.PLAN_LIMB_SERVICE, request,
+                                    timeout=self._recover_plan_timeout, client_cache=self._client_cache)
+        except ServiceCallError as exc:
             raise ExecutionError('NOT_READY', f'planner not available: {exc}') from exc
         if not response.success:
-            raise ExecutionError(rc.code_name(response.error_code), f'planner: {response.message}')
+            raise ExecutionError(code_name(response.error_code), f'planner: {response.message}')
         response.trajectory.plan_id = response.plan_id
         return response.trajectory
 

@@ -49,7 +49,9 @@ from bioplan_safety.biomech.forces import DEFAULT_LIMITS
 from bioplan_safety.monitor.scene_cdr import read_marker_array
 from bioplan_safety.robot.cdr import CdrError
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import duration_to_sec
+from bioplan_safety.ros.qos import LATCHED_QOS
+from bioplan_safety.ros.services import code_name
 from bioplan_safety.ros.processes import find_executable
 
 from bioplan_executor.operator.client import OperatorClient, OperatorError
@@ -150,7 +152,7 @@ class GuiBackend:
         self.client.add_status_listener(self._on_status)
         self.client.reader.subscribe(MarkerArray, SCENE_MARKERS_TOPIC, self._on_markers, SCENE_QOS)
         self.client.node.create_subscription(Bool, names.GRASP_STATE_TOPIC, self._on_grasp,
-                                             rc.LATCHED_QOS)
+                                             LATCHED_QOS)
 
     def close(self) -> None:
         self.client.close()
@@ -253,7 +255,7 @@ class GuiBackend:
             if r is None:
                 record.outcome, record.message = 'REJECTED', 'goal rejected by the executor'
             else:
-                record.outcome = 'SUCCESS' if r.success else rc.code_name(r.error_code)
+                record.outcome = 'SUCCESS' if r.success else code_name(r.error_code)
                 record.message, record.run_id, record.bag_path = r.message, r.run_id, r.bag_path
                 record.duration, record.min_margin = r.duration, r.min_margin
                 record.plan_id = getattr(r, 'plan_id', '') or record.plan_id
@@ -283,7 +285,7 @@ class GuiBackend:
             self._end(f'plan: {type(exc).__name__}: {exc}')
             return False
         if not r.success:
-            self._end(f'plan refused: {rc.code_name(r.error_code)}: {r.message}')
+            self._end(f'plan refused: {code_name(r.error_code)}: {r.message}')
             return False
         t = r.trajectory
         plan = {'plan_id': r.plan_id, 'waypoints': len(t.trajectory.points), 'model': t.force_model,
@@ -305,11 +307,11 @@ class GuiBackend:
             self._end(f'robot plan: not connected: {exc}')
             return False
         if not r.success:
-            self._end(f'robot plan refused: {rc.code_name(r.error_code)}: {r.message}')
+            self._end(f'robot plan refused: {code_name(r.error_code)}: {r.message}')
             return False
         p = r.robot_plan
         pts = p.joint_trajectory.points
-        duration = rc.duration_to_sec(pts[-1].time_from_start) if pts else 0.0
+        duration = duration_to_sec(pts[-1].time_from_start) if pts else 0.0
         pos = p.base_pose.pose.position
         robot = {'plan_id': p.plan_id, 'points': len(pts), 'duration': duration,
                  'base': (pos.x, pos.y, pos.z)}

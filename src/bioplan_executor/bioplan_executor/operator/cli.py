@@ -27,7 +27,8 @@ import os
 import socket
 import sys
 
-from bioplan_safety.ros.common import code_name, from_vector3, message_to_dict
+from bioplan_safety.ros.convert import from_vector3, message_to_dict
+from bioplan_safety.ros.services import code_name
 
 from bioplan_executor.operator.client import OperatorClient, OperatorError
 from bioplan_safety.names import SafetyState

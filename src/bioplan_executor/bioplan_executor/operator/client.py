@@ -25,7 +25,10 @@ from bioplan_msgs.action import ExecutePlan, Recover
 from bioplan_msgs.msg import SafetyStatus
 from bioplan_msgs.srv import GetPlan, ListScenarios, PlanLimbTrajectory, PlanRobotMotion
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.lifecycle import BackgroundSpinner
+from bioplan_safety.ros.qos import HEARTBEAT_QOS, LATCHED_QOS
+from bioplan_safety.ros.raw import RawReader, create_publisher
+from bioplan_safety.ros.services import ServiceCallError, call_service
 from bioplan_safety.ros.rclpy_private import LockedActionClient
 
 
@@ -68,18 +71,18 @@ class OperatorClient:
         self._status_lock = threading.Lock()
         self._heartbeat_pub = None
         # The 50 Hz status (and the station's scene) bypass the executor: a thread of their own
-        # on a node no executor spins (rc.RawReader), decoded there.
+        # on a node no executor spins (RawReader), decoded there.
         self.reader_node = rclpy.create_node(f'{node_name}_reader', context=self._context)
-        self.reader = rc.RawReader(self.reader_node, name='operator_status')
+        self.reader = RawReader(self.reader_node, name='operator_status')
         self.reader.subscribe(SafetyStatus, names.SAFETY_STATUS_TOPIC, self._on_status_data,
-                              rc.LATCHED_QOS)
+                              LATCHED_QOS)
         self._execute_client = LockedActionClient(self.node, ExecutePlan, names.EXECUTE_ACTION)
         self._recover_client = LockedActionClient(self.node, Recover, names.RECOVER_ACTION)
         # Single-threaded: rclpy 7.1's MultiThreadedExecutor dispatches only ~40 messages/s here,
         # less than the monitor's 50 Hz status. Callers block on futures, never the executor.
         executor = SingleThreadedExecutor(context=self._context)
         executor.add_node(self.node)
-        self._spinner = rc.BackgroundSpinner(executor)
+        self._spinner = BackgroundSpinner(executor)
         self.reader.start()
 
     # --- lifecycle ---------------------------------------------------------------------------------
@@ -103,11 +106,11 @@ class OperatorClient:
     # --- services -------------------------------------------------------------------------------------
     def _call(self, srv_type, name: str, request, timeout: float, idempotent: bool = False):
         """A service call; an idempotent one is sent again when an attempt goes unanswered
-        (a fresh client's first answer can be lost, see bioplan_safety.ros.common.call_service)."""
+        (a fresh client's first answer can be lost, see bioplan_safety.ros.services.call_service)."""
         try:
-            return rc.call_service(self.node, srv_type, name, request, timeout=timeout,
-                                   client_cache=self._clients, retries=2 if idempotent else 0)
-        except rc.ServiceCallError as exc:
+            return call_service(self.node, srv_type, name, request, timeout=timeout,
+                                client_cache=self._clients, retries=2 if idempotent else 0)
+        except ServiceCallError as exc:
             raise OperatorError(str(exc)) from exc
 
     def wait_for_graph(self, timeout: float = 30.0) -> list[str]:
@@ -200,8 +203,8 @@ class OperatorClient:
     def send_heartbeat(self, operator_id: str) -> None:
         """One deadman heartbeat: a std_msgs/Header with ``frame_id = operator_id``."""
         if self._heartbeat_pub is None:
-            self._heartbeat_pub = rc.create_publisher(self.node, Header, names.OPERATOR_HEARTBEAT_TOPIC,
-                                                      rc.HEARTBEAT_QOS)   # canonical CDR
+            self._heartbeat_pub = create_publisher(self.node, Header, names.OPERATOR_HEARTBEAT_TOPIC,
+                                                   HEARTBEAT_QOS)   # canonical CDR
         self._heartbeat_pub.publish(Header(stamp=self.node.get_clock().now().to_msg(),
                                            frame_id=operator_id))
 

@@ -54,7 +54,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from bioplan_msgs.msg import ErrorCodes
 from bioplan_msgs.srv import StartRecording, StopRecording
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.lifecycle import run_node
 from bioplan_safety.ros.rclpy_private import RawWaitSet, take_all
 from bioplan_safety.ros.params import declare
 from bioplan_safety.ros.processes import raise_process_threads
@@ -516,7 +516,7 @@ class RecorderNode(Node):
 
 
 def main(args=None) -> int:
-    return rc.run_node('recorder', RecorderNode, SingleThreadedExecutor, args=args)
+    return run_node('recorder', RecorderNode, SingleThreadedExecutor, args=args)
 
 
 if __name__ == '__main__':

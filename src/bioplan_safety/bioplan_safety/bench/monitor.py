@@ -173,7 +173,7 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
                                   ZeroJacobian)
     from bioplan_safety.robot import cdr
     from bioplan_safety import names
-    from bioplan_safety.ros import common as rc
+    from bioplan_safety.ros.convert import (ns_to_stamp, pose_msg, safety_limits_msg)
     serialize_message = rclpy_serialize if legacy_cdr else cdr.serialize
     from bioplan_safety.bags.writer import BagWriter, qos_profile_dict, qos_profiles_yaml
     latched = qos_profiles_yaml([qos_profile_dict(depth=1, durability='transient_local')])
@@ -186,8 +186,8 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
         (names.ZERO_JACOBIAN_TOPIC, 'bioplan_msgs/msg/ZeroJacobian', robot_qos),
         (names.SAFETY_STATUS_TOPIC, 'bioplan_msgs/msg/SafetyStatus', latched))}
     robot_plan = RobotPlan(plan_id=run_id)
-    robot_plan.base_pose.pose = rc.pose_msg(scene.wMb)
-    robot_plan.hand_to_grasp = rc.pose_msg(scene.eMg)
+    robot_plan.base_pose.pose = pose_msg(scene.wMb)
+    robot_plan.hand_to_grasp = pose_msg(scene.eMg)
     limb_plan = LimbTrajectory(plan_id=run_id, side=scene.arm.side, force_model=plan_model)
     for s in scene.samples[:samples:10]:
         limb_plan.trajectory.points.append(JointTrajectoryPoint(positions=[float(v) for v in s.theta]))
@@ -199,12 +199,12 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
         stamp = t0_ns + k * period_ns
         tau, wrench = scene.overloaded_tau(s, push) if k in overload else (s.tau_J, s.wrench)
         state = FrankaRobotState()
-        state.header.stamp = rc.ns_to_stamp(stamp)
+        state.header.stamp = ns_to_stamp(stamp)
         state.measured_joint_state.position = [float(v) for v in s.q]
         state.measured_joint_state.effort = [float(v) for v in tau]
-        state.o_t_ee.pose = rc.pose_msg(s.bMe)
+        state.o_t_ee.pose = pose_msg(s.bMe)
         jac = ZeroJacobian()
-        jac.header.stamp = rc.ns_to_stamp(stamp)
+        jac.header.stamp = ns_to_stamp(stamp)
         jac.q = s.q.astype(float)
         jac.zero_jacobian = s.J.reshape(-1, order='F').astype(float)
         pair = [(names.ROBOT_STATE_TOPIC, state), (names.ZERO_JACOBIAN_TOPIC, jac)]
@@ -213,8 +213,8 @@ def write_scene_bag(bags_dir, scene: SyntheticScene, run_id: str = 'synthetic', 
         if status_at == k:
             status = SafetyStatus(state=SafetyStatus.STOP, latched=True, reason='test stop',
                                   plan_id=run_id)
-            status.limits = rc.safety_limits_msg(SafetyLimits())
-            status.sample_stamp = rc.ns_to_stamp(stamp)
+            status.limits = safety_limits_msg(SafetyLimits())
+            status.sample_stamp = ns_to_stamp(stamp)
             writer.write(channels[names.SAFETY_STATUS_TOPIC], stamp + period_ns // 3,
                          serialize_message(status))
         truth.append((s.theta, wrench))
@@ -263,21 +263,22 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
     from bioplan_msgs.msg import FrankaRobotState, LimbTrajectory, RobotPlan, ZeroJacobian
     from trajectory_msgs.msg import JointTrajectoryPoint
     from bioplan_safety import names
-    from bioplan_safety.ros import common as rc
+    from bioplan_safety.ros.convert import (pose_msg, sec_to_duration)
+    from bioplan_safety.ros.qos import LATCHED_QOS, ROBOT_STATE_QOS
     from bioplan_safety.robot.panda import ARM_JOINT_NAMES
 
     scene = SyntheticScene(model=args.model, amplitude_deg=args.amplitude_deg)
     rclpy.init(args=None)
     node = rclpy.create_node('synthetic_robot')
-    state_pub = node.create_publisher(FrankaRobotState, names.ROBOT_STATE_TOPIC, rc.ROBOT_STATE_QOS)
-    jac_pub = node.create_publisher(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC, rc.ROBOT_STATE_QOS)
+    state_pub = node.create_publisher(FrankaRobotState, names.ROBOT_STATE_TOPIC, ROBOT_STATE_QOS)
+    jac_pub = node.create_publisher(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC, ROBOT_STATE_QOS)
     latched = []
     if not args.no_plans:
         robot_plan = RobotPlan(plan_id=args.plan_id)
         robot_plan.header.frame_id = names.WORLD_FRAME
         robot_plan.base_pose.header.frame_id = names.WORLD_FRAME
-        robot_plan.base_pose.pose = rc.pose_msg(scene.wMb)
-        robot_plan.hand_to_grasp = rc.pose_msg(scene.eMg)
+        robot_plan.base_pose.pose = pose_msg(scene.wMb)
+        robot_plan.hand_to_grasp = pose_msg(scene.eMg)
         limb_plan = LimbTrajectory(plan_id=args.plan_id, side=scene.arm.side,
                                    force_model=args.plan_model, planner='synthetic')
         limb_plan.header.frame_id = names.WORLD_FRAME
@@ -286,10 +287,10 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
         for i, sample in enumerate(scene.samples[::step]):
             limb_plan.trajectory.points.append(JointTrajectoryPoint(
                 positions=[float(v) for v in sample.theta],
-                time_from_start=rc.sec_to_duration(i * step / scene.grid_hz)))
+                time_from_start=sec_to_duration(i * step / scene.grid_hz)))
         for topic, msg_type, msg in ((names.ROBOT_PLAN_TOPIC, RobotPlan, robot_plan),
                                      (names.LIMB_PLAN_TOPIC, LimbTrajectory, limb_plan)):
-            pub = node.create_publisher(msg_type, topic, rc.LATCHED_QOS)
+            pub = node.create_publisher(msg_type, topic, LATCHED_QOS)
             pub.publish(msg)
             latched.append(pub)
 
@@ -302,7 +303,7 @@ def run_publisher(argv: Optional[List[str]] = None) -> int:
         js.velocity = [0.0] * 7
         js.effort = [float(v) for v in tau]
         state.o_t_ee.header.frame_id = names.BASE_FRAME
-        state.o_t_ee.pose = rc.pose_msg(sample.bMe)
+        state.o_t_ee.pose = pose_msg(sample.bMe)
         state.robot_mode = FrankaRobotState.ROBOT_MODE_MOVE
         jac = ZeroJacobian()
         jac.header.frame_id = names.BASE_FRAME
@@ -431,7 +432,9 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
     from bioplan_msgs.msg import SafetyStatus
     from bioplan_msgs.srv import StartRecording, StopRecording
     from bioplan_safety import names
-    from bioplan_safety.ros import common as rc
+    from bioplan_safety.ros.convert import stamp_to_ns
+    from bioplan_safety.ros.lifecycle import BackgroundSpinner
+    from bioplan_safety.ros.services import call_service
     from bioplan_safety.bags.reader import open_bag
     from bioplan_safety.ros.processes import NodeProcess
 
@@ -445,7 +448,7 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
     node = rclpy.create_node('monitor_bench')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    spinner = rc.BackgroundSpinner(executor, period=0.05)
+    spinner = BackgroundSpinner(executor, period=0.05)
     latencies: List[float] = []
     last_sample = [0]
     diag = {}
@@ -454,11 +457,11 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
     def on_status(msg: SafetyStatus):
         # sample stamp -> the status's own stamp (when the monitor published it): what a consumer
         # of the status can rely on, without this process's own receive delay
-        sample = rc.stamp_to_ns(msg.sample_stamp)
+        sample = stamp_to_ns(msg.sample_stamp)
         states.append(msg.state)
         if sample and sample != last_sample[0]:
             last_sample[0] = sample
-            latencies.append((rc.stamp_to_ns(msg.header.stamp) - sample) / 1e6)
+            latencies.append((stamp_to_ns(msg.header.stamp) - sample) / 1e6)
 
     def on_diag(msg: DiagnosticArray):
         for status in msg.status:
@@ -480,8 +483,8 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
         monitor = NodeProcess('bioplan_safety', 'safety_monitor',
                               args=['--ros-args', '-p', f'scene_rate_hz:={scene_rate}'] + extra,
                               log_path=work / f'monitor_{run_id}.log', env=env).start()
-        start = rc.call_service(node, StartRecording, names.RECORDER_START_SERVICE,
-                                StartRecording.Request(run_id=run_id), timeout=30.0)
+        start = call_service(node, StartRecording, names.RECORDER_START_SERVICE,
+                             StartRecording.Request(run_id=run_id), timeout=30.0)
         if not start.success:
             raise RuntimeError(f'recorder start failed: {start.message}')
         publisher = NodeProcess('bioplan_safety', 'monitor_bench',
@@ -507,8 +510,8 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
                        int(diag.get('jacobians_received', 0)))
         t0, c0 = cpu0 or cpu_end
         cpu = 100.0 * (cpu_end[1] - c0) / max(cpu_end[0] - t0, 1e-9)
-        stop = rc.call_service(node, StopRecording, names.RECORDER_STOP_SERVICE,
-                               StopRecording.Request(), timeout=30.0)
+        stop = call_service(node, StopRecording, names.RECORDER_STOP_SERVICE,
+                            StopRecording.Request(), timeout=30.0)
         in_bag = {}
         for message in open_bag(stop.bag_path).messages:
             in_bag[message.topic] = in_bag.get(message.topic, 0) + 1
@@ -547,10 +550,10 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
         results['without_scene'] = baseline
 
         # Phase 2: recorder throughput alone.
-        start = rc.call_service(node, StartRecording, names.RECORDER_START_SERVICE,
-                                StartRecording.Request(run_id='bench_recorder',
-                                                       topics=[names.ROBOT_STATE_TOPIC,
-                                                               names.ZERO_JACOBIAN_TOPIC]),
+        start = call_service(node, StartRecording, names.RECORDER_START_SERVICE,
+                             StartRecording.Request(run_id='bench_recorder',
+                                                    topics=[names.ROBOT_STATE_TOPIC,
+                                                            names.ZERO_JACOBIAN_TOPIC]),
                                 timeout=30.0)
         publisher = NodeProcess('bioplan_safety', 'monitor_bench',
                                 args=['publish', '--rate', str(args.recorder_rate), '--duration',
@@ -559,8 +562,8 @@ def run_bench(argv: Optional[List[str]] = None) -> int:
                                 log_path=work / 'publisher_recorder.log', env=env).start()
         publisher.popen.wait(timeout=args.recorder_duration + 120.0)
         time.sleep(1.0)
-        stop = rc.call_service(node, StopRecording, names.RECORDER_STOP_SERVICE,
-                               StopRecording.Request(), timeout=60.0)
+        stop = call_service(node, StopRecording, names.RECORDER_STOP_SERVICE,
+                            StopRecording.Request(), timeout=60.0)
         done = next((e for e in _read_events(work / 'publisher_recorder.log')
                      if e.get('event') == 'done'), {})
         sent = 2 * int(done.get('published', 0))

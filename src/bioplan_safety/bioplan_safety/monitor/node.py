@@ -16,7 +16,7 @@ Interfaces
   /safety_monitor/start_recovery and /safety_monitor/end_recovery (std_srvs/Trigger): the
   recovery rule of monitor_core (the executor's recovery motions call them).
 
-Every message leaves as canonical CDR (bioplan_safety.ros.common.CanonicalPublisher).
+Every message leaves as canonical CDR (bioplan_safety.ros.raw.CanonicalPublisher).
 
 Parameters: every field of :class:`~bioplan_safety.monitor.core.MonitorParams` under its name,
 the limits as ``shoulder_force_max``, ``elbow_force_max``, ``elbow_torque_max``,
@@ -75,7 +75,11 @@ from bioplan_msgs.msg import (FrankaRobotState, LimbTrajectory, ReactionForces, 
                               SafetyStatus, ZeroJacobian)
 from bioplan_safety import biomech
 from bioplan_safety import names
-from bioplan_safety.ros import common as rc
+from bioplan_safety.ros.convert import (duration_to_sec, from_pose, ns_to_stamp,
+                                        reaction_forces_msg, safety_limits_msg)
+from bioplan_safety.ros.lifecycle import run_node
+from bioplan_safety.ros.qos import LATCHED_QOS, ROBOT_STATE_QOS, SCENE_QOS
+from bioplan_safety.ros.raw import create_publisher
 from bioplan_safety.ros.rclpy_private import RawWaitSet, clock_now_ns, take
 from bioplan_safety.ros.params import declare
 from bioplan_safety.params import group, param
@@ -167,9 +171,9 @@ class SampleReader:
         self.realtime_priority = int(realtime_priority)
         self.realtime = False
         self.state_sub = node.create_subscription(FrankaRobotState, names.ROBOT_STATE_TOPIC,
-                                                  lambda *_: None, rc.ROBOT_STATE_QOS, raw=True)
+                                                  lambda *_: None, ROBOT_STATE_QOS, raw=True)
         self.jacobian_sub = node.create_subscription(ZeroJacobian, names.ZERO_JACOBIAN_TOPIC,
-                                                     lambda *_: None, rc.ROBOT_STATE_QOS, raw=True)
+                                                     lambda *_: None, ROBOT_STATE_QOS, raw=True)
         self._handlers = ((self.state_sub, on_state), (self.jacobian_sub, on_jacobian))
         self._stop = threading.Event()
         self.started = threading.Event()
@@ -243,7 +247,7 @@ class SafetyMonitorNode(Node):
 
         self.core = MonitorCore(self.params, load_panda())
         lim = self.params.limits
-        self._limits_msg = rc.safety_limits_msg(lim)
+        self._limits_msg = safety_limits_msg(lim)
         self._clock = self.get_clock()
         self._proc_total = 0.0
         self._proc_max = 0.0
@@ -252,9 +256,9 @@ class SafetyMonitorNode(Node):
         self._lag_max = 0.0
         self._late = 0          # samples older than 10 ms when processed
         self._age_hist = [0] * _AGE_BINS   # sample age in 0.1 ms bins (p99 without a sort)
-        self.status_pub = rc.create_publisher(self, SafetyStatus, names.SAFETY_STATUS_TOPIC,
-                                              rc.LATCHED_QOS)
-        self.diag_pub = rc.create_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        self.status_pub = create_publisher(self, SafetyStatus, names.SAFETY_STATUS_TOPIC,
+                                           LATCHED_QOS)
+        self.diag_pub = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self._scene = _ScenePublisher(self, p.scene_force_scale)
         self._lock = threading.Lock()
         # The 1 kHz subscriptions live on their own node, outside any executor (module docstring).
@@ -262,9 +266,9 @@ class SafetyMonitorNode(Node):
         self.reader = SampleReader(self.sample_node, self._on_state, self._on_jacobian,
                                    p.realtime_priority)
         self.reader.on_drained = self._on_drained
-        self.create_subscription(RobotPlan, names.ROBOT_PLAN_TOPIC, self._on_robot_plan, rc.LATCHED_QOS)
+        self.create_subscription(RobotPlan, names.ROBOT_PLAN_TOPIC, self._on_robot_plan, LATCHED_QOS)
         self.create_subscription(LimbTrajectory, names.LIMB_PLAN_TOPIC, self._on_limb_plan,
-                                 rc.LATCHED_QOS)
+                                 LATCHED_QOS)
         self.create_service(Trigger, names.MONITOR_RESET_SERVICE, self._on_reset)
         self.create_service(Trigger, names.MONITOR_STOP_SERVICE, self._on_stop)
         self.create_service(Trigger, names.MONITOR_START_RECOVERY_SERVICE, self._on_start_recovery)
@@ -387,8 +391,8 @@ class SafetyMonitorNode(Node):
     def _on_robot_plan(self, msg: RobotPlan) -> None:
         with self._lock:
             try:
-                self.core.set_robot_plan(msg.plan_id, rc.from_pose(msg.base_pose.pose),
-                                         rc.from_pose(msg.hand_to_grasp))
+                self.core.set_robot_plan(msg.plan_id, from_pose(msg.base_pose.pose),
+                                         from_pose(msg.hand_to_grasp))
             except (MonitorError, ValueError) as exc:
                 self.get_logger().error(f'robot plan {msg.plan_id!r} rejected: {exc}')
                 if self.core.fault(f'invalid robot plan {msg.plan_id!r}: {exc}'):
@@ -396,7 +400,7 @@ class SafetyMonitorNode(Node):
                 return
             self.publish_status()
         self.get_logger().info(f'robot plan {msg.plan_id!r}: base at '
-                               f'{np.round(rc.from_pose(msg.base_pose.pose)[:3, 3], 3).tolist()}')
+                               f'{np.round(from_pose(msg.base_pose.pose)[:3, 3], 3).tolist()}')
 
     def _on_limb_plan(self, msg: LimbTrajectory) -> None:
         self._scene.grasp_path = np.array([[p.position.x, p.position.y, p.position.z]
@@ -404,7 +408,7 @@ class SafetyMonitorNode(Node):
         points = msg.trajectory.points
         points = [pt for pt in points if len(pt.positions) == 5]
         waypoints = np.array([list(pt.positions) for pt in points], dtype=float).reshape(-1, 5)
-        times = np.array([rc.duration_to_sec(pt.time_from_start) for pt in points])
+        times = np.array([duration_to_sec(pt.time_from_start) for pt in points])
         with self._lock:
             note = self.core.set_limb_plan(msg.plan_id, msg.side or self.params.default_side,
                                            msg.force_model or self.params.default_model, waypoints,
@@ -437,7 +441,7 @@ class SafetyMonitorNode(Node):
         msg = SafetyStatus()
         msg.header.stamp = self._clock.now().to_msg()
         msg.header.frame_id = names.WORLD_FRAME
-        msg.sample_stamp = rc.ns_to_stamp(core.sample_stamp_ns)
+        msg.sample_stamp = ns_to_stamp(core.sample_stamp_ns)
         msg.state = int(core.state)  # a plain int: the CDR writer is slower on an IntEnum
         msg.latched = core.latched
         msg.reason = core.reason
@@ -448,8 +452,8 @@ class SafetyMonitorNode(Node):
         msg.margin = float(core.margin) if m is not None else math.nan
         msg.predicted_margin = math.nan
         if m is not None and m.reactions is not None:
-            msg.measured = rc.reaction_forces_msg(m.reactions, 'measured', stamp=msg.sample_stamp,
-                                                  axis=m.reactions.elbow_torque_axis)
+            msg.measured = reaction_forces_msg(m.reactions, 'measured', stamp=msg.sample_stamp,
+                                               axis=m.reactions.elbow_torque_axis)
         else:
             msg.measured = ReactionForces(model='measured')
         if m is not None and m.theta is not None:
@@ -461,8 +465,8 @@ class SafetyMonitorNode(Node):
             self.get_logger().warn(f'prediction failed: {exc}', throttle_duration_sec=5.0)
         if predicted is not None:
             rx, margin = predicted
-            msg.predicted = rc.reaction_forces_msg(rx, core.model, stamp=msg.sample_stamp,
-                                                   axis=rx.elbow_torque_axis)
+            msg.predicted = reaction_forces_msg(rx, core.model, stamp=msg.sample_stamp,
+                                                axis=rx.elbow_torque_axis)
             msg.predicted_margin = float(margin)
         else:
             msg.predicted = ReactionForces(model=core.model)
@@ -470,7 +474,7 @@ class SafetyMonitorNode(Node):
         caps = core.recovery_limits
         msg.recovery = caps is not None
         if caps is not None:
-            msg.recovery_limits = rc.safety_limits_msg(caps)
+            msg.recovery_limits = safety_limits_msg(caps)
         self.status_pub.publish(msg)
 
     def _fill_identification(self, msg: SafetyStatus) -> None:
@@ -587,14 +591,14 @@ class _ScenePublisher:
         self.node = node
         self.force_scale = force_scale
         self.grasp_path = np.zeros((0, 3))
-        self.markers_pub = rc.create_publisher(node, MarkerArray, names.SCENE_MARKERS_TOPIC,
-                                               rc.SCENE_QOS)
-        self.wrench_pub = rc.create_publisher(node, WrenchStamped, names.SCENE_WRENCH_TOPIC,
-                                              rc.SCENE_QOS)
-        self.limb_pub = rc.create_publisher(node, JointState, names.SCENE_LIMB_JOINTS_TOPIC,
-                                            rc.SCENE_QOS)
-        self.robot_pub = rc.create_publisher(node, JointState, names.SCENE_ROBOT_JOINTS_TOPIC,
-                                             rc.SCENE_QOS)
+        self.markers_pub = create_publisher(node, MarkerArray, names.SCENE_MARKERS_TOPIC,
+                                            SCENE_QOS)
+        self.wrench_pub = create_publisher(node, WrenchStamped, names.SCENE_WRENCH_TOPIC,
+                                           SCENE_QOS)
+        self.limb_pub = create_publisher(node, JointState, names.SCENE_LIMB_JOINTS_TOPIC,
+                                         SCENE_QOS)
+        self.robot_pub = create_publisher(node, JointState, names.SCENE_ROBOT_JOINTS_TOPIC,
+                                          SCENE_QOS)
         self._key = None              # (estimator, grasp path) the messages were built for
         self._messages: SceneMessages | None = None
         self._last_stamp = None
@@ -650,8 +654,8 @@ def main(args=None) -> int:
     # The sample thread must not wait the default 5 ms for the GIL while the executor thread
     # builds a heartbeat: switch every 0.5 ms.
     sys.setswitchinterval(0.0005)
-    return rc.run_node('safety_monitor', SafetyMonitorNode, SingleThreadedExecutor, args=args,
-                       period=0.05)
+    return run_node('safety_monitor', SafetyMonitorNode, SingleThreadedExecutor, args=args,
+                    period=0.05)
 
 
 if __name__ == '__main__':
