@@ -30,6 +30,7 @@ setup(
             'operator_gui = bioplan_executor.operator.app:main',
             'gui_bench = bioplan_executor.bench.gui:main',
             'graph_bench = bioplan_executor.bench.graph:main',
+            'safety_fuzz = bioplan_executor.sim.fuzz:main',
             'launch_graph = bioplan_executor.launcher:main',
             'study = bioplan_executor.study.cli:main',
             'study_bench = bioplan_executor.study.bench:main',

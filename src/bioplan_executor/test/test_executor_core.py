@@ -272,6 +272,24 @@ def test_non_finite_joints_fault():
     assert d.code == 'SAFETY_FAULT'
 
 
+def test_a_non_finite_joint_velocity_is_a_fault_not_a_pass():
+    """Issue 21, I10: a NaN speed compares False both ways; it must stop the run at once as a
+    SAFETY_FAULT, not run on until the goal check fails or, worse, pass a rest check."""
+    sim = Sim()
+    observe = sim.observe
+
+    def nan_velocity(t):
+        obs = observe(t)
+        if t - sim.t0 >= 0.5:
+            obs.dq = obs.dq.copy()
+            obs.dq[3] = math.nan
+        return obs
+    sim.observe = nan_velocity
+    t, d = sim.run()
+    assert d is not None and d.code == 'SAFETY_FAULT' and 'velocities' in d.message
+    assert t - sim.t0 <= 0.5 + sim.params.supervise_period + 1e-9 and d.send_hold
+
+
 def test_decision_is_final_and_min_margin_is_the_lowest_seen():
     sim = Sim()
     for m in (0.8, 0.35, math.nan, 0.6):
@@ -296,6 +314,8 @@ def test_preflight_refusals():
         (dict(driver_age=params.driver_timeout * 2), 'DRIVER_STALE'),
         (dict(q=None, driver_age=math.inf), 'DRIVER_STALE'),
         (dict(q=np.full(7, math.nan)), 'SAFETY_FAULT'),
+        (dict(dq=np.array([0.0] * 6 + [math.nan])), 'SAFETY_FAULT'),   # issue 21, I10
+        (dict(dq=np.full(7, math.inf)), 'SAFETY_FAULT'),
     ]
     for change, code in cases:
         obs = Observation(**{**ok.__dict__, **change})

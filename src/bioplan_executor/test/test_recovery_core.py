@@ -70,6 +70,16 @@ def test_admission_rules_each_refuse_with_their_code(setup):
     assert code('retreat', _obs(q + 0.2)) == 'LIMB_MISMATCH'
     assert code('retreat', _obs(q, limb_joints=limb_k + np.array([0, 0, 0.3, 0, -0.3]))) == 'LIMB_MISMATCH'
     assert code('release', _obs(q, ground_supported=False)) == 'NOT_RESTING'
+    # issue 21, I10: a NaN speed is not rest (nan > limit is False): a fault, for every mode
+    nan_dq = np.zeros(7)
+    nan_dq[2] = math.nan
+    for mode in ('resume', 'retreat', 'release'):
+        obs = _obs(q, ground_supported=True, limb_joints=limb_k)
+        obs.dq = nan_dq
+        assert code(mode, obs) == 'SAFETY_FAULT'
+        obs = _obs(q, ground_supported=True, limb_joints=limb_k)
+        obs.q = np.where(np.arange(7) == 0, math.inf, q)
+        assert code(mode, obs) == 'SAFETY_FAULT'
     # and what is admitted
     s, gap = admit('retreat', ctx, _obs(q, state=SafetyState.STOP, limb_joints=limb_k), params)
     assert abs(s - k) < 1e-6 and gap < 1e-9

@@ -12,7 +12,7 @@ from __future__ import annotations
 import enum
 
 __all__ = [
-    'SafetyState', 'WORLD_FRAME', 'BASE_FRAME', 'ROBOT_STATE_TOPIC', 'ZERO_JACOBIAN_TOPIC',
+    'SafetyState', 'NOT_READY', 'WORLD_FRAME', 'BASE_FRAME', 'ROBOT_STATE_TOPIC', 'ZERO_JACOBIAN_TOPIC',
     'TRAJECTORY_TOPIC', 'SAFETY_STATUS_TOPIC', 'LIMB_PLAN_TOPIC', 'ROBOT_PLAN_TOPIC',
     'OPERATOR_HEARTBEAT_TOPIC', 'SCENE_MARKERS_TOPIC', 'SCENE_WRENCH_TOPIC',
     'SCENE_LIMB_JOINTS_TOPIC', 'SCENE_ROBOT_JOINTS_TOPIC', 'SCENE_TOPICS', 'PLAN_LIMB_SERVICE',
@@ -44,6 +44,10 @@ class SafetyState(enum.IntEnum):
         except ValueError:
             return str(value)
 
+
+#: The start of ``SafetyStatus.reason`` while the monitor has judged no robot sample (from
+#: start-up and after every Reset): an unlatched FAULT, never OK for data not seen.
+NOT_READY = 'not ready: no robot sample judged yet'
 
 WORLD_FRAME = 'world'
 BASE_FRAME = 'panda_link0'

@@ -8,6 +8,7 @@ import pytest
 from bioplan_safety.biomech import FORCE_MODELS, SafetyLimits, solve_measured, solve_reactions
 from bioplan_safety.bench.monitor import SyntheticScene
 from bioplan_safety.monitor.core import FAULT, OK, STOP, WARN, MonitorCore, MonitorParams
+from bioplan_safety.names import NOT_READY
 from bioplan_safety.monitor.wrench import MonitorError, WrenchEstimator
 
 MS = 1_000_000
@@ -369,8 +370,10 @@ def test_a_jacobian_stream_that_never_starts_faults_after_the_grace(scene):
         core.on_robot_state(T0 + k * MS, s.q, s.tau_J, s.bMe, T0 + k * MS)
         core.check_pairs()
         if k == int(STARTUP_GRACE_S * 1000) - 50:
-            assert core.state == OK, 'faulted before the startup grace ran out'
-    assert core.state == FAULT and 'no zero Jacobian at all' in core.reason
+            # Not latched before the grace ran out, and not OK either: nothing was judged (I2).
+            assert not core.latched, 'faulted before the startup grace ran out'
+            assert core.state == FAULT and core.reason.startswith(NOT_READY)
+    assert core.state == FAULT and core.latched and 'no zero Jacobian at all' in core.reason
 
 
 def test_a_lost_partner_under_load_is_dropped_not_faulted(scene):
@@ -512,3 +515,31 @@ def test_recovery_rule_allows_no_worse_than_the_start_and_ends(scene):
     core.start_recovery()
     core.reset()
     assert core.recovery_limits is None
+
+
+def test_not_ready_until_a_sample_is_judged_after_start_up_and_after_every_reset(scene):
+    """Issue 21, I2: OK only for data the monitor has seen. Before the first paired sample, and
+    after a Reset until the next one, the state is an unlatched FAULT (not ready): a monitor
+    that receives nothing holds the robot instead of showing a green OK forever."""
+    core = make_core(scene)
+    assert core.state == FAULT and not core.latched and core.reason.startswith(NOT_READY)
+    assert not core.check_silence(T0) and not core.check_silence(T0 + 10 * 1_000 * MS)
+    assert core.state == FAULT and not core.latched, 'nothing arrived: still not ready, unlatched'
+    assert feed(core, scene.samples[0], 0)
+    assert core.state == OK and not core.latched
+    # Reset while nothing flows: not ready again, however long the silence lasts.
+    core.operator_stop()
+    core.reset()
+    assert core.state == FAULT and not core.latched and 'since the reset' in core.reason
+    assert not core.check_silence(T0 + 5_000 * MS) and core.state == FAULT
+    # States without their Jacobians are not judged: still not ready, never OK.
+    for k in range(1, 50):
+        core.on_robot_state(T0 + k * MS, scene.samples[k].q, scene.samples[k].tau_J,
+                            scene.samples[k].bMe, T0 + k * MS)
+        core.check_pairs()
+        assert core.state == FAULT, 'OK after a reset without a judged sample'
+    feed(core, scene.samples[50], 50)
+    assert core.state == OK and core.samples_processed == 2
+    # The recovery rule resets too: not ready until its next sample.
+    core.start_recovery()
+    assert core.state == FAULT and not core.latched and core.recovery_limits is not None

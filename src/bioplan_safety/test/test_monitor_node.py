@@ -10,6 +10,7 @@ from bioplan_msgs.msg import SafetyStatus
 from std_srvs.srv import Trigger
 
 from bioplan_safety import names
+
 from bioplan_safety.ros.convert import from_vector3, from_wrench, stamp_to_ns
 from bioplan_safety.ros.services import call_service
 from bioplan_safety.biomech import ArmModel, solve_reactions
@@ -157,9 +158,13 @@ def test_forces_equal_the_core_and_operator_stop(node_process, ros_node):
     latched = log.first(lambda m: m.state == SafetyStatus.STOP and m.reason == 'operator stop', 10.0)
     assert latched is not None and latched.latched
     assert trigger(ros_node, names.MONITOR_RESET_SERVICE).success
-    assert log.first(lambda m: m.state == SafetyStatus.OK and
-                     m.header.stamp.sec * 10**9 + m.header.stamp.nanosec >
-                     stamp_to_ns(latched.header.stamp), 10.0) is not None
+    # Reset clears the latch: OK while samples still flow, 'not ready' (unlatched) once the
+    # synthetic robot has ended, never OK without a sample judged after the Reset.
+    cleared = log.first(lambda m: not m.latched and
+                        stamp_to_ns(m.header.stamp) > stamp_to_ns(latched.header.stamp), 10.0)
+    assert cleared is not None
+    assert cleared.state == SafetyStatus.OK or cleared.reason.startswith('not ready'), \
+        cleared.reason
 
 
 def test_nan_then_stale_then_silence_give_fault(node_process, ros_node):
@@ -171,30 +176,39 @@ def test_nan_then_stale_then_silence_give_fault(node_process, ros_node):
         return lambda m: stamp_to_ns(m.header.stamp) > stamp_to_ns(status.header.stamp)
 
     robot = start_robot(node_process, '--duration', '2', '--nan-at', '0.8', name='robot_nan')
-    fault = log.first(lambda m: m.state == SafetyStatus.FAULT, 60.0)
-    assert fault is not None and fault.latched and 'non-finite' in fault.reason, \
+    # the first latched FAULT (before any sample the monitor is not ready: an unlatched FAULT)
+    fault = log.first(lambda m: m.state == SafetyStatus.FAULT and m.latched, 60.0)
+    assert fault is not None and 'non-finite' in fault.reason, \
         fault and fault.reason
     assert wait_until(lambda: robot.returncode() is not None, 30.0)
     reset = trigger(ros_node, names.MONITOR_RESET_SERVICE)
     assert reset.success and 'non-finite' in reset.message
-    # Nothing flows after the reset: OK, and no silence FAULT (it is armed by new data only).
-    ok = log.first(lambda m: m.state == SafetyStatus.OK and after(fault)(m), 10.0)
-    assert ok is not None
+
+    def not_ready(m):   # issue 21, I2: never OK for data not seen; unlatched until data come
+        return m.state == SafetyStatus.FAULT and not m.latched and m.reason.startswith('not ready')
+
+    # Nothing flows after the reset: not ready (an unlatched FAULT), never OK.
+    ready = log.first(lambda m: not_ready(m) and after(fault)(m), 10.0)
+    assert ready is not None
+    assert not log.where(lambda m: m.state == SafetyStatus.OK and after(fault)(m))
 
     # every sample 3 s old (a later onset would first show as stamps going backwards)
     robot = start_robot(node_process, '--duration', '2', '--stale-at', '0', '--stale-ms',
                         '3000', name='robot_stale')
-    stale = log.first(lambda m: m.state == SafetyStatus.FAULT and after(ok)(m), 60.0)
-    assert stale is not None and stale.latched and 'stale' in stale.reason, stale and stale.reason
+    stale = log.first(lambda m: m.state == SafetyStatus.FAULT and m.latched and after(ready)(m),
+                      60.0)
+    assert stale is not None and 'stale' in stale.reason, stale and stale.reason
     assert wait_until(lambda: robot.returncode() is not None, 30.0)
     assert trigger(ros_node, names.MONITOR_RESET_SERVICE).success
-    ok = log.first(lambda m: m.state == SafetyStatus.OK and after(stale)(m), 10.0)
-    assert ok is not None
+    ready = log.first(lambda m: not_ready(m) and after(stale)(m), 10.0)
+    assert ready is not None
 
-    # Data flow, then stop: silence is a FAULT.
+    # Data flow (OK), then stop: silence is a latched FAULT.
     robot = start_robot(node_process, '--duration', '1', name='robot_quiet')
+    ok = log.first(lambda m: m.state == SafetyStatus.OK and after(ready)(m), 60.0)
+    assert ok is not None
     assert wait_until(lambda: robot.returncode() is not None, 60.0)
-    silent = log.first(lambda m: m.state == SafetyStatus.FAULT and after(ok)(m), 20.0)
+    silent = log.first(lambda m: m.state == SafetyStatus.FAULT and m.latched and after(ok)(m), 20.0)
     assert silent is not None and 'no robot data' in silent.reason, silent and silent.reason
 
 
@@ -202,7 +216,9 @@ def test_heartbeat_and_idle_before_any_plan(node_process, ros_node):
     start_monitor(node_process, '-p', 'status_rate_hz:=50.0')
     log = StatusLog(ros_node)
     first = log.first(lambda m: True, 30.0)
-    assert first is not None and first.state == SafetyStatus.OK and first.plan_id == ''
+    # No robot data: not ready (an unlatched FAULT, issue 21 I2), idle (no plan).
+    assert first is not None and first.state == SafetyStatus.FAULT and not first.latched
+    assert first.reason.startswith('not ready') and first.plan_id == ''
     assert first.waypoint == -1 and first.limits.elbow_force_max == 400.0
     n = len(log.where(lambda m: True))
     assert wait_until(lambda: len(log.where(lambda m: True)) >= n + 25, 10.0)

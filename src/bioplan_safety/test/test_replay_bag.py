@@ -117,7 +117,8 @@ def test_without_restamping_the_monitor_sees_stale_data(scene, node_process, ros
     faults = []
     ros_node.create_subscription(
         SafetyStatus, names.SAFETY_STATUS_TOPIC,
-        lambda msg: faults.append(msg.reason) if msg.state == SafetyStatus.FAULT else None, 100)
+        lambda msg: faults.append(msg.reason) if msg.state == SafetyStatus.FAULT and msg.latched
+        else None, 100)   # not the unlatched 'not ready' FAULT before the first sample
     assert wait_until(lambda: ros_node.count_publishers(names.SAFETY_STATUS_TOPIC) > 0, 30.0)
     replay = node_process('bioplan_safety', 'replay_bag', str(bag), '--no-restamp',
                           '--wait-subscribers', '10')

@@ -28,7 +28,7 @@ Supervision rules (checked in this order every tick, the first that applies wins
 5. a goal with an operator deadman: the operator's heartbeat older than its deadman timeout
    (a closed GUI tab, a dropped network, a frozen operator process) -> OPERATOR_LOST
 6. cancel requested by the operator                              -> CANCELED
-7. non-finite measured joints                                    -> SAFETY_FAULT
+7. non-finite measured joint positions or velocities             -> SAFETY_FAULT
 8. measured joints further than ``path_tolerance`` from the commanded ones -> TRACKING_ERROR
 9. after the nominal end: at the goal (``goal_tolerance``, at rest) -> SUCCESS; not there
    ``goal_time_tolerance`` after the end                          -> TRACKING_ERROR
@@ -52,7 +52,7 @@ import numpy as np
 
 from bioplan_safety.errors import BioplanError
 from bioplan_safety.params import param
-from bioplan_safety.names import SafetyState
+from bioplan_safety.names import NOT_READY, SafetyState
 
 from bioplan_executor.robot.timing import TimedTrajectory
 
@@ -474,16 +474,33 @@ def preflight(obs: Observation, params: ExecutorParams,
     ------
     ExecutionError
         NO_MONITOR, SAFETY_STOP, SAFETY_FAULT (latched: reset the monitor first), DRIVER_STALE,
-        OPERATOR_LOST, SAFETY_FAULT for non-finite measured joints.
+        OPERATOR_LOST, SAFETY_FAULT for non-finite measured joint positions or velocities.
     """
     problem = (_monitor_problem(obs, params) or _driver_problem(obs, params)
                or _operator_problem(obs, deadman_timeout))
     if problem is not None:
-        if problem.code in ('SAFETY_STOP', 'SAFETY_FAULT'):
+        if problem.code == 'SAFETY_FAULT' and obs.safety_reason.startswith(NOT_READY):
+            problem = ExecutionError(problem.code, f'{problem} (the monitor has judged no robot '
+                                     'sample: check the driver and the monitor\'s input topics)')
+        elif problem.code in ('SAFETY_STOP', 'SAFETY_FAULT'):
             problem = ExecutionError(problem.code, f'{problem} (latched: reset the monitor first)')
         raise problem
-    if not np.all(np.isfinite(obs.q)):
-        raise ExecutionError('SAFETY_FAULT', 'the driver reports non-finite joint positions')
+    bad = _nonfinite_joints(obs)
+    if bad:
+        raise ExecutionError('SAFETY_FAULT', f'the driver reports non-finite joint {bad}')
+
+
+def _nonfinite_joints(obs: Observation) -> str:
+    """'positions' / 'velocities' when the observation's q / dq hold a NaN or inf, else ''.
+
+    A NaN velocity must not pass for "at rest" (``nan <= limit`` is False, ``nan > limit`` too):
+    every non-finite value the chain reads is a fault (issue 21, I10).
+    """
+    if obs.q is not None and not np.all(np.isfinite(obs.q)):
+        return 'positions'
+    if obs.dq is not None and not np.all(np.isfinite(obs.dq)):
+        return 'velocities'
+    return ''
 
 
 class ExecutionSupervisor:
@@ -584,9 +601,10 @@ class ExecutionSupervisor:
             return self._stop(operator.code, operator.message)
         if obs.cancel_requested:
             return self._stop('CANCELED', f'canceled by the operator at {100 * self.progress(obs.now):.0f} %')
+        bad = _nonfinite_joints(obs)
+        if bad:
+            return self._stop('SAFETY_FAULT', f'the driver reports non-finite joint {bad}')
         q = np.asarray(obs.q, dtype=float)
-        if not np.all(np.isfinite(q)):
-            return self._stop('SAFETY_FAULT', 'the driver reports non-finite joint positions')
         # The measured sample is driver_age old: compare it with the command of that time.
         q_des, _ = self.trajectory.sample(max(0.0, t - obs.driver_age))
         deviation = np.abs(q - q_des)

@@ -319,8 +319,10 @@ class ExecutorNode(RecoveryActions, Node):
 
     def _fetch_limb_plan(self, plan_id: str, timeout: float) -> LimbTrajectory:
         try:
+            # a query (idempotent): sent again when an answer is lost, e.g. the first ones of a
+            # restarted planner (ros2/rmw_fastrtps#390, bioplan_safety.ros.services.call_service)
             response = call_service(self, GetPlan, names.GET_PLAN_SERVICE, GetPlan.Request(plan_id=plan_id),
-                                    timeout=timeout, client_cache=self._client_cache)
+                                    timeout=timeout, client_cache=self._client_cache, retries=2)
         except ServiceCallError as exc:
             raise ExecutionError('NOT_READY', f'planner not available: {exc}') from exc
         if not response.success:

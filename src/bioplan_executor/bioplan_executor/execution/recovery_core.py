@@ -15,7 +15,9 @@ the base pose is the one of the executed plan, and the monitor watches them like
 Admission (:func:`admit`, numbered rules, the first that applies refuses):
 
 1. no live monitor                                                  -> NO_MONITOR
-2. no live driver                                                   -> DRIVER_STALE
+2. no live driver                                                   -> DRIVER_STALE;
+   a non-finite joint position or velocity in its state (a NaN speed is no rest)
+                                                                    -> SAFETY_FAULT
 3. nothing held (no executed plan, or the arm was released)         -> NOT_HOLDING
 4. the robot still moves                                            -> BUSY
 5. (resume, retreat) the plan asked for is for the other arm        -> WRONG_SIDE
@@ -183,6 +185,9 @@ def admit(mode: str, ctx: Optional[HeldContext], obs: RecoveryObservation,
                              'and needs one; start the safety_monitor, then ask again')
     if not obs.driver_live or obs.q is None:                             # 2
         raise ExecutionError('DRIVER_STALE', 'no live robot state: check the driver')
+    if not np.all(np.isfinite(obs.q)) or (obs.dq is not None and not np.all(np.isfinite(obs.dq))):
+        raise ExecutionError('SAFETY_FAULT', 'the driver reports non-finite joint positions or '
+                             'velocities: check the driver, then ask again')
     if ctx is None:                                                      # 3
         raise ExecutionError('NOT_HOLDING', 'the robot holds no limb (nothing executed, or the arm '
                              'was released): plan and execute instead')

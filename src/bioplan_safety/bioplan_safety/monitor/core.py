@@ -27,6 +27,13 @@ grasp is farther from the limb model than the IK tolerances (the reactions are t
 STOP and FAULT latch until :meth:`MonitorCore.reset`; an operator stop latches STOP. Before any
 plan is known the monitor checks data health only and reports OK (idle).
 
+Not ready: from start-up and after every :meth:`MonitorCore.reset` (also the one inside
+:meth:`MonitorCore.start_recovery`) until a paired sample has been processed, the state is an
+unlatched FAULT whose reason starts with ``not ready`` (:data:`NOT_READY`): OK is never reported
+for data the monitor has not seen (issue 21, I2). A monitor that receives nothing (its inputs
+remapped, the driver hung before its first sample) therefore holds the driver and refuses every
+execution; the first healthy sample clears it without a Reset, any bad one latches as always.
+
 The recovery rule (:meth:`MonitorCore.start_recovery` .. :meth:`MonitorCore.end_recovery`): a
 recovery motion (retreat, recover) that starts after an overload STOP must be possible, since
 lowering the arm is how the load goes away, but must not make it worse. It clears the latch and
@@ -68,7 +75,7 @@ from bioplan_safety.monitor.casualty_tracker import CasualtyTracker, TrackerPara
 from bioplan_safety.params import group, param
 from bioplan_safety.biomech.limb_reference import LimbReference
 from bioplan_safety.robot.panda import PandaModel
-from bioplan_safety.names import SafetyState
+from bioplan_safety.names import NOT_READY, SafetyState
 from bioplan_safety.monitor.wrench import (Measurement, MonitorError, WrenchEstimator, _finite,
                                            load_panda)
 
@@ -223,9 +230,10 @@ class MonitorCore:
         self._eMg: Optional[np.ndarray] = None
         self.estimator: Optional[WrenchEstimator] = None
         self.tracker: Optional[CasualtyTracker] = None
-        self.state = OK
+        # Not ready until the first processed sample (module docstring): never OK unseen.
+        self.state = FAULT
         self.latched = False
-        self.reason = ''
+        self.reason = f'{NOT_READY} (since start-up)'
         self.measurement: Optional[Measurement] = None
         self.samples_processed = 0
         self.unpaired_dropped = 0  # samples whose partner never came (lost under load, startup)
@@ -342,10 +350,15 @@ class MonitorCore:
         return self._set(STOP, reason, latch=True)
 
     def reset(self) -> str:
-        """Clear a latched STOP/FAULT; returns what was cleared ('' if nothing was latched)."""
+        """Clear a latched STOP/FAULT; returns what was cleared ('' if nothing was latched).
+
+        The monitor is then not ready (an unlatched FAULT) until its next processed sample.
+        """
         cleared = f'{self.state.name}: {self.reason}' if self.latched else ''
         self.latched = False
-        self.state, self.reason = OK, ''
+        # Not OK before a sample after the reset either: the streams are forgotten below, so
+        # nothing the monitor saw before vouches for the robot now.
+        self.state, self.reason = FAULT, f'{NOT_READY} (since the reset)'
         self._over = 0
         self.recovery_limits = None
         self._reset_streams()

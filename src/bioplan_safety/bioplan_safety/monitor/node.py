@@ -436,8 +436,15 @@ class SafetyMonitorNode(Node):
 
     # ---------------------------------------------------------------------------- status
     def publish_status(self) -> None:
-        """Publish the current status (call with the lock held)."""
+        """Publish the current status (call with the lock held).
+
+        The silence watchdog is looked at first: a status published between two heartbeats (a
+        plan, a service) must not say OK for data that stopped longer ago than the limit
+        (issue 21, I2; found by the lockstep harness).
+        """
         core = self.core
+        if core.check_silence(self._now_ns()):
+            self._log_change()
         msg = SafetyStatus()
         msg.header.stamp = self._clock.now().to_msg()
         msg.header.frame_id = names.WORLD_FRAME
