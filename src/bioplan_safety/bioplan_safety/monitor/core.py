@@ -25,7 +25,8 @@ the measured reactions reach a limit on ``stop_samples`` consecutive samples (st
 value equal to its limit is over). WARN above ``warn_fraction`` of a limit, or when the measured
 grasp is farther from the limb model than the IK tolerances (the reactions are then not judged).
 STOP and FAULT latch until :meth:`MonitorCore.reset`; an operator stop latches STOP. Before any
-plan is known the monitor checks data health only and reports OK (idle).
+plan is known the monitor checks data health only and reports OK (idle) once it has processed a
+sample (not ready before, see below).
 
 Not ready: from start-up and after every :meth:`MonitorCore.reset` (also the one inside
 :meth:`MonitorCore.start_recovery`) until a paired sample has been processed, the state is an
