@@ -20,7 +20,7 @@ from std_srvs.srv import Trigger
 
 from bioplan_msgs.action import ExecutePlan
 from bioplan_msgs.msg import FrankaRobotState, SafetyStatus
-from bioplan_msgs.srv import PlanLimbTrajectory, PlanRobotMotion
+from bioplan_msgs.srv import PlanLimbTrajectory, PlanRobotMotion, StartRecording
 from bioplan_safety import names
 from bioplan_safety.ros.lifecycle import BackgroundSpinner
 from bioplan_safety.ros.qos import COMMAND_QOS, LATCHED_QOS, ROBOT_STATE_QOS
@@ -66,7 +66,10 @@ def real_graph(tmp_path_factory, starts_graph):
         start('executor', 'bioplan_executor', 'executor', '--ros-args', *FAST)
         graph['action'] = LockedActionClient(node, ExecutePlan, names.EXECUTE_ACTION)
         assert graph['action'].wait_for_server(timeout_sec=60.0), 'executor action not up'
-        for srv_type, name in ((PlanLimbTrajectory, names.PLAN_LIMB_SERVICE), (PlanRobotMotion, names.PLAN_ROBOT_SERVICE)):
+        # every service a recorded run calls, the recorder's too: the executor gives a peer only
+        # service_timeout (5 s here) to be discovered, and the recorder may come up last
+        for srv_type, name in ((PlanLimbTrajectory, names.PLAN_LIMB_SERVICE), (PlanRobotMotion, names.PLAN_ROBOT_SERVICE),
+                               (StartRecording, names.RECORDER_START_SERVICE)):
             assert node.create_client(srv_type, name).wait_for_service(timeout_sec=60.0), name
         yield graph
     finally:
